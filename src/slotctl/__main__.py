@@ -1,0 +1,3 @@
+from slotctl.cli import main
+
+main()

@@ -1,0 +1,81 @@
+"""Terminal conventions: human output on stderr, one JSON object on stdout, errors as one line with exit 2."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import traceback
+from contextlib import contextmanager
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+err = Console(stderr=True, highlight=False)
+
+EXIT_INTERNAL, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
+
+
+class UsageError(ValueError):
+    """Bad input from the user: reported as one line, exit code 2."""
+
+
+def emit_json(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj, default=str) + "\n")
+    sys.stdout.flush()
+
+
+def fail(message: str, code: int = EXIT_USAGE) -> None:
+    err.print(f"[bold red]error:[/] {message}", soft_wrap=True, markup=True)
+    raise SystemExit(code)
+
+
+@contextmanager
+def guarded():
+    """Map exceptions to the CLI contract: bad input -> exit 2, Ctrl-C -> 130, anything else -> exit 1."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        err.print("[yellow]interrupted[/]: what was finished is saved; rerun with --resume to continue")
+        raise SystemExit(EXIT_INTERRUPTED)
+    except (ValueError, FileNotFoundError, PermissionError, FileExistsError, IsADirectoryError) as exc:
+        fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+    except SystemExit:
+        raise
+    except Exception as exc:  # an internal failure: say so; the traceback only on request
+        if os.environ.get("SLOTCTL_DEBUG"):
+            traceback.print_exc()
+        fail(f"internal error: {type(exc).__name__}: {exc} (set SLOTCTL_DEBUG=1 for a traceback)", EXIT_INTERNAL)
+
+
+class EpisodeProgress:
+    """rich progress bar for collection: episodes done, pushes/s and ETA, on stderr."""
+
+    def __init__(self, label: str = "collect", enabled: bool = True):
+        self.label, self.enabled = label, enabled
+        self.bar: Progress | None = None
+
+    def start(self, total: int, completed: int, steps: int) -> None:
+        import time
+
+        self.steps, self.t0, self.base = steps, time.perf_counter(), completed
+        if not self.enabled:
+            return
+        self.bar = Progress(TextColumn(f"[bold]{self.label}[/]"), BarColumn(), MofNCompleteColumn(),
+                            TextColumn("episodes"), TextColumn("{task.fields[rate]}"), TimeElapsedColumn(),
+                            TextColumn("ETA"), TimeRemainingColumn(), console=err, transient=False)
+        self.bar.start()
+        self.task = self.bar.add_task(self.label, total=total, completed=completed, rate="")
+
+    def advance(self, new: int) -> None:
+        import time
+
+        if self.bar is None:
+            return
+        rate = new * self.steps / max(time.perf_counter() - self.t0, 1e-9)
+        self.bar.update(self.task, completed=self.base + new, rate=f"{rate:.1f} pushes/s")
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+            self.bar = None

@@ -1,0 +1,211 @@
+"""Collection: episodes of random pushes, one simulator per worker process, shards, resume."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from slotctl import __version__, episodes
+
+# The simulator (robosuite, EGL) loads only inside worker functions: importing this module stays cheap.
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    out: Path
+    episodes: int = 750
+    steps: int = 20
+    objects: int = 3
+    object_set: str = "primitives"
+    camera: str = "angled"
+    size: int = 64
+    seed: int = 0
+    directed: float = 0.8
+    workers: int = 1
+    shard: tuple[int, int] = (0, 1)
+    resume: bool = False
+    overwrite: bool = False
+
+    def validate(self) -> None:
+        from slotctl.sim.scene import SceneConfig  # cheap: the checks do not touch the simulator
+
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.steps < 1:
+            raise ValueError(f"--steps must be at least 1, got {self.steps}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {self.workers}")
+        if not 0.0 <= self.directed <= 1.0:
+            raise ValueError(f"--directed must be in [0, 1], got {self.directed}")
+        i, n = self.shard
+        if not (n >= 1 and 0 <= i < n):
+            raise ValueError(f"--shard must be I/N with 0 <= I < N, got {i}/{n}")
+        if self.out.suffix != ".h5":
+            raise ValueError(f"--out must name a .h5 file, got {self.out}")
+        if self.out.is_dir():
+            raise ValueError(f"--out {self.out} is a folder; name a .h5 file inside it")
+        if self.resume and self.overwrite:
+            raise ValueError("--resume and --overwrite exclude each other; choose one")
+        if self.out.exists() and not (self.resume or self.overwrite):
+            raise ValueError(f"{self.out} exists; pass --resume to continue it or --overwrite to replace it")
+        SceneConfig(self.objects, self.object_set, self.camera, self.size).validate()
+        parent = self.out.parent if str(self.out.parent) else Path(".")
+        probe = parent
+        while not probe.exists():
+            probe = probe.parent
+        if not os.access(probe, os.W_OK):
+            raise ValueError(f"cannot write to {parent}: permission denied")
+
+    def scene_dict(self) -> dict:
+        return {"objects": self.objects, "object_set": self.object_set, "camera": self.camera, "size": self.size,
+                "seed": self.seed, "directed": self.directed, "steps": self.steps}
+
+    def shard_indices(self) -> list[int]:
+        i, n = self.shard
+        return [k for k in range(self.episodes) if k % n == i]
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """Per-episode seed: a function of the run seed and the global episode index only (not of workers)."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+# --- worker side ---------------------------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _worker_init(cfg: CollectConfig) -> None:
+    from slotctl.sim.push import Pusher, PushSampler
+    from slotctl.sim.scene import Scene, SceneConfig
+
+    scene = Scene(SceneConfig(cfg.objects, cfg.object_set, cfg.camera, cfg.size))
+    pusher = Pusher(scene)
+    _WORKER.update(cfg=cfg, scene=scene, pusher=pusher, sampler=PushSampler(scene, pusher, cfg.directed))
+
+
+def run_episode(scene, pusher, sampler, seed: int, steps: int) -> dict[str, np.ndarray]:
+    """Reset to a seeded layout, then `steps` sampled pushes; frames rendered once each, after the scene settles."""
+    rng = np.random.default_rng(seed)
+    scene.reset(rng)
+    out = {k: [] for k in ("images", "masks", "object_pos", "object_quat", "eef_pos", "actions")}
+
+    def record():
+        rgb, mask = scene.render()
+        pos, quat = scene.object_pose()
+        out["images"].append(rgb)
+        out["masks"].append(mask)
+        out["object_pos"].append(pos)
+        out["object_quat"].append(quat)
+        out["eef_pos"].append(scene.eef_pos())
+
+    record()
+    for _ in range(steps):
+        action = sampler.sample(rng)
+        pusher.execute(action)
+        out["actions"].append(action)
+        record()
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def _worker_episode(index: int) -> int:
+    cfg, scene = _WORKER["cfg"], _WORKER["scene"]
+    seed = episode_seed(cfg.seed, index)
+    arrays = run_episode(scene, _WORKER["pusher"], _WORKER["sampler"], seed, cfg.steps)
+    episodes.write_part(episodes.parts_dir(cfg.out) / f"{episodes.demo_key(index)}.h5", index, arrays,
+                        {"seed": seed, "object_names": scene.object_names})
+    return index
+
+
+# --- driver side ---------------------------------------------------------------------------------------
+
+def _run_all(cfg: CollectConfig, todo: list[int]):
+    """Yield episode indices as they finish: in this process for one worker, else in a pool of simulators."""
+    if cfg.workers == 1 or len(todo) <= 1:
+        yield from map(_worker_episode, todo)
+        return
+    with mp.get_context("spawn").Pool(min(cfg.workers, len(todo)), initializer=_worker_init,
+                                      initargs=(cfg,)) as pool:
+        yield from pool.imap_unordered(_worker_episode, todo)
+
+
+def dataset_meta(cfg: CollectConfig, camera: dict, legend: dict, versions: dict) -> dict:
+    return {
+        "scene": cfg.scene_dict(), "camera": camera, "legend": {str(k): v for k, v in legend.items()},
+        "versions": {"slotctl": __version__, **versions}, "slotctl_version": __version__,
+        "robosuite_version": versions["robosuite"], "mujoco_version": versions["mujoco"],
+        "episodes_total": cfg.episodes, "shard": f"{cfg.shard[0]}/{cfg.shard[1]}",
+        "env_args": {"env_name": "slotctl.sim.scene.PushEnv", "type": "robosuite",
+                     "env_kwargs": {"robots": "UR5e", "gripper_types": "PusherGripper", **cfg.scene_dict()}},
+    }
+
+
+def _scene_facts(scene, cfg: CollectConfig) -> tuple[dict, dict, dict]:
+    """Camera (intrinsics, extrinsics), mask legend and library versions of a built scene."""
+    from slotctl.sim.camera import Camera
+    from slotctl.sim.scene import versions
+
+    cam = Camera.from_mujoco(scene.model, scene.data, scene.cam_id, cfg.size).to_dict()
+    cam["name"] = cfg.camera
+    return cam, scene.legend(), versions()
+
+
+def _existing(cfg: CollectConfig, meta: dict) -> dict[int, Path]:
+    if cfg.overwrite:
+        episodes.remove_parts(cfg.out)
+        return {}
+    if not cfg.out.exists() and not episodes.parts_dir(cfg.out).is_dir():
+        return {}
+    old = episodes.read_meta(cfg.out) if cfg.out.exists() else None
+    if old is not None:
+        diffs = [k for k in meta["scene"] if old["scene"].get(k) != meta["scene"][k]]
+        if old.get("shard") != meta["shard"]:
+            diffs.append("shard")
+        if diffs:
+            was = ", ".join(f"{k}={old['scene'].get(k, old.get(k))}" for k in diffs)
+            raise episodes.DatasetError(f"{cfg.out} was collected with different {', '.join(diffs)} ({was}); "
+                                        "pass the same flags to --resume, or --overwrite")
+    return episodes.completed_sources(cfg.out)
+
+
+def collect(cfg: CollectConfig, progress=None) -> dict:
+    """Collect this shard's episodes into cfg.out; resumable; returns a summary for --json."""
+    cfg.validate()
+    cfg.out.parent.mkdir(parents=True, exist_ok=True)
+    _worker_init(cfg)  # the driver's own simulator: facts for the metadata, and the only one when workers == 1
+    camera, legend, versions = _scene_facts(_WORKER["scene"], cfg)
+    meta = dataset_meta(cfg, camera, legend, versions)
+    sources = _existing(cfg, meta)
+    wanted = cfg.shard_indices()
+    todo = [i for i in wanted if i not in sources]
+    done = {i: sources[i] for i in wanted if i in sources}
+    parts = episodes.parts_dir(cfg.out)
+    parts.mkdir(parents=True, exist_ok=True)
+    if todo and cfg.out in done.values():  # growing a finished file: keep its episodes reachable from the index
+        base = episodes.adopt_complete(cfg.out)
+        done = {i: (base if p == cfg.out else p) for i, p in done.items()}
+    if todo:
+        episodes.write_index(cfg.out, meta, done)
+    if progress:
+        progress.start(total=len(wanted), completed=len(done), steps=cfg.steps)
+    t0 = time.perf_counter()
+    new = 0
+    for index in _run_all(cfg, todo):
+        done[index] = parts / f"{episodes.demo_key(index)}.h5"
+        new += 1
+        episodes.write_index(cfg.out, meta, done)
+        if progress:
+            progress.advance(new)
+    seconds = time.perf_counter() - t0
+    if todo or not all(p == cfg.out for p in done.values()):
+        episodes.merge(cfg.out, meta, done)
+    episodes.remove_parts(cfg.out)
+    pushes = new * cfg.steps
+    return {"path": str(cfg.out), "episodes": len(wanted), "new_episodes": new, "pushes": pushes,
+            "frames": len(wanted) * (cfg.steps + 1), "seconds": round(seconds, 3),
+            "pushes_per_s": round(pushes / seconds, 3) if seconds > 0 and pushes else 0.0,
+            "workers": cfg.workers, "shard": f"{cfg.shard[0]}/{cfg.shard[1]}", "config": asdict(cfg) | {"out": str(cfg.out)}}
