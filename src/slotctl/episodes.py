@@ -335,29 +335,32 @@ def check(path: str | os.PathLike) -> list[str]:
     legend_max = max(ds.legend)
     for ep in ds.episodes:
         try:
-            g = ds._group(ep)
-            t = g["actions"].shape[0]
-            for name, (dtype, shape, extra) in ARRAYS.items():
-                if name not in g:
-                    problems.append(f"{ep.key}: missing '{name}'")
-                    continue
-                d = g[name]
-                want = (t + extra, *shape(size, size, n_obj))
-                if d.dtype != dtype or d.shape != want:
-                    problems.append(f"{ep.key}/{name}: {d.dtype}{d.shape}, expected {np.dtype(dtype)}{want}")
-                    continue
-                a = d[()]
-                if a.dtype.kind == "f" and not np.isfinite(a).all():
-                    problems.append(f"{ep.key}/{name}: contains NaN or infinity")
-            if problems:
-                continue
-            acts = g["actions"][()]
-            if acts.min() < 0 or acts.max() > 1:
-                problems.append(f"{ep.key}/actions: values outside [0, 1]")
-            masks = g["masks"][()]
-            if masks.max() > legend_max:
-                problems.append(f"{ep.key}/masks: id {masks.max()} not in the legend (max {legend_max})")
+            problems += _check_episode(ds._group(ep), ep.key, size, n_obj, legend_max)
         except (OSError, KeyError, RuntimeError) as exc:
             problems.append(f"{ep.key}: unreadable ({str(exc).splitlines()[0][:100]})")
     ds.close()
+    return problems
+
+
+def _check_episode(g: h5py.Group, key: str, size: int, n_obj: int, legend_max: int) -> list[str]:
+    if "actions" not in g:
+        return [f"{key}: missing 'actions'"]
+    t = g["actions"].shape[0]
+    problems, arrays = [], {}
+    for name, (dtype, shape, extra) in ARRAYS.items():
+        if name not in g:
+            problems.append(f"{key}: missing '{name}'")
+            continue
+        d = g[name]
+        want = (t + extra, *shape(size, size, n_obj))
+        if d.dtype != dtype or d.shape != want:
+            problems.append(f"{key}/{name}: {d.dtype}{d.shape}, expected {np.dtype(dtype)}{want}")
+            continue
+        arrays[name] = a = d[()]
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            problems.append(f"{key}/{name}: contains NaN or infinity")
+    if "actions" in arrays and (arrays["actions"].min() < 0 or arrays["actions"].max() > 1):
+        problems.append(f"{key}/actions: values outside [0, 1]")
+    if "masks" in arrays and arrays["masks"].max() > legend_max:
+        problems.append(f"{key}/masks: id {arrays['masks'].max()} not in the legend (max {legend_max})")
     return problems

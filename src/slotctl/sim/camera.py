@@ -34,6 +34,11 @@ def _mat2quat(r: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def _rotate(v: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """r @ v for every vector in v (..., 3), by broadcasting rather than BLAS, so results never depend on threads."""
+    return (v[..., None, :] * r).sum(-1)
+
+
 @dataclass(frozen=True)
 class Camera:
     """Intrinsics K (pixels, for a size x size image) and extrinsics: position and rotation (columns = camera axes)."""
@@ -66,7 +71,7 @@ class Camera:
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """World points (..., 3) -> normalised (u, v) (..., 2)."""
-        p = (np.asarray(points, dtype=np.float64) - self.pos) @ self.rot  # camera frame
+        p = _rotate(np.asarray(points, dtype=np.float64) - self.pos, self.rot.T)  # camera frame
         depth = -p[..., 2]
         px = self.focal * p[..., 0] / depth + self.size / 2
         py = -self.focal * p[..., 1] / depth + self.size / 2
@@ -78,7 +83,7 @@ class Camera:
         d_cam = np.stack([(uv[..., 0] - self.size / 2) / self.focal,
                           -(uv[..., 1] - self.size / 2) / self.focal,
                           -np.ones(uv.shape[:-1])], axis=-1)
-        d = d_cam @ self.rot.T
+        d = _rotate(d_cam, self.rot)
         s = (z - self.pos[2]) / d[..., 2]
         return self.pos + s[..., None] * d
 

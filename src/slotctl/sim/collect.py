@@ -58,6 +58,8 @@ class CollectConfig:
         probe = parent
         while not probe.exists():
             probe = probe.parent
+        if not probe.is_dir():
+            raise ValueError(f"cannot write to {parent}: {probe} is a file, not a folder")
         if not os.access(probe, os.W_OK):
             raise ValueError(f"cannot write to {parent}: permission denied")
 
@@ -128,6 +130,8 @@ def _run_all(cfg: CollectConfig, todo: list[int]):
     if cfg.workers == 1 or len(todo) <= 1:
         yield from map(_worker_episode, todo)
         return
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per simulator
+        os.environ.setdefault(var, "1")
     with mp.get_context("spawn").Pool(min(cfg.workers, len(todo)), initializer=_worker_init,
                                       initargs=(cfg,)) as pool:
         yield from pool.imap_unordered(_worker_episode, todo)

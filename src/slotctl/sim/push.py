@@ -56,25 +56,32 @@ class Pusher:
 
     # --- inverse kinematics --------------------------------------------------------------------------
     def ik(self, target: np.ndarray, q0: np.ndarray, iters: int = 60, tol: float = 1e-4) -> np.ndarray:
-        """Joint angles placing the pusher tip at target, pointing down (damped least squares from q0)."""
+        """Joint angles placing the pusher tip at target, pointing down: dq = J^T (J J^T + lambda I)^-1 e.
+
+        The linear algebra is MuJoCo's own (mju_*), not BLAS: results do not depend on BLAS threads."""
         s, d = self.scene, self._ik_data
         q = q0.copy()
         jp, jr = np.zeros((3, s.model.nv)), np.zeros((3, s.model.nv))
+        j, jjt, x, dq = np.zeros((6, 6)), np.zeros((6, 6)), np.zeros(6), np.zeros(6)
         cols = s.arm_dof_adr
         for _ in range(iters):
             d.qpos[s.arm_qpos_adr] = q
             mujoco.mj_kinematics(s.model, d)
             mujoco.mj_comPos(s.model, d)
-            err_p = target - d.site_xpos[s.eef_site]
             r = d.site_xmat[s.eef_site].reshape(3, 3)
-            err_r = 0.5 * (np.cross(r[:, 0], TIP_DOWN[:, 0]) + np.cross(r[:, 1], TIP_DOWN[:, 1])
-                           + np.cross(r[:, 2], TIP_DOWN[:, 2]))
-            err = np.concatenate([err_p, err_r])
+            err = np.concatenate([target - d.site_xpos[s.eef_site],
+                                  0.5 * (np.cross(r[:, 0], TIP_DOWN[:, 0]) + np.cross(r[:, 1], TIP_DOWN[:, 1])
+                                         + np.cross(r[:, 2], TIP_DOWN[:, 2]))])
             if np.abs(err).max() < tol:
                 break
             mujoco.mj_jacSite(s.model, d, jp, jr, s.eef_site)
-            j = np.vstack([jp[:, cols], jr[:, cols]])
-            q = q + j.T @ np.linalg.solve(j @ j.T + 1e-4 * np.eye(6), err)
+            j[:3], j[3:] = jp[:, cols], jr[:, cols]
+            mujoco.mju_mulMatMatT(jjt, j, j)
+            jjt[np.diag_indices(6)] += 1e-4
+            mujoco.mju_cholFactor(jjt, 0.0)
+            mujoco.mju_cholSolve(x, jjt, err)
+            mujoco.mju_mulMatTVec(dq, j, x)
+            q = q + dq
         return q
 
     # --- execution -----------------------------------------------------------------------------------
