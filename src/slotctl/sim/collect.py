@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from queue import Queue
 
 import numpy as np
 
@@ -126,15 +128,39 @@ def _worker_episode(index: int) -> int:
 # --- driver side ---------------------------------------------------------------------------------------
 
 def _run_all(cfg: CollectConfig, todo: list[int]):
-    """Yield episode indices as they finish: in this process for one worker, else in a pool of simulators."""
-    if cfg.workers == 1 or len(todo) <= 1:
-        yield from map(_worker_episode, todo)
+    """Yield episode indices as they finish.
+
+    The driver simulates too (its scene is already built), beside workers - 1 spawned simulators; a finished
+    worker gets its next episode at once from the pool's callback thread, so no core idles between episodes."""
+    queue = list(todo)
+    if cfg.workers == 1 or len(queue) <= 1:
+        yield from map(_worker_episode, queue)
         return
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per simulator
         os.environ.setdefault(var, "1")
-    with mp.get_context("spawn").Pool(min(cfg.workers, len(todo)), initializer=_worker_init,
-                                      initargs=(cfg,)) as pool:
-        yield from pool.imap_unordered(_worker_episode, todo)
+    lock, results = threading.Lock(), Queue()
+
+    def take(front: bool):
+        with lock:
+            return (queue.pop(0) if front else queue.pop()) if queue else None
+
+    def dispatch(*finished):
+        for item in finished:
+            results.put(item)
+        index = take(front=False)
+        if index is not None:
+            pool.apply_async(_worker_episode, (index,), callback=dispatch, error_callback=dispatch)
+
+    total, helpers = len(queue), min(cfg.workers - 1, len(queue) - 1)
+    with mp.get_context("spawn").Pool(helpers, initializer=_worker_init, initargs=(cfg,)) as pool:
+        for _ in range(helpers):
+            dispatch()
+        for _ in range(total):
+            index = None if not results.empty() else take(front=True)
+            item = _worker_episode(index) if index is not None else results.get()
+            if isinstance(item, BaseException):
+                raise item
+            yield item
 
 
 def dataset_meta(cfg: CollectConfig, camera: dict, legend: dict, versions: dict) -> dict:

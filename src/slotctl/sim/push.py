@@ -43,6 +43,7 @@ class Pusher:
         self.transit_z = TABLE_TOP + max(heights) + params.clearance
         self.push_z = TABLE_TOP + params.push_height
         self.physics_steps = 0
+        self.trace: list[np.ndarray] | None = None  # set to [] to record servo targets (benchmarks replay them)
 
     # --- geometry ------------------------------------------------------------------------------------
     def action_to_table(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -119,6 +120,8 @@ class Pusher:
         ticks = np.arange(dt, times[-1] + hold + 1e-9, dt)
         q = np.stack([np.interp(ticks, times, targets[:, j]) for j in range(targets.shape[1])], axis=1)
         ctrl, acts, n = s.data.ctrl, s.arm_act_ids, self.p.ctrl_every
+        if self.trace is not None:
+            self.trace.append(q)
         for qk in q:
             ctrl[acts] = qk
             mujoco.mj_step(s.model, s.data, nstep=n)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import re
@@ -9,10 +10,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"] if os.environ["MUJOCO_GL"] != "glfw" else "")
-os.environ.setdefault("LP_NUM_THREADS", "1")  # llvmpipe: one thread per simulator process; workers give parallelism
 
 import mujoco  # noqa: E402
 
@@ -284,16 +281,28 @@ class Scene:
         mujoco.mj_forward(self.model, self.data)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer = None  # its GL context stays alive in _RENDERERS (see make_renderer)
         self.env.close()
+
+
+# On Mesa's EGL, destroying a context leaves the process unable to create another one, and the destructors raise
+# at exit. So contexts are never destroyed: renderers are kept here, and at exit their handles are dropped unfreed.
+_RENDERERS: list[mujoco.Renderer] = []
+
+
+@atexit.register
+def _drop_gl_contexts() -> None:
+    for r in _RENDERERS:
+        if getattr(r._gl_context, "_context", None) is not None:
+            r._gl_context._context = None  # GLContext.free() then does nothing
+        r._gl_context = r._mjr_context = None
 
 
 def make_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
     """An offscreen renderer; says which system libraries to install when EGL cannot start."""
     try:
-        return mujoco.Renderer(model, size, size)
+        _RENDERERS.append(mujoco.Renderer(model, size, size))
+        return _RENDERERS[-1]
     except Exception as exc:  # the GL stack is missing or unusable
         raise RuntimeError(
             f"cannot start offscreen rendering with MUJOCO_GL={os.environ.get('MUJOCO_GL')} ({exc}); on Debian/Ubuntu "
