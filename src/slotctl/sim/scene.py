@@ -40,7 +40,7 @@ logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 ASSETS = Path(__file__).parent / "assets"
 TABLE_SIZE = (0.8, 0.8, 0.05)
 TABLE_TOP = 0.8  # z of the table surface (robosuite's TableArena offset)
-PLACE_X, PLACE_Y = (-0.10, 0.12), (-0.14, 0.14)  # object placement region, metres, table frame
+PLACE_X, PLACE_Y = (-0.12, 0.14), (-0.16, 0.16)  # object placement region, metres, table frame
 WORKSPACE_X, WORKSPACE_Y = (-0.17, 0.19), (-0.21, 0.21)  # every push point stays inside this box
 MAX_OBJECTS = 6
 CAMERAS = {
@@ -50,12 +50,12 @@ CAMERAS = {
 }
 OBJECT_SETS = ("primitives", "household")
 PRIMITIVES = (  # name, shape, rgba, half-size (box) or (radius, half-height) (cylinder)
-    ("red_box", "box", (0.9, 0.1, 0.1, 1), (0.025, 0.025, 0.025)),
-    ("green_cylinder", "cylinder", (0.1, 0.8, 0.15, 1), (0.025, 0.025)),
-    ("blue_box", "box", (0.1, 0.25, 0.95, 1), (0.03, 0.02, 0.025)),
-    ("yellow_cylinder", "cylinder", (0.95, 0.85, 0.1, 1), (0.022, 0.03)),
-    ("magenta_box", "box", (0.9, 0.1, 0.85, 1), (0.02, 0.03, 0.025)),
-    ("cyan_cylinder", "cylinder", (0.1, 0.85, 0.9, 1), (0.028, 0.022)),
+    ("red_box", "box", (0.9, 0.1, 0.1, 1), (0.03, 0.03, 0.03)),
+    ("green_cylinder", "cylinder", (0.1, 0.8, 0.15, 1), (0.03, 0.03)),
+    ("blue_box", "box", (0.1, 0.25, 0.95, 1), (0.036, 0.025, 0.03)),
+    ("yellow_cylinder", "cylinder", (0.95, 0.85, 0.1, 1), (0.026, 0.035)),
+    ("magenta_box", "box", (0.9, 0.1, 0.85, 1), (0.025, 0.036, 0.03)),
+    ("cyan_cylinder", "cylinder", (0.1, 0.85, 0.9, 1), (0.033, 0.026)),
 )
 HOUSEHOLD = (("can", CanObject), ("milk", MilkObject), ("cereal", CerealObject),
              ("bread", BreadObject), ("lemon", LemonObject), ("bottle", BottleObject))
