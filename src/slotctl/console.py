@@ -79,3 +79,35 @@ class EpisodeProgress:
         if self.bar is not None:
             self.bar.stop()
             self.bar = None
+
+
+class TrainProgress:
+    """rich progress for training: steps (or minutes under --time-limit), loss, img/s, ETA, on stderr."""
+
+    def __init__(self, label: str, enabled: bool = True):
+        self.label, self.enabled, self.bar = label, enabled, None
+
+    def start(self, total: int | None, limit: float | None) -> None:
+        if not self.enabled:
+            return
+        self.limit = limit
+        self.bar = Progress(TextColumn(f"[bold]{self.label}[/]"), BarColumn(), TextColumn("{task.fields[info]}"),
+                            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=err)
+        self.bar.start()
+        self.task = self.bar.add_task(self.label, total=limit if limit else total, info="starting")
+
+    def update(self, steps: int, elapsed: float, last: dict) -> None:
+        if self.bar is None:
+            return
+        rate = f"{last['img_per_s']:.0f} img/s" if last.get("img_per_s") else ""
+        self.bar.update(self.task, completed=min(elapsed, self.limit) if self.limit else steps,
+                        info=f"step {last['step']} loss {last['loss']:.5f} {rate}")
+
+    def note(self, message: str) -> None:
+        if self.bar is not None:
+            self.bar.console.print(message)
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+            self.bar = None

@@ -36,3 +36,34 @@ def print_dataset_summary(s: dict) -> None:
     for k, v in rows:
         t.add_row(k, v)
     err.print(t)
+
+
+def print_eval(r: dict) -> None:
+    t = Table(title=f"evaluate {r['checkpoint']} on {r['data']} ({r['split']}, {r['n_images']} images)",
+              title_justify="left")
+    for col in ("model", "MSE (x1e-2)", "LPIPS (x1e-2)", "mIoU %", "consistent mIoU %"):
+        t.add_column(col, justify="right")
+    lp = "n/a" if r["lpips"] is None else f"{100 * r['lpips']:.2f}"
+    name = "SlotTransport" if r.get("transport", True) else "SlotAttention"
+    t.add_row(name, f"{100 * r['mse']:.3f}", lp, f"{100 * r['miou']:.1f}", f"{100 * r['miou_consistent']:.1f}")
+    err.print(t)
+    if r.get("lpips_error"):
+        err.print(f"[yellow]note:[/] {r['lpips_error']}")
+    if r.get("picture"):
+        err.print(f"slot masks beside ground truth: {r['picture']}")
+
+
+def print_checkpoint(s: dict) -> None:
+    t = Table(title=f"checkpoint {s['path']}", show_header=False, title_justify="left")
+    t.add_column(style="bold")
+    t.add_column()
+    ds = s.get("dataset") or {}
+    rows = [("kind", f"{s['kind']} (schema v{s['schema_version']}, slotctl {s['slotctl_version']})"),
+            ("step", str(s["step"])), ("parameters", f"{s['parameters']:,}"), ("fingerprint", s["fingerprint"]),
+            ("model", ", ".join(f"{k}={v}" for k, v in (s.get("model") or {}).items())),
+            ("dataset", f"{ds.get('path')} (fingerprint {ds.get('fingerprint')})"),
+            ("metrics", ", ".join(f"{k}={v}" for k, v in (s.get("metrics") or {}).items())),
+            ("size on disk", _bytes(s["size_bytes"]))]
+    for k, v in rows:
+        t.add_row(k, v)
+    err.print(t)

@@ -1,0 +1,109 @@
+"""Training throughput of SlotTransport against the usual fp32 Slot Attention autoencoder recipe, in one run.
+
+Reference (Locatello et al. 2020 style): 4 conv 5x5 layers of 32 channels at full resolution, 3 slot-attention
+iterations, a spatial broadcast decoder from 8x8 (5x5 transposed convs, 32 channels), fp32, batch 32 images.
+SlotTransport: slotctl's model and loss as `train-transport` runs them (bf16 autocast where the CPU supports it,
+channels_last), batch 16 pairs = 32 images. Random images: this measures compute, not data.
+
+    python benchmarks/transport.py [--steps 20] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import torch
+from torch import nn
+
+from slotctl.data import to_float
+from slotctl.models.slot_attention import SlotAttention, SoftPositionEmbed
+from slotctl.models.transport import SlotTransport, TransportConfig
+from slotctl.train.loop import LoopConfig, autocast_dtype
+
+
+class UsualSlotAttentionAE(nn.Module):
+    def __init__(self, k: int = 5, size: int = 64, c: int = 32, d: int = 64):
+        super().__init__()
+        self.k = k
+        self.enc = nn.Sequential(*[m for i in range(4) for m in (nn.Conv2d(3 if i == 0 else c, c, 5, padding=2),
+                                                                   nn.ReLU())])
+        self.pos = SoftPositionEmbed(c, size, size)
+        self.mlp = nn.Sequential(nn.LayerNorm(c), nn.Linear(c, c), nn.ReLU(), nn.Linear(c, c))
+        self.sa = SlotAttention(k, d, c, iters=3)
+        self.dpos = SoftPositionEmbed(d, 8, 8)
+        self.dec = nn.Sequential(
+            nn.ConvTranspose2d(d, c, 5, 2, 2, output_padding=1), nn.ReLU(),
+            nn.ConvTranspose2d(c, c, 5, 2, 2, output_padding=1), nn.ReLU(),
+            nn.ConvTranspose2d(c, c, 5, 2, 2, output_padding=1), nn.ReLU(),
+            nn.ConvTranspose2d(c, c, 5, 1, 2), nn.ReLU(),
+            nn.ConvTranspose2d(c, 4, 3, 1, 1))
+
+    def forward(self, img):
+        x = self.mlp(self.pos(self.enc(img).permute(0, 2, 3, 1)).flatten(1, 2))
+        slots, _ = self.sa(x)
+        b, k, d = slots.shape
+        z = self.dpos(slots.reshape(b * k, 1, 1, d).expand(-1, 8, 8, -1)).permute(0, 3, 1, 2)
+        out = self.dec(z).reshape(b, k, 4, *img.shape[-2:])
+        masks = torch.softmax(out[:, :, 3:], dim=1)
+        return (masks * out[:, :, :3]).sum(1)
+
+
+def _time(step, n: int) -> float:
+    for _ in range(3):
+        step()
+    t = time.perf_counter()
+    for _ in range(n):
+        step()
+    return (time.perf_counter() - t) / n
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    torch.manual_seed(0)
+    imgs = torch.randint(0, 256, (32, 64, 64, 3), dtype=torch.uint8)
+
+    ref = UsualSlotAttentionAE()
+    opt = torch.optim.Adam(ref.parameters(), 4e-4)
+    x = imgs.permute(0, 3, 1, 2).float() / 255
+
+    def ref_step():
+        loss = ((ref(x) - x) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    ref_s = _time(ref_step, args.steps)
+
+    dtype = autocast_dtype(LoopConfig(), torch.device("cpu"))
+    ours = SlotTransport(TransportConfig()).to(memory_format=torch.channels_last)
+    opt2 = torch.optim.Adam(ours.parameters(), 4e-4)
+
+    def our_step():
+        src, tgt = to_float(imgs[:16], "cpu"), to_float(imgs[16:], "cpu")
+        with torch.autocast("cpu", dtype=dtype or torch.float32, enabled=dtype is not None):
+            out = ours.pair(src, tgt)
+            loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
+        opt2.zero_grad()
+        loss.backward()
+        opt2.step()
+
+    our_s = _time(our_step, args.steps)
+    res = {"reference_fp32_img_per_s": round(32 / ref_s, 1), "slottransport_img_per_s": round(32 / our_s, 1),
+           "speedup": round(ref_s / our_s, 2), "precision": "bf16" if dtype else "fp32",
+           "threads": torch.get_num_threads(), "target_speedup": ">= 3"}
+    if args.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:>26}: {v}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

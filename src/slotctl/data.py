@@ -1,0 +1,74 @@
+"""Torch datasets over episodes: (source, target) frame pairs of one episode, and every frame for evaluation.
+
+Batches are whole items: item `step` of PairBatches is the step-th batch, drawn from a generator seeded by
+(seed, step, rank), so a resumed run reads exactly the batches an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from slotctl.episodes import Dataset
+
+CACHE_BYTES = 4 << 30  # splits up to 4 GiB of frames are held in memory; larger ones stream from HDF5
+
+
+class Frames:
+    """Every frame of a split, addressed by (episode position, frame); in memory when small, else read lazily."""
+
+    def __init__(self, ds: Dataset, split: str, cache: str = "auto", with_masks: bool = False):
+        self.ds, self.episodes = ds, ds.split(split)
+        if not self.episodes:
+            raise ValueError(f"{ds.path}: split '{split}' holds no episodes")
+        self.lengths = np.array([ds.length(e) + 1 for e in self.episodes])  # frames per episode
+        self.offsets = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
+        size = ds.size
+        nbytes = int(self.lengths.sum()) * size * size * 3
+        self.cached = cache == "memory" or (cache == "auto" and nbytes <= CACHE_BYTES)
+        self.images = self.masks = None
+        if self.cached:
+            self.images = torch.from_numpy(np.concatenate([ds.read(e, "images") for e in self.episodes]))
+            if with_masks:
+                self.masks = torch.from_numpy(np.concatenate([ds.read(e, "masks") for e in self.episodes]))
+        ds.close()  # lazy readers reopen per process (DataLoader workers)
+
+    def __len__(self) -> int:
+        return int(self.lengths.sum())
+
+    def get(self, ep: np.ndarray, frame: np.ndarray) -> torch.Tensor:
+        """uint8 (n, H, W, 3) for episode positions ep and frame indices frame."""
+        if self.cached:
+            return self.images[torch.from_numpy(self.offsets[ep] + frame)]
+        return torch.from_numpy(np.stack([self.ds.read(self.episodes[e], "images", int(f))
+                                          for e, f in zip(ep, frame)]))
+
+
+class PairBatches(torch.utils.data.Dataset):
+    """Item `step` -> (src, tgt) uint8 (B, H, W, 3): B random frame pairs, each from one episode, |s - t| <= max_gap."""
+
+    def __init__(self, frames: Frames, batch: int, seed: int, rank: int = 0, max_gap: int | None = None):
+        self.frames, self.batch, self.seed, self.rank, self.max_gap = frames, batch, seed, rank, max_gap
+
+    def __len__(self) -> int:
+        return 2 ** 62
+
+    def indices(self, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.seed, step, self.rank])
+        n = self.frames.lengths
+        ep = rng.integers(len(n), size=self.batch)
+        s = (rng.random(self.batch) * n[ep]).astype(np.int64)
+        gap = n[ep] - 1 if self.max_gap is None else np.minimum(self.max_gap, n[ep] - 1)
+        lo, hi = np.maximum(s - gap, 0), np.minimum(s + gap, n[ep] - 1)
+        t = lo + (rng.random(self.batch) * (hi - lo + 1)).astype(np.int64)
+        return ep, s, t
+
+    def __getitem__(self, step: int) -> tuple[torch.Tensor, torch.Tensor]:
+        ep, s, t = self.indices(step)
+        return self.frames.get(ep, s), self.frames.get(ep, t)
+
+
+def to_float(images: torch.Tensor, device, channels_last: bool = True) -> torch.Tensor:
+    """uint8 (B, H, W, 3) -> float (B, 3, H, W) in [0, 1] on device (a channels_last view: no copy)."""
+    x = images.to(device, non_blocking=True).permute(0, 3, 1, 2).float().div_(255.0)
+    return x.contiguous(memory_format=torch.channels_last) if channels_last else x.contiguous()

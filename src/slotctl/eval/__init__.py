@@ -1,0 +1,1 @@
+"""Evaluation: metric definitions (metrics.py) and per-model evaluation (transport.py)."""

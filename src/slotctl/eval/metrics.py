@@ -1,0 +1,95 @@
+"""The metrics the project is judged by (definitions: docs/architecture.md, "Metrics").
+
+- mse: mean over pixels and channels of squared error on [0, 1] images.
+- miou: per image, slots (argmax of the masks) matched one-to-one to the ground-truth entities present in that
+  image so that the summed IoU is maximal; IoU = |A n B| / |A u B|; an unmatched entity scores 0; mean over
+  entities, then over images.
+- miou_consistent: one slot -> entity assignment per episode (maximal IoU summed over the episode's frames),
+  held fixed for every frame; then as miou.
+"""
+
+from __future__ import annotations
+
+from itertools import permutations
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+
+MAX_PERMUTATIONS = 50_000  # above this many slot->entity maps, fall back to per-image Hungarian
+
+
+def mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-image MSE (B,) of images in [0, 1], any layout."""
+    return ((pred.float() - target.float()) ** 2).flatten(1).mean(1)
+
+
+def iou_matrix(pred: torch.Tensor, gt: torch.Tensor, num_slots: int, num_entities: int) -> torch.Tensor:
+    """IoU (N, K, E) of every slot k against every entity e, from label maps pred (N, H, W) and gt (N, H, W)."""
+    p = torch.nn.functional.one_hot(pred.long().flatten(1), num_slots).float()  # (N, P, K)
+    g = torch.nn.functional.one_hot(gt.long().flatten(1), num_entities).float()  # (N, P, E)
+    inter = torch.einsum("npk,npe->nke", p, g)
+    union = p.sum(1)[:, :, None] + g.sum(1)[:, None, :] - inter
+    return torch.where(union > 0, inter / union.clamp(min=1), torch.zeros_like(inter))
+
+
+def _maps(k: int, e: int) -> np.ndarray | None:
+    """All injective entity -> slot maps (P, min(E, K)) when there are few enough."""
+    n = 1
+    for i in range(min(e, k)):
+        n *= k - i
+    if n > MAX_PERMUTATIONS:
+        return None
+    return np.array(list(permutations(range(k), min(e, k))), dtype=np.int64)
+
+
+def best_assignment(score: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """For each problem n, the slot given to each entity (N, E) maximising the summed score over present entities;
+    -1 for entities left unmatched (more present entities than slots). score (N, K, E), present (N, E) bool."""
+    n, k, e = score.shape
+    out = np.full((n, e), -1, dtype=np.int64)
+    maps = _maps(k, e)
+    if maps is not None and e <= k:
+        s = np.where(present[:, None, :], score, 0.0)  # absent entities do not pull the assignment
+        total = s[:, maps, np.arange(e)].sum(-1)  # (N, P)
+        out[:] = maps[total.argmax(1)]
+        return out
+    for i in range(n):  # many slots and entities, or fewer slots than entities: Hungarian per problem
+        s = np.where(present[i][None, :], score[i], 0.0)
+        rows, cols = linear_sum_assignment(-s)
+        out[i, cols] = rows
+    return out
+
+
+def assigned_iou(iou: np.ndarray, assign: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """Per-image mean over present entities of the IoU of the slot assigned to each (unmatched -> 0). (N,)"""
+    n, k, e = iou.shape
+    vals = np.take_along_axis(iou, np.clip(assign, 0, k - 1)[:, None, :], axis=1)[:, 0, :]
+    vals = np.where(assign >= 0, vals, 0.0)
+    return (vals * present).sum(1) / np.maximum(present.sum(1), 1)
+
+
+def miou(pred: torch.Tensor, gt: torch.Tensor, num_slots: int, num_entities: int) -> np.ndarray:
+    """Per-image Hungarian mIoU (N,) of slot label maps pred against entity maps gt."""
+    iou = iou_matrix(pred, gt, num_slots, num_entities).numpy()
+    present = _present(gt, num_entities)
+    return assigned_iou(iou, best_assignment(iou, present), present)
+
+
+def miou_consistent(pred: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_slots: int,
+                    num_entities: int) -> np.ndarray:
+    """Per-image mIoU (N,) under one slot -> entity assignment per episode (IoU summed over its frames)."""
+    iou = iou_matrix(pred, gt, num_slots, num_entities).numpy()
+    present = _present(gt, num_entities)
+    eps, inverse = np.unique(episode, return_inverse=True)
+    summed = np.zeros((len(eps), num_slots, num_entities))
+    np.add.at(summed, inverse, iou * present[:, None, :])
+    ever = np.zeros((len(eps), num_entities), dtype=bool)
+    np.logical_or.at(ever, inverse, present)
+    assign = best_assignment(summed, ever)[inverse]
+    return assigned_iou(iou, assign, present)
+
+
+def _present(gt: torch.Tensor, num_entities: int) -> np.ndarray:
+    counts = torch.nn.functional.one_hot(gt.long().flatten(1), num_entities).sum(1)
+    return (counts > 0).numpy()

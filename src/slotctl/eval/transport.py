@@ -1,0 +1,96 @@
+"""Evaluation of a SlotTransport checkpoint on a dataset split: MSE, LPIPS, mIoU, consistent mIoU, a picture."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slotctl import checkpoint, episodes
+from slotctl.data import Frames, to_float
+from slotctl.eval import metrics
+from slotctl.models.transport import SlotTransport, TransportConfig
+
+LPIPS_HELP = ("the lpips AlexNet backbone needs torchvision's alexnet-owt-7be5be79.pth; put it in "
+              "$TORCH_HOME/hub/checkpoints/ (default ~/.cache/torch/hub/checkpoints/) on a machine without network")
+
+
+def load_model(ck: checkpoint.Checkpoint) -> SlotTransport:
+    model = SlotTransport(TransportConfig(**ck.meta["model"]))
+    model.load_state_dict(ck.model)
+    return model.eval()
+
+
+def lpips_model():
+    """(model, None) with the pretrained AlexNet LPIPS, or (None, why) — never a random backbone."""
+    import contextlib
+    import io
+    import warnings
+
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+            warnings.simplefilter("ignore")
+            import lpips
+
+            return lpips.LPIPS(net="alex", pretrained=True, verbose=False).eval(), None
+    except Exception as exc:  # no network, no cached weights, or no torchvision
+        return None, f"LPIPS unavailable: {type(exc).__name__}: {str(exc).splitlines()[0][:120]}; {LPIPS_HELP}"
+
+
+@torch.no_grad()
+def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_entities: int, device,
+                 batch: int = 64, lpips_net=None) -> dict:
+    """Metrics over uint8 frames (N, H, W, 3) with ground-truth masks (N, H, W) and episode ids (N,)."""
+    errs, lp, preds = [], [], []
+    for i in range(0, len(images), batch):
+        x = to_float(images[i:i + batch], device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
+            out = model(x)
+        recon = out["recon"].float().clamp(0, 1)
+        errs.append(metrics.mse(recon, x).cpu())
+        preds.append(out["masks"][:, :, 0].float().argmax(1).cpu())
+        if lpips_net is not None:
+            lp.append(lpips_net(recon.contiguous() * 2 - 1, x.contiguous() * 2 - 1).flatten().cpu())
+    pred = torch.cat(preds)
+    k = model.cfg.num_slots
+    per_image = metrics.miou(pred, gt, k, num_entities)
+    consistent = metrics.miou_consistent(pred, gt, episode, k, num_entities)
+    return {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None,
+            "miou": float(per_image.mean()), "miou_consistent": float(consistent.mean()), "pred": pred}
+
+
+def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: str = "cpu",
+             picture: Path | None = None) -> dict:
+    ck = checkpoint.load(ckpt, kind="transport")
+    ds = episodes.Dataset.open(data)
+    model = load_model(ck).to(device)
+    if ds.size != model.cfg.image_size:
+        raise ValueError(f"{data}: images are {ds.size}px but {ck.path} was trained on {model.cfg.image_size}px")
+    frames = Frames(ds, split, "memory", with_masks=True)
+    episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)
+    net, why = lpips_model()
+    dev = torch.device(device)
+    m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net)
+    if picture is not None:
+        _picture(model, frames, m["pred"], dev, picture)
+    return {"kind": "transport", "checkpoint": str(ck.path), "data": str(data), "split": split,
+            "transport": model.cfg.transport, "step": ck.meta["step"], "mse": round(m["mse"], 6),
+            "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
+            "miou": round(m["miou"], 4), "miou_consistent": round(m["miou_consistent"], 4),
+            "n_images": len(frames), "n_episodes": len(frames.lengths), "picture": str(picture) if picture else None}
+
+
+@torch.no_grad()
+def _picture(model, frames: Frames, pred, device, path: Path, n: int = 6) -> None:
+    """Frames spread over the split: input, reconstruction, slot argmax, ground truth, per-slot reconstructions."""
+    from slotctl.viz import save_png, slot_panel
+
+    idx = torch.linspace(0, len(frames) - 1, n).long()
+    x = to_float(frames.images[idx], device)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
+        out = model(x)
+    f = lambda t: t.float().cpu().numpy()  # noqa: E731
+    save_png(path, slot_panel(f(x.permute(0, 2, 3, 1)), f(out["recon"].permute(0, 2, 3, 1)),
+                              f(out["masks"][:, :, 0]), f(out["rgb"].permute(0, 1, 3, 4, 2)),
+                              gt_masks=frames.masks[idx].numpy(), n=n))

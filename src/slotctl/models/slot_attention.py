@@ -1,0 +1,63 @@
+"""Slot attention (Locatello et al. 2020) with learned per-slot initial vectors, and the grid position embedding."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def grid(h: int, w: int, device=None) -> torch.Tensor:
+    """(h, w, 4) coordinates [y, x, 1 - y, 1 - x] in [0, 1]: the four ramps of a soft position embedding."""
+    ys = torch.linspace(0.0, 1.0, h, device=device)
+    xs = torch.linspace(0.0, 1.0, w, device=device)
+    y, x = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([y, x, 1 - y, 1 - x], dim=-1)
+
+
+class SoftPositionEmbed(nn.Module):
+    """x + Linear(grid): adds a learned projection of the 4 coordinate ramps to channels-last features (B, h, w, c)."""
+
+    def __init__(self, channels: int, h: int, w: int):
+        super().__init__()
+        self.proj = nn.Linear(4, channels)
+        self.register_buffer("grid", grid(h, w), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.proj(self.grid)
+
+
+class SlotAttention(nn.Module):
+    """z_{1:K} from inputs x (B, N, c): attn = softmax over slots of q(z) k(x)^T / sqrt(d); z <- GRU(attn-mean of v(x), z) + MLP.
+
+    Slots start from K learned vectors (one per slot, not one shared Gaussian sample), so an image always yields
+    the same slots in the same order and slot i tends to bind the same entity in every frame.
+    """
+
+    def __init__(self, num_slots: int, dim: int, in_dim: int, iters: int = 3, hidden: int = 128, eps: float = 1e-8):
+        super().__init__()
+        self.num_slots, self.dim, self.iters, self.eps = num_slots, dim, iters, eps
+        self.init = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, num_slots, dim)))
+        self.norm_in = nn.LayerNorm(in_dim)
+        self.norm_slots = nn.LayerNorm(dim)
+        self.norm_mlp = nn.LayerNorm(dim)
+        self.to_q = nn.Linear(dim, dim, bias=False)
+        self.to_k = nn.Linear(in_dim, dim, bias=False)
+        self.to_v = nn.Linear(in_dim, dim, bias=False)
+        self.gru = nn.GRUCell(dim, dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, dim))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x (B, N, in_dim) -> slots (B, K, dim), attention (B, K, N) of the last iteration."""
+        b = x.shape[0]
+        x = self.norm_in(x)
+        k, v = self.to_k(x), self.to_v(x)
+        slots = self.init.expand(b, -1, -1)
+        for _ in range(self.iters):
+            prev = slots
+            q = self.to_q(self.norm_slots(slots)) * self.dim ** -0.5
+            attn = torch.softmax(torch.einsum("bkd,bnd->bkn", q, k), dim=1) + self.eps
+            weights = attn / attn.sum(dim=-1, keepdim=True)
+            updates = torch.einsum("bkn,bnd->bkd", weights, v)
+            slots = self.gru(updates.reshape(-1, self.dim), prev.reshape(-1, self.dim)).reshape(b, -1, self.dim)
+            slots = slots + self.mlp(self.norm_mlp(slots))
+        return slots, attn

@@ -1,0 +1,158 @@
+"""SlotTransport: f_enc -> f_slot -> f_dec -> transport -> f_rec, trained by reconstruction alone."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from slotctl.models.slot_attention import SlotAttention, SoftPositionEmbed
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """Shapes of SlotTransport. image_size must be a multiple of 8 (the broadcast grid is image_size / 8)."""
+
+    image_size: int = 64
+    num_slots: int = 5
+    slot_dim: int = 64
+    enc_channels: int = 32
+    dec_channels: int = 32
+    feat_dim: int = 8  # m: channels of each slot's feature map Phi^i
+    iters: int = 3
+    transport: bool = True
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def validate(self) -> None:
+        if self.image_size % 8:
+            raise ValueError(f"image size {self.image_size} must be a multiple of 8 for the slot decoder")
+        if self.num_slots < 2:
+            raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
+
+
+class Encoder(nn.Module):
+    """f_enc: I (B, 3, H, W) -> W (B, h*w, c), a stride-2 CNN with a soft position embedding; h = H / 2."""
+
+    def __init__(self, cfg: TransportConfig):
+        super().__init__()
+        c, h = cfg.enc_channels, cfg.image_size // 2
+        self.cnn = nn.Sequential(
+            nn.Conv2d(3, c, 5, stride=2, padding=2), nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 5, padding=2), nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 5, padding=2), nn.ReLU(inplace=True),
+        )
+        self.pos = SoftPositionEmbed(c, h, h)
+        self.mlp = nn.Sequential(nn.LayerNorm(c), nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c))
+
+    def forward(self, img: torch.Tensor) -> torch.Tensor:
+        x = self.cnn(img * 2 - 1).permute(0, 2, 3, 1)  # channels last
+        return self.mlp(self.pos(x).flatten(1, 2))
+
+
+class Decoder(nn.Module):
+    """f_dec: z_i -> (Phi^i (m, H, W), alpha logit (1, H, W)), a spatial broadcast decoder shared by all slots."""
+
+    def __init__(self, cfg: TransportConfig):
+        super().__init__()
+        d, c, g = cfg.slot_dim, cfg.dec_channels, cfg.image_size // 8
+        self.g = g
+        self.pos = SoftPositionEmbed(d, g, g)
+        self.net = nn.Sequential(
+            nn.ConvTranspose2d(d, c, 4, stride=2, padding=1), nn.ReLU(inplace=True),
+            nn.ConvTranspose2d(c, c, 4, stride=2, padding=1), nn.ReLU(inplace=True),
+            nn.ConvTranspose2d(c, 16, 4, stride=2, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(16, cfg.feat_dim + 1, 3, padding=1),
+        )
+
+    def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """slots (B, K, d) -> Phi (B, K, m, H, W), logits (B, K, 1, H, W), contiguous: masks broadcast over
+        channels with unit inner stride, the fast path for the transport's elementwise products."""
+        b, k, d = slots.shape
+        x = self.pos(slots.reshape(b * k, 1, 1, d).expand(-1, self.g, self.g, -1))
+        out = self.net(x.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last)).contiguous()
+        out = out.reshape(b, k, *out.shape[1:])
+        return out[:, :, :-1], out[:, :, -1:]
+
+
+class Reconstructor(nn.Module):
+    """f_rec: a slot's (transported) feature map Phi^i -> its RGB R^i, per pixel with a 3x3 context."""
+
+    def __init__(self, cfg: TransportConfig):
+        super().__init__()
+        m = cfg.feat_dim
+        self.net = nn.Sequential(nn.Conv2d(m, m, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(m, 3, 1))
+
+    def forward(self, phi: torch.Tensor) -> torch.Tensor:
+        """(B, K, m, H, W) -> (B, K, 3, H, W)."""
+        b, k = phi.shape[:2]
+        return self.net(phi.flatten(0, 1)).contiguous().reshape(b, k, 3, *phi.shape[-2:])
+
+
+def _glorot(m: nn.Module) -> None:
+    """Glorot-uniform weights and zero biases (the reference implementation's defaults): torch's default init
+    shrinks activations ~3x per layer, so a 4-layer decoder starts with near-identical slots and flat masks."""
+    if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
+        nn.init.xavier_uniform_(m.weight)
+        if m.bias is not None:
+            nn.init.zeros_(m.bias)
+
+
+def transport(phi_s: torch.Tensor, m_s: torch.Tensor, phi_t: torch.Tensor, m_t: torch.Tensor) -> torch.Tensor:
+    """Phi_{T<-S}^i = (1 - M_T^i)(1 - M_S^i) Phi_S^i + M_T^i Phi_T^i: source features where neither mask is, target's inside M_T."""
+    return (1 - m_t) * (1 - m_s) * phi_s + m_t * phi_t
+
+
+def compose(rgb: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+    """I_hat = sum_i M^i R^i over slots: (B, K, 3, H, W), (B, K, 1, H, W) -> (B, 3, H, W)."""
+    return (masks * rgb).sum(dim=1)
+
+
+def slot_masks(logits: torch.Tensor) -> torch.Tensor:
+    """M^i = softmax over slots of the alpha logits, kept in the logits' dtype (bf16 under autocast)."""
+    return torch.softmax(logits.float(), dim=1).to(logits.dtype)
+
+
+class SlotTransport(nn.Module):
+    """Slots z_{1:K} of an image, per-slot masks M^i and reconstructions R^i; with a source image, the transport."""
+
+    def __init__(self, cfg: TransportConfig):
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        self.f_enc = Encoder(cfg)
+        self.f_slot = SlotAttention(cfg.num_slots, cfg.slot_dim, cfg.enc_channels, iters=cfg.iters)
+        self.f_dec = Decoder(cfg)
+        self.f_rec = Reconstructor(cfg)
+        self.apply(_glorot)
+
+    def slots(self, img: torch.Tensor) -> torch.Tensor:
+        """z_{1:K} (B, K, d) of images (B, 3, H, W) in [0, 1]."""
+        return self.f_slot(self.f_enc(img))[0]
+
+    def decode(self, slots: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W)."""
+        phi, logits = self.f_dec(slots)
+        masks = slot_masks(logits)
+        rgb = self.f_rec(phi)
+        return {"masks": masks, "rgb": rgb, "recon": compose(rgb, masks), "phi": phi}
+
+    def forward(self, img: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One image (B, 3, H, W) in [0, 1] in, its own reconstruction out (inference; the --no-transport baseline)."""
+        z = self.slots(img)
+        return {**self.decode(z), "slots": z}
+
+    def pair(self, src: torch.Tensor, tgt: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Both images of a pair (B, 3, H, W) encoded in one batch; each reconstructed from the other's transported
+        features (or from its own slots when cfg.transport is off). Returns recon_s, recon_t and the masks."""
+        b = src.shape[0]
+        z = self.slots(torch.cat([src, tgt]))
+        phi, logits = self.f_dec(z)
+        masks = slot_masks(logits)
+        if self.cfg.transport:
+            phi_s, phi_t, m_s, m_t = phi[:b], phi[b:], masks[:b], masks[b:]
+            phi = torch.cat([transport(phi_t, m_t, phi_s, m_s), transport(phi_s, m_s, phi_t, m_t)])
+        recon = compose(self.f_rec(phi), masks)
+        return {"recon_s": recon[:b], "recon_t": recon[b:], "masks": masks, "slots": z}

@@ -1,0 +1,224 @@
+"""One training loop for every trainer: AMP, clipping, warm-up + decay, time limit, DDP, checkpoints, logs."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Protocol
+
+import torch
+from torch import nn
+
+from slotctl import checkpoint
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    steps: int = 100_000
+    time_limit: float | None = None  # minutes of training; then checkpoint and exit 0
+    batch: int = 32
+    lr: float = 4e-4
+    warmup: int = 300  # linear learning-rate warm-up steps
+    half_life: int = 20_000  # then lr halves every half_life steps
+    clip: float = 1.0  # gradient-norm clipping
+    seed: int = 0
+    device: str = "auto"
+    precision: str = "auto"  # auto | bf16 | fp32
+    workers: int = 0  # DataLoader worker processes
+    eval_every: int = 0
+    ckpt_every: int = 500
+    image_every: int = 500
+    log_every: int = 25
+    resume: bool = False
+
+    def validate(self) -> None:
+        for name in ("steps", "batch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
+        if self.lr <= 0:
+            raise ValueError(f"--lr must be positive, got {self.lr}")
+        if self.time_limit is not None and self.time_limit <= 0:
+            raise ValueError(f"--time-limit must be positive minutes, got {self.time_limit}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"--device must be auto, cpu or cuda, got {self.device!r}")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
+        if self.precision not in ("auto", "bf16", "fp32"):
+            raise ValueError(f"--precision must be auto, bf16 or fp32, got {self.precision!r}")
+
+
+class Task(Protocol):
+    """What a trainer adds to the loop."""
+
+    kind: str
+    model: nn.Module
+    images_per_item: int
+
+    def batches(self, rank: int) -> torch.utils.data.Dataset: ...
+    def loss(self, model: nn.Module, batch, device) -> tuple[torch.Tensor, dict]: ...
+    def evaluate(self, model: nn.Module, device) -> dict: ...
+    def picture(self, model: nn.Module, batch, device, path: Path) -> None: ...
+    def meta(self) -> dict: ...
+
+
+@dataclass
+class Dist:
+    rank: int = 0
+    world: int = 1
+    device: torch.device = torch.device("cpu")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def setup(cfg: LoopConfig) -> Dist:
+    """Device and, under torchrun (WORLD_SIZE > 1), the process group: nccl on CUDA, gloo on CPU."""
+    use_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank, local = int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if use_cuda else "gloo")
+    if use_cuda:
+        torch.cuda.set_device(local)
+        return Dist(rank, world, torch.device("cuda", local))
+    return Dist(rank, world, torch.device("cpu"))
+
+
+def autocast_dtype(cfg: LoopConfig, device: torch.device) -> torch.dtype | None:
+    """bf16 where the hardware runs it fast (AVX512-BF16/AMX CPUs, bf16-capable GPUs), else fp32 (None)."""
+    if cfg.precision == "fp32":
+        return None
+    if cfg.precision == "bf16":
+        return torch.bfloat16
+    if device.type == "cuda":
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else None
+    fast = getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)() or \
+        getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
+    return torch.bfloat16 if fast else None
+
+
+def _stop_everywhere(flag: bool, dist: Dist) -> bool:
+    if dist.world == 1:
+        return flag
+    t = torch.tensor([1.0 if flag else 0.0], device=dist.device)
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+    return bool(t.item())
+
+
+class Log:
+    """metrics.jsonl in the run directory: one JSON object per line, appended and flushed."""
+
+    def __init__(self, path: Path, enabled: bool):
+        self.fh = open(path, "a", buffering=1) if enabled else None
+
+    def write(self, **row) -> None:
+        if self.fh:
+            self.fh.write(json.dumps(row) + "\n")
+
+    def close(self) -> None:
+        if self.fh:
+            self.fh.close()
+
+
+def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
+    """Run the loop; returns the --json summary. Ctrl-C checkpoints the current step before it propagates."""
+    cfg.validate()
+    dist = setup(cfg)
+    torch.manual_seed(cfg.seed)
+    model = task.model.to(dist.device, memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + 1) / max(cfg.warmup, 1)) * 0.5 ** (s / cfg.half_life))
+    start = 0
+    if cfg.resume and (out / "latest").exists():
+        ck = checkpoint.load(out, kind=task.kind)
+        model.load_state_dict(ck.model)
+        opt.load_state_dict(ck.state["optimizer"])
+        sched.load_state_dict(ck.state["scheduler"])
+        torch.set_rng_state(ck.state["rng"])
+        start = ck.meta["step"]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "images").mkdir(exist_ok=True)
+    log = Log(out / "metrics.jsonl", dist.main)
+    net = torch.nn.parallel.DistributedDataParallel(model) if dist.world > 1 else model
+    dtype = autocast_dtype(cfg, dist.device)
+    loader = torch.utils.data.DataLoader(
+        task.batches(dist.rank), batch_size=None, sampler=range(start, cfg.steps), num_workers=cfg.workers,
+        persistent_workers=cfg.workers > 0, prefetch_factor=4 if cfg.workers else None)
+
+    def save(step: int, metrics: dict) -> Path | None:
+        if not dist.main:
+            return None
+        meta = {**task.meta(), "train": {**asdict(cfg), "world_size": dist.world}, "metrics": metrics}
+        state = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "rng": torch.get_rng_state()}
+        return checkpoint.save(out, task.kind, step, meta, model.state_dict(), state)
+
+    limit = cfg.time_limit * 60 if cfg.time_limit else None
+    if progress and dist.main:
+        progress.start(total=(cfg.steps - start) if not limit else None, limit=limit)
+    t0 = time.perf_counter()
+    warm_t, warm_step, done, last, batch = None, None, start, {}, None
+    try:
+        for step, batch in enumerate(loader, start=start):
+            model.train()
+            with torch.autocast(dist.device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
+                loss, logs = task.loss(net, batch, dist.device)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
+            opt.step()
+            sched.step()
+            done = step + 1
+            elapsed = time.perf_counter() - t0
+            if done - start == 5:  # throughput is measured after warm-up
+                warm_t, warm_step = time.perf_counter(), done
+            if done % cfg.log_every == 0 or done == cfg.steps:
+                rate = _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item)
+                last = {"step": done, "loss": round(loss.item(), 6), "lr": sched.get_last_lr()[0],
+                        "grad_norm": round(grad_norm.item(), 4), "img_per_s": rate,
+                        "elapsed_s": round(elapsed, 1), **logs}
+                log.write(**last)
+                if progress and dist.main:
+                    progress.update(done - start, elapsed, last)
+            if dist.main and cfg.image_every and done % cfg.image_every == 0:
+                task.picture(model, batch, dist.device, out / "images" / f"step_{done:07d}.png")
+            if dist.main and cfg.eval_every and done % cfg.eval_every == 0:
+                ev = task.evaluate(model, dist.device)
+                if ev:
+                    log.write(step=done, **{f"eval_{k}": v for k, v in ev.items()})
+                    last.update({f"eval_{k}": v for k, v in ev.items()})
+                    if progress:
+                        progress.note(f"step {done}: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.items()
+                                                                  if isinstance(v, float)))
+            if cfg.ckpt_every and done % cfg.ckpt_every == 0 and done < cfg.steps:
+                save(done, last)
+            if _stop_everywhere(limit is not None and elapsed >= limit, dist):
+                break
+    except KeyboardInterrupt:
+        save(done, last)
+        raise
+    finally:
+        log.close()
+        if progress and dist.main:
+            progress.stop()
+    seconds = time.perf_counter() - t0
+    if dist.main and cfg.image_every and batch is not None:
+        task.picture(model, batch, dist.device, out / "images" / f"step_{done:07d}.png")
+    path = save(done, last) if done > start or not (out / "latest").exists() else checkpoint.resolve(out)
+    if dist.world > 1:
+        torch.distributed.barrier()
+    return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2),
+            "img_per_s": _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item),
+            "final_loss": last.get("loss"), "checkpoint": str(path) if path else None, "run_dir": str(out),
+            "device": str(dist.device), "precision": "bf16" if dtype else "fp32", "world_size": dist.world,
+            "metrics": last}
+
+
+def _rate(warm_t, warm_step, done, per_step) -> float | None:
+    if warm_t is None or done <= warm_step:
+        return None
+    return round((done - warm_step) * per_step / (time.perf_counter() - warm_t), 2)

@@ -1,0 +1,41 @@
+"""Entry points the CLI calls: build a task and a loop config from flags, run the loop."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from slotctl import episodes
+from slotctl.train.loop import LoopConfig, train
+
+
+def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_limit: float | None, batch: int,
+                    lr: float, warmup: int, seed: int, device: str, precision: str, transport: bool, resume: bool,
+                    max_gap: int | None, eval_every: int, ckpt_every: int, workers: int, progress=None) -> dict:
+    from slotctl.models.transport import TransportConfig
+    from slotctl.train.transport import TransportTask
+
+    meta = episodes.Dataset.open(data).meta
+    if out.exists() and (out / "latest").exists() and not resume:
+        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    if max_gap is not None and max_gap < 0:
+        raise ValueError(f"--max-gap must be >= 0, got {max_gap}")
+    k = slots if slots is not None else meta["scene"]["objects"] + 2
+    cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport)
+    cfg.validate()
+    loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, seed=seed,
+                      device=device, precision=precision, workers=workers, eval_every=eval_every,
+                      ckpt_every=ckpt_every, resume=resume)
+    loop.validate()
+    if resume and (out / "latest").exists():
+        from slotctl import checkpoint
+
+        old = checkpoint.load(out, kind="transport")
+        if old.meta["model"] != cfg.to_dict():
+            raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
+                             "pass the same --slots/--no-transport to resume")
+    task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap)
+    result = train(task, loop, out, progress)
+    result["rank"] = int(os.environ.get("RANK", "0"))
+    result["model"] = cfg.to_dict()
+    return result

@@ -1,0 +1,81 @@
+"""What SlotTransport training adds to the loop: pair batches, the reconstruction loss, pictures, mIoU checks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slotctl import episodes
+from slotctl.data import Frames, PairBatches, to_float
+from slotctl.models.transport import SlotTransport, TransportConfig
+
+
+@dataclass
+class TransportTask:
+    data: Path
+    model_cfg: TransportConfig
+    batch: int
+    seed: int
+    max_gap: int | None = None
+    cache: str = "auto"
+    kind: str = "transport"
+    images_per_item: int = 2  # each pair is two images, both encoded and reconstructed
+
+    def __post_init__(self):
+        self.ds = episodes.Dataset.open(self.data)
+        if self.ds.size != self.model_cfg.image_size:
+            raise ValueError(f"{self.data}: images are {self.ds.size}px but the model is for {self.model_cfg.image_size}px")
+        torch.manual_seed(self.seed)
+        self.model = SlotTransport(self.model_cfg)
+        self.frames = Frames(self.ds, "train", self.cache)
+        self._valid = None
+        self.fingerprint = episodes.fingerprint(self.data)
+
+    def batches(self, rank: int) -> PairBatches:
+        return PairBatches(self.frames, self.batch, self.seed, rank, self.max_gap)
+
+    def loss(self, model, batch, device):
+        """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
+        src, tgt = (to_float(b, device) for b in batch)
+        out = model.pair(src, tgt) if not hasattr(model, "module") else model.module.pair(src, tgt)
+        loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
+        return loss, {}
+
+    def valid_frames(self) -> Frames | None:
+        if self._valid is None:
+            split = "valid" if self.ds.split("valid") else "train"
+            self._valid = Frames(self.ds, split, "memory", with_masks=True)
+        return self._valid
+
+    @torch.no_grad()
+    def evaluate(self, model, device) -> dict:
+        """Quick held-out check during training: MSE and per-image mIoU on up to 256 valid frames."""
+        from slotctl.eval.transport import slot_metrics
+
+        v = self.valid_frames()
+        n = min(len(v), 256)
+        idx = torch.linspace(0, len(v) - 1, n).long()
+        ep = np.searchsorted(v.offsets, idx.numpy(), side="right") - 1
+        model.eval()
+        m = slot_metrics(model, v.images[idx], v.masks[idx], ep, len(self.ds.legend), device, batch=64)
+        return {"mse": m["mse"], "miou": m["miou"], "miou_consistent": m["miou_consistent"]}
+
+    @torch.no_grad()
+    def picture(self, model, batch, device, path: Path) -> None:
+        from slotctl.viz import save_png, slot_panel
+
+        model.eval()
+        imgs = to_float(batch[1][:4], device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
+            out = model(imgs)
+        f = lambda t: t.float().cpu().numpy()  # noqa: E731
+        save_png(path, slot_panel(f(imgs.permute(0, 2, 3, 1)), f(out["recon"].permute(0, 2, 3, 1)),
+                                  f(out["masks"][:, :, 0]), f(out["rgb"].permute(0, 1, 3, 4, 2))))
+
+    def meta(self) -> dict:
+        return {"model": self.model_cfg.to_dict(),
+                "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
+                            "legend": self.ds.meta["legend"]}}

@@ -1,0 +1,73 @@
+"""The metric definitions on hand-made masks with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from slotctl.eval import metrics
+
+
+def _maps():
+    gt = torch.zeros(2, 4, 4, dtype=torch.long)
+    gt[:, :2, :2] = 1  # entity 1: top-left 2x2
+    gt[:, 2:, 2:] = 2  # entity 2: bottom-right 2x2
+    return gt
+
+
+def test_iou_is_intersection_over_union():
+    gt = _maps()[:1]
+    pred = torch.zeros(1, 4, 4, dtype=torch.long)
+    pred[0, :2, :3] = 1  # slot 1 covers entity 1 plus 2 extra pixels: IoU 4 / 6
+    iou = metrics.iou_matrix(pred, gt, 3, 3)
+    assert iou[0, 1, 1].item() == pytest.approx(4 / 6)  # not 2*4/(6+4), the Dice score
+    assert iou[0, 0, 0].item() == pytest.approx(6 / 12)  # background: 6 shared of 12 in either
+
+
+def test_perfect_and_permuted_slots_score_one():
+    gt = _maps()
+    perm = torch.tensor([2, 0, 1])[gt]  # slots relabelled: still a perfect partition
+    assert np.allclose(metrics.miou(perm, gt, 3, 3), 1.0)
+    assert np.allclose(metrics.miou_consistent(perm, gt, np.array([0, 0]), 3, 3), 1.0)
+
+
+def test_unmatched_entity_scores_zero():
+    gt = _maps()[:1]
+    pred = torch.zeros(1, 4, 4, dtype=torch.long)  # one slot covers everything
+    iou = metrics.iou_matrix(pred, gt, 1, 3)
+    out = metrics.miou(pred, gt, 1, 3)
+    # only one slot: it matches the background (IoU 8/16); both objects are unmatched and score 0
+    assert iou[0, 0, 0].item() == pytest.approx(0.5)
+    assert out[0] == pytest.approx(0.5 / 3)
+
+
+def test_slot_switching_objects_is_penalised_only_by_the_consistent_metric():
+    gt = _maps()
+    pred = gt.clone()
+    pred[1] = torch.tensor([0, 2, 1])[gt[1]]  # frame 1: slots 1 and 2 swap objects
+    assert np.allclose(metrics.miou(pred, gt, 3, 3), 1.0)
+    consistent = metrics.miou_consistent(pred, gt, np.array([0, 0]), 3, 3)
+    # one assignment for the episode: frame 0 perfect, frame 1 gets background right and both objects wrong
+    assert consistent[0] == pytest.approx(1.0) and consistent[1] == pytest.approx(1 / 3)
+    separate = metrics.miou_consistent(pred, gt, np.array([0, 1]), 3, 3)  # separate episodes: no penalty
+    assert np.allclose(separate, 1.0)
+
+
+def test_absent_entities_are_not_counted():
+    gt = torch.zeros(1, 4, 4, dtype=torch.long)
+    gt[0, :2, :2] = 1  # entity 2 absent from this image
+    assert metrics.miou(gt.clone(), gt, 3, 3)[0] == pytest.approx(1.0)
+
+
+def test_many_slots_fall_back_to_hungarian():
+    rng = np.random.default_rng(0)
+    gt = torch.from_numpy(rng.integers(0, 9, size=(3, 8, 8)))
+    pred = torch.from_numpy(rng.integers(0, 10, size=(3, 8, 8)))
+    fast = metrics.miou(pred, gt, 10, 9)  # 10P9 = 3.6M maps: Hungarian path
+    iou = metrics.iou_matrix(pred, gt, 10, 9).numpy()
+    from scipy.optimize import linear_sum_assignment
+
+    for n in range(3):
+        r, c = linear_sum_assignment(-iou[n])
+        assert fast[n] == pytest.approx(iou[n][r, c].sum() / 9)

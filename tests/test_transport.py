@@ -1,0 +1,166 @@
+"""SlotTransport: shapes, masks, the transport algebra, learning, checkpoints, resume, DDP, evaluate."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from conftest import slotctl, slotctl_json
+from slotctl import checkpoint
+from slotctl.models.transport import SlotTransport, TransportConfig, transport
+
+FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
+
+
+def test_shapes_and_masks_sum_to_one():
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(num_slots=4))
+    img = torch.rand(2, 3, 64, 64)
+    out = model(img)
+    assert out["slots"].shape == (2, 4, 64)
+    assert out["masks"].shape == (2, 4, 1, 64, 64) and out["rgb"].shape == (2, 4, 3, 64, 64)
+    assert out["recon"].shape == (2, 3, 64, 64)
+    assert torch.allclose(out["masks"].sum(1), torch.ones(2, 1, 64, 64), atol=1e-5)
+    pair = model.pair(img, img.flip(0))
+    assert pair["recon_s"].shape == pair["recon_t"].shape == (2, 3, 64, 64)
+
+
+def test_same_image_gives_same_slots_in_the_same_order():
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig())
+    img = torch.rand(3, 3, 64, 64)
+    a, b = model.slots(img), model.slots(img[[2, 1, 0]])
+    assert torch.allclose(a, b[[2, 1, 0]], atol=1e-5)  # no random slot sampling
+
+
+def test_transport_with_source_equal_target_is_the_plain_decode():
+    torch.manual_seed(0)
+    phi = torch.randn(2, 5, 8, 8, 8)
+    hard = torch.nn.functional.one_hot(torch.randint(0, 5, (2, 8, 8)), 5).permute(0, 3, 1, 2)[:, :, None].float()
+    assert torch.equal(transport(phi, hard, phi, hard), phi)  # binary masks: exactly Phi
+    soft = torch.softmax(torch.randn(2, 5, 1, 8, 8), dim=1)
+    # soft masks: (1 - M)^2 Phi + M Phi = Phi - M (1 - M) Phi
+    assert torch.allclose(transport(phi, soft, phi, soft), phi - soft * (1 - soft) * phi, atol=1e-6)
+    model = SlotTransport(TransportConfig(transport=False))
+    img = torch.rand(2, 3, 64, 64)
+    assert torch.allclose(model.pair(img, img)["recon_t"], model(img)["recon"], atol=1e-5)
+
+
+def test_transport_uses_the_source():
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig())
+    tgt = torch.rand(2, 3, 64, 64)
+    a = model.pair(torch.rand(2, 3, 64, 64), tgt)["recon_t"]
+    b = model.pair(torch.rand(2, 3, 64, 64), tgt)["recon_t"]
+    assert not torch.allclose(a, b)
+
+
+@pytest.fixture(scope="module")
+def trained(small_dataset, tmp_path_factory):
+    """60 real training steps on the small dataset through the CLI."""
+    run = tmp_path_factory.mktemp("runs") / "transport"
+    result = slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "60", "--lr", "1e-3",
+                          "--warmup", "10", "--batch", "8", "--eval-every", "30")
+    return run, result
+
+
+def test_training_reduces_the_loss(trained):
+    run, result = trained
+    for key in ("steps", "seconds", "img_per_s", "final_loss", "checkpoint"):
+        assert key in result
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    losses = [r["loss"] for r in rows if "loss" in r]
+    assert result["steps"] == 60 and losses[-1] < 0.5 * losses[0], losses
+    assert any("eval_miou" in r for r in rows)
+    assert list((run / "images").glob("step_*.png"))
+
+
+def test_checkpoint_metadata_and_info(trained, small_dataset):
+    run, _ = trained
+    ck = checkpoint.load(run, kind="transport")
+    for key in ("schema_version", "kind", "slotctl_version", "model", "train", "dataset", "step", "metrics"):
+        assert key in ck.meta
+    assert ck.meta["dataset"]["path"] == str(small_dataset[0]) and len(ck.meta["dataset"]["fingerprint"]) == 16
+    info = slotctl_json("info", run)
+    assert info["kind"] == "transport" and info["step"] == 60
+    model = SlotTransport(TransportConfig(**ck.meta["model"]))
+    model.load_state_dict(ck.model)  # round trip into a fresh model
+
+
+def test_evaluate_reports_every_metric(trained, small_dataset, tmp_path):
+    run, _ = trained
+    out = slotctl_json("evaluate", run, small_dataset[0], "--split", "all", "--out", tmp_path / "eval.png")
+    for key in ("kind", "mse", "lpips", "lpips_error", "miou", "miou_consistent", "n_images"):
+        assert key in out
+    assert out["kind"] == "transport" and out["n_images"] == 8 and 0 < out["mse"] < 1
+    assert 0 <= out["miou_consistent"] <= out["miou"] <= 1
+    assert out["lpips"] is not None or "alexnet" in out["lpips_error"].lower()
+    assert (tmp_path / "eval.png").stat().st_size > 0
+
+
+def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
+    data = small_dataset[0]
+    slotctl("train-transport", data, "--out", tmp_path / "full", "--steps", "6", *FAST)
+    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "3", *FAST)
+    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
+    a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
+    assert a.meta["step"] == b.meta["step"] == 6
+    for k in a.model:
+        assert torch.equal(a.model[k], b.model[k]), k
+
+
+class _Evil:
+    def __reduce__(self):
+        return (os.system, ("echo pwned > /dev/null",))
+
+
+def test_bad_checkpoints_are_refused(trained, small_dataset, tmp_path):
+    run, _ = trained
+    good = checkpoint.resolve(run)
+    raw = torch.load(good, weights_only=True)
+    cases = {}
+    cases["garbage"] = tmp_path / "garbage.pt"
+    cases["garbage"].write_bytes(b"not a checkpoint at all")
+    cases["truncated"] = tmp_path / "truncated.pt"
+    cases["truncated"].write_bytes(good.read_bytes()[:5000])
+    newer = dict(raw, meta=json.dumps({**json.loads(raw["meta"]), "schema_version": 99}))
+    torch.save(newer, cases.setdefault("newer", tmp_path / "newer.pt"))
+    kind = dict(raw, meta=json.dumps({**json.loads(raw["meta"]), "kind": "dynamics"}))
+    torch.save(kind, cases.setdefault("wrong_kind", tmp_path / "kind.pt"))
+    tampered = dict(raw, model={k: v + 1 if v.is_floating_point() else v for k, v in raw["model"].items()})
+    torch.save(tampered, cases.setdefault("tampered", tmp_path / "tampered.pt"))
+    cases["pickle"] = tmp_path / "evil.pt"
+    with open(cases["pickle"], "wb") as fh:
+        pickle.dump({"meta": "{}", "model": _Evil(), "state": {}}, fh)
+    for name, path in cases.items():
+        proc = slotctl("evaluate", path, small_dataset[0], check=False)
+        assert proc.returncode == 2, (name, proc.stderr)
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in proc.stderr, (name, lines)
+    assert "schema_version 99" in slotctl("info", cases["newer"], check=False).stderr
+    assert "dynamics checkpoint" in slotctl("evaluate", cases["wrong_kind"], small_dataset[0], check=False).stderr
+
+
+def test_ddp_two_cpu_processes(small_dataset, tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+                           "-m", "slotctl", "train-transport", str(small_dataset[0]), "--out", str(tmp_path / "ddp"),
+                           "--steps", "4", *FAST, "--json"], capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = [json.loads(x) for x in proc.stdout.splitlines() if x.startswith("{")]
+    assert len(lines) == 1 and lines[0]["world_size"] == 2 and lines[0]["steps"] == 4
+    assert checkpoint.load(tmp_path / "ddp").meta["train"]["world_size"] == 2
+
+
+def test_bad_training_input(small_dataset, tmp_path):
+    for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"]):
+        proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
+        assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
+    proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)
+    assert proc.returncode == 2 and "no such file" in proc.stderr
