@@ -23,15 +23,18 @@ $(STAMP): pyproject.toml
 demo: install
 	$(BIN)/slotctl collect --out $(DEMO) --episodes 20 --steps 20 --workers 2 --resume
 	$(BIN)/slotctl info $(DEMO) --check
+	$(BIN)/slotctl train-transport $(DEMO) --out checkpoints/demo-transport --steps 800 --batch 16 --eval-every 400 --resume
+	$(BIN)/slotctl evaluate checkpoints/demo-transport $(DEMO) --split valid
 
 test: install
 	$(BIN)/python -m pytest -q
 
 bench: install
 	$(BIN)/python benchmarks/collect.py
+	$(BIN)/python benchmarks/transport.py
 
 demo-clean:
-	rm -rf $(DEMO) $(DEMO).parts
+	rm -rf $(DEMO) $(DEMO).parts checkpoints/demo-transport
 
 clean: demo-clean
 	rm -rf $(VENV) build src/*.egg-info

@@ -9,13 +9,13 @@ number of RGB + segmentation renders, and nothing else: no IK, sampling, HDF5 or
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from report import emit
 
 from slotctl.sim.collect import CollectConfig, collect, episode_seed, run_episode
 from slotctl.sim.push import Pusher, PushSampler
@@ -92,11 +92,7 @@ def main(argv=None) -> int:
            "pushes_per_s_1_worker": round(one, 2), "pushes_per_s_2_workers": round(two, 2),
            "ratio_1_worker_to_bare": round(one / bare, 3), "speedup_2_workers": round(two / one, 3),
            "targets": {"ratio_1_worker_to_bare": ">= 0.8", "speedup_2_workers": ">= 1.7"}, "bare_breakdown": parts}
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k:>26}: {v}", file=sys.stderr)
+    emit(out, args.json)
     return 0
 
 

@@ -11,11 +11,11 @@ channels_last), batch 16 pairs = 32 images. Random images: this measures compute
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
 import torch
+from report import emit
 from torch import nn
 
 from slotctl.data import to_float
@@ -97,11 +97,7 @@ def main(argv=None) -> int:
     res = {"reference_fp32_img_per_s": round(32 / ref_s, 1), "slottransport_img_per_s": round(32 / our_s, 1),
            "speedup": round(ref_s / our_s, 2), "precision": "bf16" if dtype else "fp32",
            "threads": torch.get_num_threads(), "target_speedup": ">= 3"}
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:>26}: {v}", file=sys.stderr)
+    emit(res, args.json)
     return 0
 
 

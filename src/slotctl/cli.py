@@ -104,9 +104,12 @@ def train_transport(
                      warmup=warmup, seed=seed, device=device, precision=precision, transport=not no_transport,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
                      workers=workers, progress=progress)
-        if result.get("world_size", 1) == 1 or result.get("rank", 0) == 0:
-            err.print(f"[green]trained[/] {result['steps']} steps in {result['seconds']:.0f} s "
-                      f"({result['img_per_s']} img/s), loss {result['final_loss']} -> {result['checkpoint']}")
+        if result.get("rank", 0) == 0:
+            if result["new_steps"] == 0:
+                err.print(f"nothing to train: {out} is already at step {result['steps']} -> {result['checkpoint']}")
+            else:
+                err.print(f"[green]trained[/] to step {result['steps']} in {result['seconds']:.0f} s "
+                          f"({result['img_per_s']} img/s), loss {result['final_loss']} -> {result['checkpoint']}")
             if json_out:
                 emit_json(result)
 

@@ -57,7 +57,7 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
     per_image = metrics.miou(pred, gt, k, num_entities)
     consistent = metrics.miou_consistent(pred, gt, episode, k, num_entities)
     return {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None,
-            "miou": float(per_image.mean()), "miou_consistent": float(consistent.mean()), "pred": pred}
+            "miou": float(per_image.mean()), "miou_consistent": float(consistent.mean())}
 
 
 def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: str = "cpu",
@@ -73,7 +73,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     dev = torch.device(device)
     m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net)
     if picture is not None:
-        _picture(model, frames, m["pred"], dev, picture)
+        _picture(model, frames, dev, picture)
     return {"kind": "transport", "checkpoint": str(ck.path), "data": str(data), "split": split,
             "transport": model.cfg.transport, "step": ck.meta["step"], "mse": round(m["mse"], 6),
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
@@ -82,15 +82,21 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
 
 
 @torch.no_grad()
-def _picture(model, frames: Frames, pred, device, path: Path, n: int = 6) -> None:
-    """Frames spread over the split: input, reconstruction, slot argmax, ground truth, per-slot reconstructions."""
+def slot_picture(model, images: torch.Tensor, device, path: Path, gt_masks: torch.Tensor | None = None) -> None:
+    """PNG rows per frame: input, reconstruction, slot argmax, [ground truth], each slot's masked reconstruction."""
     from slotctl.viz import save_png, slot_panel
 
-    idx = torch.linspace(0, len(frames) - 1, n).long()
-    x = to_float(frames.images[idx], device)
+    model.eval()
+    x = to_float(images, device)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
         out = model(x)
     f = lambda t: t.float().cpu().numpy()  # noqa: E731
     save_png(path, slot_panel(f(x.permute(0, 2, 3, 1)), f(out["recon"].permute(0, 2, 3, 1)),
                               f(out["masks"][:, :, 0]), f(out["rgb"].permute(0, 1, 3, 4, 2)),
-                              gt_masks=frames.masks[idx].numpy(), n=n))
+                              gt_masks=None if gt_masks is None else gt_masks.numpy(), n=len(images)))
+
+
+def _picture(model, frames: Frames, device, path: Path, n: int = 6) -> None:
+    """Frames spread evenly over the split, with their ground truth."""
+    idx = torch.linspace(0, len(frames) - 1, n).long()
+    slot_picture(model, frames.images[idx], device, path, frames.masks[idx])

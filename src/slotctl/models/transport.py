@@ -139,8 +139,10 @@ class SlotTransport(nn.Module):
         rgb = self.f_rec(phi)
         return {"masks": masks, "rgb": rgb, "recon": compose(rgb, masks), "phi": phi}
 
-    def forward(self, img: torch.Tensor) -> dict[str, torch.Tensor]:
-        """One image (B, 3, H, W) in [0, 1] in, its own reconstruction out (inference; the --no-transport baseline)."""
+    def forward(self, img: torch.Tensor, tgt: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """One image (B, 3, H, W) in [0, 1]: its slots and own reconstruction (inference). With tgt: `pair`."""
+        if tgt is not None:
+            return self.pair(img, tgt)
         z = self.slots(img)
         return {**self.decode(z), "slots": z}
 

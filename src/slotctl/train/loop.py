@@ -176,7 +176,8 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
             elapsed = time.perf_counter() - t0
             if done - start == 5:  # throughput is measured after warm-up
                 warm_t, warm_step = time.perf_counter(), done
-            if done % cfg.log_every == 0 or done == cfg.steps:
+            stop = _stop_everywhere(limit is not None and elapsed >= limit, dist)
+            if done % cfg.log_every == 0 or done == cfg.steps or stop:
                 rate = _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item)
                 last = {"step": done, "loss": round(loss.item(), 6), "lr": sched.get_last_lr()[0],
                         "grad_norm": round(grad_norm.item(), 4), "img_per_s": rate,
@@ -194,9 +195,9 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
                     if progress:
                         progress.note(f"step {done}: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.items()
                                                                   if isinstance(v, float)))
-            if cfg.ckpt_every and done % cfg.ckpt_every == 0 and done < cfg.steps:
+            if cfg.ckpt_every and done % cfg.ckpt_every == 0 and done < cfg.steps and not stop:
                 save(done, last)
-            if _stop_everywhere(limit is not None and elapsed >= limit, dist):
+            if stop:
                 break
     except KeyboardInterrupt:
         save(done, last)
@@ -206,13 +207,13 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
         if progress and dist.main:
             progress.stop()
     seconds = time.perf_counter() - t0
+    rate = _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item)
     if dist.main and cfg.image_every and batch is not None:
         task.picture(model, batch, dist.device, out / "images" / f"step_{done:07d}.png")
     path = save(done, last) if done > start or not (out / "latest").exists() else checkpoint.resolve(out)
     if dist.world > 1:
         torch.distributed.barrier()
-    return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2),
-            "img_per_s": _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item),
+    return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2), "img_per_s": rate,
             "final_loss": last.get("loss"), "checkpoint": str(path) if path else None, "run_dir": str(out),
             "device": str(dist.device), "precision": "bf16" if dtype else "fp32", "world_size": dist.world,
             "metrics": last}

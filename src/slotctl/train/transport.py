@@ -40,7 +40,7 @@ class TransportTask:
     def loss(self, model, batch, device):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
         src, tgt = (to_float(b, device) for b in batch)
-        out = model.pair(src, tgt) if not hasattr(model, "module") else model.module.pair(src, tgt)
+        out = model(src, tgt)  # through DDP's forward when distributed, so gradients are all-reduced
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         return loss, {}
 
@@ -63,17 +63,10 @@ class TransportTask:
         m = slot_metrics(model, v.images[idx], v.masks[idx], ep, len(self.ds.legend), device, batch=64)
         return {"mse": m["mse"], "miou": m["miou"], "miou_consistent": m["miou_consistent"]}
 
-    @torch.no_grad()
     def picture(self, model, batch, device, path: Path) -> None:
-        from slotctl.viz import save_png, slot_panel
+        from slotctl.eval.transport import slot_picture
 
-        model.eval()
-        imgs = to_float(batch[1][:4], device)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
-            out = model(imgs)
-        f = lambda t: t.float().cpu().numpy()  # noqa: E731
-        save_png(path, slot_panel(f(imgs.permute(0, 2, 3, 1)), f(out["recon"].permute(0, 2, 3, 1)),
-                                  f(out["masks"][:, :, 0]), f(out["rgb"].permute(0, 1, 3, 4, 2))))
+        slot_picture(model, batch[1][:4], device, path)
 
     def meta(self) -> dict:
         return {"model": self.model_cfg.to_dict(),
