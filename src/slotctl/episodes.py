@@ -32,6 +32,11 @@ JSON_ATTRS = ("scene", "camera", "legend", "env_args", "versions")
 _DEMO = re.compile(r"^demo_(\d+)$")
 
 
+def _episode_keys(group) -> dict[int, str]:
+    """Global episode index -> group name, for every `demo_<i>` in a data group."""
+    return {int(m.group(1)): k for k in group if (m := _DEMO.match(k))}
+
+
 class DatasetError(ValueError):
     """A file that is not a usable slotctl dataset; the message is one line saying what is wrong."""
 
@@ -133,7 +138,7 @@ def completed_sources(path: Path) -> dict[int, Path]:
     if path.exists():
         with _open(path) as f:
             if f.attrs.get("complete", False):
-                sources = {int(_DEMO.match(k).group(1)): path for k in f["data"] if _DEMO.match(k)}
+                sources = dict.fromkeys(_episode_keys(f["data"]), path)
     parts = parts_dir(path)
     if parts.is_dir():
         for p in sorted(parts.iterdir()):
@@ -141,9 +146,8 @@ def completed_sources(path: Path) -> dict[int, Path]:
                 p.unlink(missing_ok=True)  # a temporary left by a killed writer
             elif p.suffix == ".h5":
                 with _open(p) as f:
-                    for k in f.get("data", {}):
-                        if _DEMO.match(k):
-                            sources.setdefault(int(_DEMO.match(k).group(1)), p)
+                    for i in _episode_keys(f.get("data", {})):
+                        sources.setdefault(i, p)
     return sources
 
 
@@ -223,11 +227,7 @@ class Dataset:
                 if "data" not in f:
                     raise DatasetError(f"{p}: dataset has no 'data' group (truncated or not finished)")
                 valid = set(_keys(f, "mask/valid"))
-                for k in f["data"]:
-                    m = _DEMO.match(k)
-                    if not m:
-                        continue
-                    i = int(m.group(1))
+                for i, k in _episode_keys(f["data"]).items():
                     if i in seen:
                         raise DatasetError(f"{p}: episode {i} also in {seen[i]}; shards overlap")
                     seen[i] = p
@@ -270,6 +270,18 @@ class Dataset:
     def legend(self) -> dict[int, str]:
         return {int(k): v for k, v in self.meta["legend"].items()}
 
+    def fingerprint(self) -> str:
+        """Content fingerprint: a hash of the scene config and, per episode, its name and the last frame of each array."""
+        import hashlib
+
+        h = hashlib.sha256(json.dumps(self.meta["scene"], sort_keys=True).encode())
+        for ep in self.episodes:
+            g = self._group(ep)
+            h.update(ep.key.encode())
+            for name in ARRAYS:
+                h.update(np.ascontiguousarray(g[name][-1]).tobytes())
+        return h.hexdigest()[:16]
+
     def close(self) -> None:
         for f in self._files.values():
             f.close()
@@ -281,21 +293,6 @@ class Dataset:
 
 def _keys(f: h5py.File, name: str) -> list[str]:
     return [k.decode() for k in f[name][()]] if name in f else []
-
-
-def fingerprint(path: str | os.PathLike) -> str:
-    """Content fingerprint of a dataset: hashes of its metadata and of each episode's arrays' first bytes/shape."""
-    import hashlib
-
-    ds = Dataset.open(path)
-    h = hashlib.sha256(json.dumps(ds.meta["scene"], sort_keys=True).encode())
-    for ep in ds.episodes:
-        g = ds._group(ep)
-        h.update(ep.key.encode())
-        for name in ARRAYS:
-            h.update(np.ascontiguousarray(g[name][-1]).tobytes())
-    ds.close()
-    return h.hexdigest()[:16]
 
 
 # --- inspection --------------------------------------------------------------------------------------

@@ -32,7 +32,7 @@ class TransportTask:
         self.model = SlotTransport(self.model_cfg)
         self.frames = Frames(self.ds, "train", self.cache)
         self._valid = None
-        self.fingerprint = episodes.fingerprint(self.data)
+        self.fingerprint = self.ds.fingerprint()
 
     def batches(self, rank: int) -> PairBatches:
         return PairBatches(self.frames, self.batch, self.seed, rank, self.max_gap)
