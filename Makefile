@@ -25,6 +25,12 @@ demo: install
 	$(BIN)/slotctl info $(DEMO) --check
 	$(BIN)/slotctl train-transport $(DEMO) --out checkpoints/demo-transport --steps 800 --batch 16 --eval-every 400 --resume
 	$(BIN)/slotctl evaluate checkpoints/demo-transport $(DEMO) --split valid
+	$(BIN)/slotctl train-gnn $(DEMO) --transport checkpoints/demo-transport --out checkpoints/demo-gnn --model gnn \
+	  --steps 600 --cache-dir checkpoints/slot-cache --resume
+	$(BIN)/slotctl train-gnn $(DEMO) --transport checkpoints/demo-transport --out checkpoints/demo-mlp --model mlp \
+	  --steps 600 --cache-dir checkpoints/slot-cache --resume
+	$(BIN)/slotctl evaluate checkpoints/demo-gnn $(DEMO) --split valid --compare checkpoints/demo-mlp
+	$(BIN)/slotctl rollout checkpoints/demo-gnn --data $(DEMO) --episode 0 --out results/demo-rollout
 
 test: install
 	$(BIN)/python -m pytest -q
@@ -32,9 +38,12 @@ test: install
 bench: install
 	$(BIN)/python benchmarks/collect.py
 	$(BIN)/python benchmarks/transport.py
+	$(BIN)/python benchmarks/dynamics.py
+	$(BIN)/python benchmarks/plan.py
 
 demo-clean:
-	rm -rf $(DEMO) $(DEMO).parts checkpoints/demo-transport
+	rm -rf $(DEMO) $(DEMO).parts checkpoints/demo-transport checkpoints/demo-gnn checkpoints/demo-mlp \
+	  checkpoints/slot-cache results/demo-rollout
 
 clean: demo-clean
 	rm -rf $(VENV) build src/*.egg-info

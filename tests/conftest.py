@@ -35,3 +35,24 @@ def small_dataset(tmp_path_factory) -> tuple[Path, dict]:
     """2 episodes x 3 pushes at 64x64 on the default scene, collected by `slotctl collect` with one worker."""
     out = tmp_path_factory.mktemp("data") / "small.h5"
     return out, slotctl_json("collect", "--out", out, *SMALL)
+
+
+@pytest.fixture(scope="session")
+def trained(small_dataset, tmp_path_factory):
+    """A SlotTransport run: 60 real training steps on the small dataset through the CLI."""
+    run = tmp_path_factory.mktemp("runs") / "transport"
+    result = slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "60", "--lr", "1e-3",
+                          "--warmup", "10", "--batch", "8", "--eval-every", "30")
+    return run, result
+
+
+@pytest.fixture(scope="session")
+def dyn(trained, small_dataset, tmp_path_factory):
+    """SlotGNN and SlotMLP trained briefly on the small dataset's cached slots, with their own slot cache."""
+    root = tmp_path_factory.mktemp("dyn")
+    cache = root / "cache"
+    common = ["--transport", trained[0], "--steps", "80", "--batch", "8", "--warmup", "5", "--lr", "2e-3",
+              "--cache-dir", cache]
+    gnn = slotctl_json("train-gnn", small_dataset[0], "--out", root / "gnn", "--eval-every", "40", *common)
+    mlp = slotctl_json("train-gnn", small_dataset[0], "--out", root / "mlp", "--model", "mlp", *common)
+    return root, cache, gnn, mlp

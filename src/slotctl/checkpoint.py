@@ -129,3 +129,11 @@ def summary(path: str | os.PathLike) -> dict:
             "metrics": m.get("metrics"), "parent": m.get("parent"),
             "parameters": int(sum(v.numel() for v in ck.model.values())),
             "size_bytes": ck.path.stat().st_size}
+
+
+def model_config(cls, ck: Checkpoint, key: str = "model"):
+    """The dataclass config stored under meta[key]; a one-line CheckpointError when its fields do not fit."""
+    try:
+        return cls(**ck.meta[key])
+    except (TypeError, KeyError) as exc:
+        raise CheckpointError(f"{ck.path}: its {key} config does not fit this slotctl {__version__} ({exc})")

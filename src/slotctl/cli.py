@@ -38,6 +38,31 @@ def _shard(text: str) -> tuple[int, int]:
     return i, n
 
 
+# Flags shared by several commands (the same meaning everywhere).
+_STEPS = typer.Option(100_000, help="Training steps (a time limit may stop it first).")
+_TIME_LIMIT = typer.Option(None, "--time-limit", help="Stop after this many minutes, checkpoint, exit 0.")
+_LR = typer.Option(1e-3, help="Peak learning rate (Adam).")
+_SEED = typer.Option(0, help="Seed for initialisation and batches.")
+_TRAIN_DEVICE = typer.Option("auto", help="auto, cpu or cuda.")
+_PRECISION = typer.Option("auto", help="auto (bf16 where fast), bf16 or fp32.")
+_RESUME = typer.Option(False, help="Continue the run in --out from its latest checkpoint.")
+_CKPT_EVERY = typer.Option(500, help="Checkpoint every N steps.")
+_JSON = typer.Option(False, "--json", help="Print one JSON summary on stdout.")
+
+
+def _trained(result: dict, out: Path, what: str, unit: str, json_out: bool) -> None:
+    """The closing line of a training command (rank 0 only) and its --json summary."""
+    if result.get("rank", 0) != 0:
+        return
+    if result["new_steps"] == 0:
+        err.print(f"nothing to train: {out} is already at step {result['steps']} -> {result['checkpoint']}")
+    else:
+        err.print(f"[green]trained[/] {what}to step {result['steps']} in {result['seconds']:.0f} s "
+                  f"({result['img_per_s']} {unit}), loss {result['final_loss']} -> {result['checkpoint']}")
+    if json_out:
+        emit_json(result)
+
+
 @app.command()
 def collect(
     out: Path = typer.Option(Path("datasets/default.h5"), "--out", help="Dataset file to write (.h5)."),
@@ -53,7 +78,7 @@ def collect(
     shard: str = typer.Option("0/1", help="Write shard I of N (episodes i with i % N == I)."),
     resume: bool = typer.Option(False, help="Continue an interrupted or smaller dataset at --out."),
     overwrite: bool = typer.Option(False, help="Replace an existing dataset at --out."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON summary on stdout."),
+    json_out: bool = _JSON,
 ):
     """Collect robosuite pushing episodes (I_t, a_t, I_t+1) into an HDF5 dataset."""
     with guarded():
@@ -79,21 +104,21 @@ def train_transport(
     data: Path = typer.Argument(..., help="Dataset (.h5 file or folder of shards)."),
     out: Path = typer.Option(Path("checkpoints/transport"), "--out", help="Run directory."),
     slots: Optional[int] = typer.Option(None, help="Slots K (default: objects + 2, for table and robot)."),
-    steps: int = typer.Option(100_000, help="Training steps (a time limit may stop it first)."),
-    time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Stop after this many minutes, checkpoint, exit 0."),
+    steps: int = _STEPS,
+    time_limit: Optional[float] = _TIME_LIMIT,
     batch: int = typer.Option(32, help="Pairs per step (each pair is two images)."),
-    lr: float = typer.Option(1e-3, help="Peak learning rate (Adam)."),
+    lr: float = _LR,
     warmup: int = typer.Option(300, help="Linear learning-rate warm-up steps."),
-    seed: int = typer.Option(0, help="Seed for initialisation and batches."),
-    device: str = typer.Option("auto", help="auto, cpu or cuda."),
-    precision: str = typer.Option("auto", help="auto (bf16 where fast), bf16 or fp32."),
+    seed: int = _SEED,
+    device: str = _TRAIN_DEVICE,
+    precision: str = _PRECISION,
     no_transport: bool = typer.Option(False, "--no-transport", help="Plain Slot Attention baseline."),
-    resume: bool = typer.Option(False, help="Continue the run in --out from its latest checkpoint."),
+    resume: bool = _RESUME,
     max_gap: Optional[int] = typer.Option(None, help="Most frames between source and target (default: any)."),
     eval_every: int = typer.Option(0, help="Held-out MSE and mIoU every N steps (0: never)."),
-    ckpt_every: int = typer.Option(500, help="Checkpoint every N steps."),
+    ckpt_every: int = _CKPT_EVERY,
     workers: int = typer.Option(0, help="DataLoader worker processes (0 reads in the training process)."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON summary on stdout."),
+    json_out: bool = _JSON,
 ):
     """Train SlotTransport (or, with --no-transport, plain Slot Attention) on a dataset, no labels used."""
     with guarded():
@@ -104,38 +129,171 @@ def train_transport(
                      warmup=warmup, seed=seed, device=device, precision=precision, transport=not no_transport,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
                      workers=workers, progress=progress)
-        if result.get("rank", 0) == 0:
-            if result["new_steps"] == 0:
-                err.print(f"nothing to train: {out} is already at step {result['steps']} -> {result['checkpoint']}")
-            else:
-                err.print(f"[green]trained[/] to step {result['steps']} in {result['seconds']:.0f} s "
-                          f"({result['img_per_s']} img/s), loss {result['final_loss']} -> {result['checkpoint']}")
-            if json_out:
-                emit_json(result)
+        _trained(result, out, "", "img/s", json_out)
+
+
+@app.command("train-gnn")
+def train_gnn(
+    data: Path = typer.Argument(..., help="Dataset (.h5 file or folder of shards)."),
+    transport: Path = typer.Option(..., "--transport", help="Trained SlotTransport checkpoint or run directory (frozen)."),
+    out: Path = typer.Option(Path("checkpoints/gnn"), "--out", help="Run directory."),
+    model: str = typer.Option("gnn", help="gnn (SlotGNN) or mlp (SlotMLP ablation)."),
+    rounds: int = typer.Option(1, help="Message-passing rounds (gnn)."),
+    hidden: int = typer.Option(128, help="Width of f_edge/f_node (and of SlotMLP, x4)."),
+    steps: int = _STEPS,
+    time_limit: Optional[float] = _TIME_LIMIT,
+    batch: int = typer.Option(32, help="Windows per step."),
+    lr: float = _LR,
+    warmup: int = typer.Option(200, help="Linear learning-rate warm-up steps."),
+    seed: int = _SEED,
+    device: str = _TRAIN_DEVICE,
+    precision: str = _PRECISION,
+    resume: bool = _RESUME,
+    rollout_steps: int = typer.Option(1, "--rollout-steps", help="Train through k-step rollouts (1: single step)."),
+    image_weight: float = typer.Option(1.0, "--image-weight", help="Weight of the image MSE beside the slot MSE."),
+    eval_every: int = typer.Option(0, help="Held-out single-step MSE every N steps (0: never)."),
+    ckpt_every: int = _CKPT_EVERY,
+    cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Slot cache folder (default $SLOTCTL_CACHE or ~/.cache/slotctl)."),
+    json_out: bool = _JSON,
+):
+    """Train SlotGNN (or SlotMLP) on slots of a frozen SlotTransport: predict z_t+1 from z_t and the push a_t."""
+    with guarded():
+        from slotctl.train.run import train_gnn as run
+
+        progress = TrainProgress("train-gnn", unit="samples/s")
+        result = run(data=data, transport=transport, out=out, model=model, rounds=rounds, hidden=hidden, steps=steps,
+                     time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, seed=seed, device=device,
+                     precision=precision, resume=resume, rollout_steps=rollout_steps, image_weight=image_weight,
+                     eval_every=eval_every, ckpt_every=ckpt_every, cache_dir=cache_dir, progress=progress)
+        _trained(result, out, f"{model} ", "samples/s", json_out)
+
+
+def _cuda_check(device: str) -> None:
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
 
 
 @app.command()
 def evaluate(
-    ckpt: Path = typer.Argument(..., help="Checkpoint file or run directory."),
+    ckpt: Path = typer.Argument(..., help="Checkpoint file or run directory (transport or dynamics)."),
     data: Path = typer.Argument(..., help="Dataset to evaluate on (ideally scenes from unseen seeds)."),
     split: str = typer.Option("valid", help="train, valid or all."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
+    compare: Optional[list[Path]] = typer.Option(None, "--compare", help="More dynamics checkpoints for one table and plot."),
+    horizon: int = typer.Option(10, help="Rollout horizon H for dynamics (capped by episode length)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Where to write the picture (default: next to CKPT)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
-    """Evaluate a checkpoint: MSE, LPIPS, mIoU and consistent mIoU of its slots."""
+    """Evaluate a checkpoint: slots (MSE, LPIPS, mIoU, consistent mIoU) or dynamics (1-step and rollout errors)."""
     with guarded():
-        from slotctl.eval.transport import evaluate as run
-        from slotctl.report import print_eval
+        from slotctl import checkpoint
+        from slotctl.report import print_dynamics_eval, print_eval
 
-        if device == "cuda":
-            import torch
+        _cuda_check(device)
+        kind = checkpoint.load(ckpt).kind
+        base = Path(ckpt) if Path(ckpt).is_dir() else Path(ckpt).parent
+        if kind == "dynamics":
+            from slotctl.eval.dynamics import evaluate as run
 
-            if not torch.cuda.is_available():
-                raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
-        picture = out or (Path(ckpt) if Path(ckpt).is_dir() else Path(ckpt).parent) / f"eval_{split}.png"
-        result = run(ckpt, data, split=split, device=device, picture=picture)
-        print_eval(result)
+            if horizon < 1:
+                raise ValueError(f"--horizon must be at least 1, got {horizon}")
+            result = run([ckpt, *(compare or [])], data, split=split, device=device, horizon=horizon,
+                         plot=out or base / f"rollout_error_{split}.png")
+            print_dynamics_eval(result)
+        else:
+            from slotctl.eval.transport import evaluate as run
+
+            if compare:
+                raise ValueError("--compare is for dynamics checkpoints; evaluate transport checkpoints one by one")
+            result = run(ckpt, data, split=split, device=device, picture=out or base / f"eval_{split}.png")
+            print_eval(result)
+        if json_out:
+            emit_json(result)
+
+
+@app.command()
+def rollout(
+    ckpt: Path = typer.Argument(..., help="Dynamics checkpoint file or run directory."),
+    out: Path = typer.Option(Path("results/rollout"), "--out", help="Folder for frames, strip, GIF, rollout.json."),
+    data: Optional[Path] = typer.Option(None, "--data", help="Dataset to take the first frame and pushes from."),
+    episode: int = typer.Option(0, help="Episode index in --data."),
+    image: Optional[Path] = typer.Option(None, "--image", help="First frame I_0 (PNG) instead of --data."),
+    actions: Optional[Path] = typer.Option(None, "--actions", help="JSON list of pushes [u0, v0, u1, v1] in [0, 1]."),
+    horizon: Optional[int] = typer.Option(None, help="Use only the first N pushes."),
+    device: str = typer.Option("cpu", help="cpu or cuda."),
+    json_out: bool = _JSON,
+):
+    """Predict future frames from one image and a push sequence by rolling the dynamics forward."""
+    with guarded():
+        from slotctl.rollout import rollout as run
+
+        _cuda_check(device)
+        if horizon is not None and horizon < 1:
+            raise ValueError(f"--horizon must be at least 1, got {horizon}")
+        result = run(ckpt, out, data=data, episode=episode, image=image, actions=actions, horizon=horizon,
+                     device=device)
+        mse = f", mean MSE {sum(result['mse']) / len(result['mse']):.5f}" if result.get("mse") else ""
+        err.print(f"[green]rolled out[/] {result['horizon']} pushes{mse} -> {result['strip']}, {result['gif']}")
+        if json_out:
+            emit_json(result)
+
+
+@app.command()
+def plan(
+    ckpt: Path = typer.Argument(..., help="Dynamics checkpoint file or run directory."),
+    image: Optional[Path] = typer.Option(None, "--image", help="Current camera image (PNG): plan the next push."),
+    goal: Optional[Path] = typer.Option(None, "--goal", help="Goal image (PNG) of the arrangement to reach."),
+    sim: bool = typer.Option(False, "--sim", help="Closed loop in simulation on seeded scenes instead of images."),
+    trials: int = typer.Option(10, help="--sim: number of trials (scenes)."),
+    max_steps: int = typer.Option(10, "--max-steps", help="--sim: most pushes per trial."),
+    goal_pushes: int = typer.Option(2, "--goal-pushes", help="--sim: object-directed pushes that make the goal."),
+    success_cm: float = typer.Option(2.0, "--success-cm", help="--sim: success when the mean object error is below this."),
+    seed: int = typer.Option(1000, help="--sim: trial seeds derive from this (keep it away from training seeds)."),
+    compare: Optional[list[Path]] = typer.Option(None, "--compare", help="--sim: more dynamics checkpoints on the same trials."),
+    no_random: bool = typer.Option(False, "--no-random", help="--sim: skip the random-push baseline."),
+    horizon: int = typer.Option(2, help="Pushes per planned sequence (1 to 3 is sensible)."),
+    samples: int = typer.Option(512, help="Sampled sequences per optimiser iteration."),
+    iters: int = typer.Option(4, help="Optimiser iterations per replanning step."),
+    optimizer: str = typer.Option("cem", help="cem or mppi."),
+    device: str = typer.Option("cpu", help="cpu or cuda."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Folder for pictures (plan strip, per-trial strips)."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+):
+    """Plan pushes toward a goal image by MPC in slot space: one step from images, or closed loop with --sim."""
+    with guarded():
+        from slotctl.plan.mpc import PlanConfig
+        from slotctl.report import print_plan, print_sim
+
+        _cuda_check(device)
+        cfg = PlanConfig(optimizer=optimizer, horizon=horizon, samples=samples, iters=iters)
+        cfg.validate()
+        if sim:
+            from slotctl.plan.closed_loop import TrialConfig, simulate
+
+            if image is not None or goal is not None:
+                raise ValueError("--sim makes its own scenes and goals; drop --image/--goal")
+            tcfg = TrialConfig(trials=trials, max_steps=max_steps, goal_pushes=goal_pushes, success_cm=success_cm,
+                               seed=seed, random_baseline=not no_random)
+            progress = EpisodeProgress("plan --sim", unit="trials x methods")
+            try:
+                result = simulate([ckpt, *(compare or [])], cfg, tcfg, out=out, device=device, progress=progress)
+            finally:
+                progress.stop()
+            print_sim(result)
+        else:
+            from slotctl.plan.step import plan_images
+
+            if image is None or goal is None:
+                raise ValueError("give --image CURRENT.png and --goal GOAL.png, or --sim for closed-loop trials")
+            if compare:
+                raise ValueError("--compare is for --sim")
+            result = plan_images(ckpt, image, goal, cfg, device=device,
+                                 out=(out / "plan.png") if out else None,
+                                 warn=lambda m: err.print(f"[yellow]warning:[/] {m}"))
+            print_plan(result)
         if json_out:
             emit_json(result)
 

@@ -26,7 +26,9 @@ def emit_json(obj: dict) -> None:
 
 
 def fail(message: str, code: int = EXIT_USAGE) -> None:
-    err.print(f"[bold red]error:[/] {message}", soft_wrap=True, markup=True)
+    from rich.markup import escape
+
+    err.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True, markup=True)
     raise SystemExit(code)
 
 
@@ -51,8 +53,8 @@ def guarded():
 class EpisodeProgress:
     """rich progress bar for collection: episodes done, pushes/s and ETA, on stderr."""
 
-    def __init__(self, label: str = "collect", enabled: bool = True):
-        self.label, self.enabled = label, enabled
+    def __init__(self, label: str = "collect", enabled: bool = True, unit: str = "episodes"):
+        self.label, self.enabled, self.unit = label, enabled, unit
         self.bar: Progress | None = None
 
     def start(self, total: int, completed: int, steps: int) -> None:
@@ -62,7 +64,7 @@ class EpisodeProgress:
         if not self.enabled:
             return
         self.bar = Progress(TextColumn(f"[bold]{self.label}[/]"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("episodes"), TextColumn("{task.fields[rate]}"), TimeElapsedColumn(),
+                            TextColumn(self.unit), TextColumn("{task.fields[rate]}"), TimeElapsedColumn(),
                             TextColumn("ETA"), TimeRemainingColumn(), console=err, transient=False)
         self.bar.start()
         self.task = self.bar.add_task(self.label, total=total, completed=completed, rate="")
@@ -84,8 +86,8 @@ class EpisodeProgress:
 class TrainProgress:
     """rich progress for training: steps (or minutes under --time-limit), loss, img/s, ETA, on stderr."""
 
-    def __init__(self, label: str, enabled: bool = True):
-        self.label, self.enabled, self.bar = label, enabled, None
+    def __init__(self, label: str, enabled: bool = True, unit: str = "img/s"):
+        self.label, self.enabled, self.bar, self.unit = label, enabled, None, unit
 
     def start(self, total: int | None, limit: float | None) -> None:
         if not self.enabled:
@@ -99,13 +101,15 @@ class TrainProgress:
     def update(self, steps: int, elapsed: float, last: dict) -> None:
         if self.bar is None:
             return
-        rate = f"{last['img_per_s']:.0f} img/s" if last.get("img_per_s") else ""
+        rate = f"{last['img_per_s']:.0f} {self.unit}" if last.get("img_per_s") else ""
         self.bar.update(self.task, completed=min(elapsed, self.limit) if self.limit else steps,
                         info=f"step {last['step']} loss {last['loss']:.5f} {rate}")
 
     def note(self, message: str) -> None:
         if self.bar is not None:
             self.bar.console.print(message)
+        elif self.enabled:
+            err.print(message)
 
     def stop(self) -> None:
         if self.bar is not None:

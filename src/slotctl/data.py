@@ -72,3 +72,32 @@ def to_float(images: torch.Tensor, device, channels_last: bool = True) -> torch.
     """uint8 (B, H, W, 3) -> float (B, 3, H, W) in [0, 1] on device (a channels_last view: no copy)."""
     x = images.to(device, non_blocking=True).permute(0, 3, 1, 2).float().div_(255.0)
     return x.contiguous(memory_format=torch.channels_last) if channels_last else x.contiguous()
+
+
+class WindowBatches(torch.utils.data.Dataset):
+    """Item `step` -> B random windows of k pushes: slots z^{t..t+k} (B, k+1, K, d), pushes a_{t..t+k-1} (B, k, 4),
+    frames I_{t+1..t+k} uint8 (B, k, H, W, 3). Seeded by (seed, step, rank) like PairBatches."""
+
+    def __init__(self, slots: torch.Tensor, actions: torch.Tensor, images: torch.Tensor, lengths: np.ndarray,
+                 batch: int, k: int, seed: int, rank: int = 0):
+        """slots/images hold every frame of the split's episodes back to back (lengths: frames per episode); actions
+        every push, back to back (lengths - 1 per episode)."""
+        self.slots, self.actions, self.images = slots, actions, images
+        self.lengths, self.batch, self.k, self.seed, self.rank = lengths, batch, k, seed, rank
+        self.frame_off = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        self.push_off = np.concatenate([[0], np.cumsum(lengths - 1)[:-1]])
+        self.usable = np.flatnonzero(lengths - 1 >= k)
+        if not len(self.usable):
+            raise ValueError(f"no episode has {k} pushes; lower --rollout-steps")
+
+    def __len__(self) -> int:
+        return 2 ** 62
+
+    def __getitem__(self, step: int):
+        rng = np.random.default_rng([self.seed, step, self.rank])
+        ep = self.usable[rng.integers(len(self.usable), size=self.batch)]
+        t = (rng.random(self.batch) * (self.lengths[ep] - self.k)).astype(np.int64)
+        j = np.arange(self.k + 1)
+        frames = torch.from_numpy(self.frame_off[ep, None] + t[:, None] + j)
+        pushes = torch.from_numpy(self.push_off[ep, None] + t[:, None] + j[:-1])
+        return self.slots[frames], self.actions[pushes], self.images[frames[:, 1:]]

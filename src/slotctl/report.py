@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from rich.table import Table
 
 from slotctl.console import err
@@ -67,3 +69,50 @@ def print_checkpoint(s: dict) -> None:
     for k, v in rows:
         t.add_row(k, v)
     err.print(t)
+
+
+def print_dynamics_eval(r: dict) -> None:
+    rows = r.get("compare") or [r]
+    t = Table(title=f"evaluate dynamics on {r['data']} ({r['split']}, {r['n_tuples']} tuples, "
+                    f"{r['n_episodes']} episodes)", title_justify="left")
+    for col in ("model", "run", "1-step MSE (x1e-2)", "1-step mIoU %", "consistent %",
+                f"rollout MSE @1 / @{r['horizon']} (x1e-2)"):
+        t.add_column(col, justify="right")
+    for x in rows:
+        t.add_row(x["name"], Path(x["checkpoint"]).parent.name, f"{100 * x['mse_1step']:.3f}", f"{100 * x['miou_1step']:.1f}",
+                  f"{100 * x['miou_1step_consistent']:.1f}",
+                  f"{100 * x['rollout_mse'][0]:.3f} / {100 * x['rollout_mse'][-1]:.3f}")
+    err.print(t)
+    if r.get("plot"):
+        err.print(f"error against horizon: {r['plot']}")
+
+
+def print_plan(r: dict) -> None:
+    a, p = r["action"], r["action_px"]
+    err.print(f"next push: ({a[0]:.3f}, {a[1]:.3f}) -> ({a[2]:.3f}, {a[3]:.3f}) normalised, "
+              f"({p[0]:.1f}, {p[1]:.1f}) -> ({p[2]:.1f}, {p[3]:.1f}) px of {r['image_size']}x{r['image_size']}")
+    err.print(f"plan of {len(r['plan'])}: " + "; ".join("(" + ", ".join(f"{x:.3f}" for x in s) + ")" for s in r["plan"]))
+    err.print(f"slot cost {r['current_cost']:.5f} now -> {r['predicted_cost']:.5f} predicted after the plan "
+              f"({r['optimizer']}, {r['samples']} samples x {r['iters']} iterations, {r['replan_ms']:.0f} ms)")
+    if r.get("picture"):
+        err.print(f"current, goal, predicted: {r['picture']}")
+
+
+def print_sim(r: dict) -> None:
+    tc = r["trial_config"]
+    t = Table(title=f"closed-loop planning: {tc['trials']} trials, {tc['goal_pushes']}-push goals, at most "
+                    f"{tc['max_steps']} pushes, success < {tc['success_cm']} cm", title_justify="left")
+    for col in ("method", "success %", "mean final error (cm)", "mean pushes"):
+        t.add_column(col, justify="right")
+    for c in r["compare"]:
+        name = {"gnn": "SlotGNN", "mlp": "SlotMLP"}.get(c["model"], c["model"])
+        t.add_row(f"{name} ({c['name']})", f"{100 * c['success_rate']:.0f}", f"{c['mean_final_error_cm']:.2f}",
+                  f"{c['mean_pushes']:.1f}")
+    if r.get("baseline_random"):
+        b = r["baseline_random"]
+        t.add_row("random pushes", f"{100 * b['success_rate']:.0f}", f"{b['mean_final_error_cm']:.2f}",
+                  f"{b['mean_pushes']:.1f}")
+    err.print(t)
+    start = sum(x["start_error_cm"] for x in r["trials"]) / max(len(r["trials"]), 1)
+    err.print(f"mean start error {start:.2f} cm; replanning {r['replan_ms_mean']} ms per push"
+              + (f"; strips in {r['out']}" if r.get("out") else ""))

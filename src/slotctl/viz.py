@@ -55,3 +55,77 @@ def slot_panel(images, recon, masks, rgb, gt_masks=None, n: int = 4) -> np.ndarr
         row += [to_uint8(masks[b, k, ..., None] * rgb[b, k] + (1 - masks[b, k, ..., None])) for k in range(len(masks[b]))]
         rows.append(row)
     return grid(rows)
+
+
+def draw_push(img: np.ndarray, action, colour_rgb=(255, 200, 0)) -> np.ndarray:
+    """A copy of uint8 (H, W, 3) with the push a = (u0, v0, u1, v1) drawn as an arrow (normalised coordinates)."""
+    import cv2
+
+    h, w = img.shape[:2]
+    u0, v0, u1, v1 = (float(x) for x in action)
+    out = np.ascontiguousarray(img).copy()
+    p0, p1 = (int(u0 * w), int(v0 * h)), (int(u1 * w), int(v1 * h))
+    cv2.arrowedLine(out, p0, p1, colour_rgb, 1, cv2.LINE_AA, tipLength=0.3)
+    return out
+
+
+def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = "", size=(640, 400)) -> np.ndarray:
+    """A plain line chart (uint8 RGB) of named series against 1..n, axes with tick labels, a legend."""
+    import cv2
+
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 70, 20, 30, 50
+    n = max(len(v) for v in series.values())
+    ymax = max(max(v) for v in series.values()) * (1.15 + 0.1 * len(series)) or 1.0  # headroom for the legend
+    x = lambda i: int(left + (i - 1) / max(n - 1, 1) * (w - left - right))  # noqa: E731
+    y = lambda v: int(h - bottom - v / ymax * (h - top - bottom))  # noqa: E731
+    font, grey = cv2.FONT_HERSHEY_SIMPLEX, (90, 90, 90)
+    cv2.line(img, (left, h - bottom), (w - right, h - bottom), grey, 1)
+    cv2.line(img, (left, top), (left, h - bottom), grey, 1)
+    for i in range(1, n + 1):
+        cv2.putText(img, str(i), (x(i) - 4, h - bottom + 16), font, 0.4, grey, 1, cv2.LINE_AA)
+    for f in np.linspace(0, 1, 5):
+        cv2.putText(img, f"{f * ymax:.4f}", (4, y(f * ymax) + 4), font, 0.35, grey, 1, cv2.LINE_AA)
+    cv2.putText(img, xlabel, (w // 2 - 50, h - 12), font, 0.45, grey, 1, cv2.LINE_AA)
+    cv2.putText(img, ylabel, (4, 12), font, 0.45, grey, 1, cv2.LINE_AA)
+    for s, (name, vals) in enumerate(series.items()):
+        c = tuple(int(v) for v in PALETTE[2 + s % (len(PALETTE) - 2)])
+        pts = np.array([[x(i + 1), y(v)] for i, v in enumerate(vals)], np.int32)
+        cv2.polylines(img, [pts], False, c, 2, cv2.LINE_AA)
+        for p in pts:
+            cv2.circle(img, tuple(int(q) for q in p), 3, c, -1, cv2.LINE_AA)
+        cv2.putText(img, name, (left + 10, top + 16 + 18 * s), font, 0.45, c, 1, cv2.LINE_AA)
+    return img
+
+
+def save_gif(path: Path, frames: list[np.ndarray], ms: int = 400) -> None:
+    """An animated GIF of uint8 (H, W, 3) frames, looping, written atomically."""
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    imgs = [Image.fromarray(f) for f in frames]
+    imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=ms, loop=0)
+    tmp.replace(path)
+
+
+def load_image(path: Path) -> np.ndarray:
+    """uint8 RGB (H, W, 3) of an image file; a ValueError naming the file if it cannot be read."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"))
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such image file")
+    except (UnidentifiedImageError, OSError) as exc:
+        raise ValueError(f"{path}: not a readable image ({type(exc).__name__})")
+
+
+def resize(img: np.ndarray, size: int) -> np.ndarray:
+    """Square uint8 image resized to size x size (area interpolation when shrinking)."""
+    import cv2
+
+    interp = cv2.INTER_AREA if img.shape[0] > size else cv2.INTER_LINEAR
+    return cv2.resize(img, (size, size), interpolation=interp)

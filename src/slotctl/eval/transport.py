@@ -17,7 +17,7 @@ LPIPS_HELP = ("the lpips AlexNet backbone needs torchvision's alexnet-owt-7be5be
 
 
 def load_model(ck: checkpoint.Checkpoint) -> SlotTransport:
-    model = SlotTransport(TransportConfig(**ck.meta["model"]))
+    model = SlotTransport(checkpoint.model_config(TransportConfig, ck))
     model.load_state_dict(ck.model)
     return model.eval()
 

@@ -33,15 +33,14 @@ from robosuite.models.tasks import ManipulationTask  # noqa: E402
 from robosuite.utils.placement_samplers import UniformRandomSampler  # noqa: E402
 
 from slotctl.sim.camera import look_at_quat  # noqa: E402
+from slotctl.sim.workspace import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y  # noqa: E402, F401
 
 logging.disable(logging.NOTSET)
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 
 ASSETS = Path(__file__).parent / "assets"
 TABLE_SIZE = (0.8, 0.8, 0.05)
-TABLE_TOP = 0.8  # z of the table surface (robosuite's TableArena offset)
 PLACE_X, PLACE_Y = (-0.12, 0.14), (-0.16, 0.16)  # object placement region, metres, table frame
-WORKSPACE_X, WORKSPACE_Y = (-0.17, 0.19), (-0.21, 0.21)  # every push point stays inside this box
 MAX_OBJECTS = 6
 CAMERAS = {
     # name: (eye, target, fovy degrees)
@@ -274,6 +273,17 @@ class Scene:
 
     def eef_pos(self) -> np.ndarray:
         return self.data.site_xpos[self.eef_site].astype(np.float32)
+
+    def get_state(self) -> np.ndarray:
+        """The full integration state (time, qpos, qvel, act, ctrl, warm start, ...): set_state restores it exactly."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, state, spec)
+        return state
+
+    def set_state(self, state: np.ndarray) -> None:
+        mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(self.model, self.data)
 
     def reset(self, rng: np.random.Generator) -> None:
         self.env.place_objects(rng)

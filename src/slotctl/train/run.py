@@ -31,11 +31,54 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         from slotctl import checkpoint
 
         old = checkpoint.load(out, kind="transport")
-        if old.meta["model"] != cfg.to_dict():
+        if checkpoint.model_config(TransportConfig, old).to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --slots/--no-transport to resume")
     task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap)
     result = train(task, loop, out, progress)
     result["rank"] = int(os.environ.get("RANK", "0"))
     result["model"] = cfg.to_dict()
+    return result
+
+
+def train_gnn(data: Path, transport: Path, out: Path, model: str, rounds: int, hidden: int, steps: int,
+              time_limit: float | None, batch: int, lr: float, warmup: int, seed: int, device: str, precision: str,
+              resume: bool, rollout_steps: int, image_weight: float, eval_every: int, ckpt_every: int,
+              cache_dir: Path | None, progress=None) -> dict:
+    from slotctl import checkpoint
+    from slotctl.models.dynamics import DynamicsConfig
+    from slotctl.train.dynamics import DynamicsTask
+
+    if out.exists() and (out / "latest").exists() and not resume:
+        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    if rollout_steps < 1:
+        raise ValueError(f"--rollout-steps must be at least 1, got {rollout_steps}")
+    if image_weight < 0:
+        raise ValueError(f"--image-weight must be >= 0, got {image_weight}")
+    parent = checkpoint.load(transport, kind="transport")
+    cfg = DynamicsConfig(num_slots=parent.meta["model"]["num_slots"], slot_dim=parent.meta["model"]["slot_dim"],
+                         model=model, hidden=hidden, rounds=rounds)
+    cfg.validate()
+    loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, seed=seed,
+                      device=device, precision=precision, eval_every=eval_every, ckpt_every=ckpt_every,
+                      resume=resume)
+    loop.validate()
+    if resume and (out / "latest").exists():
+        old = checkpoint.load(out, kind="dynamics")
+        if old.meta["parent"]["fingerprint"] != parent.fingerprint:
+            raise ValueError(f"{out} was trained on transport {old.meta['parent']['fingerprint']} "
+                             f"({old.meta['parent']['path']}), not {parent.path} ({parent.fingerprint}); "
+                             "resume with that --transport or start a new --out")
+        if checkpoint.model_config(DynamicsConfig, old) != cfg:
+            raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
+                             "pass the same --model/--rounds/--hidden to resume")
+    task = DynamicsTask(data=data, transport_ckpt=transport, model_cfg=cfg, batch=batch, seed=seed,
+                        rollout_steps=rollout_steps, image_weight=image_weight, cache_dir=cache_dir)
+    if progress is not None:
+        progress.note(f"slot cache {'hit' if task.table.hit else 'built'}: {task.table.path}")
+    result = train(task, loop, out, progress)
+    result["rank"] = int(os.environ.get("RANK", "0"))
+    result["model"] = cfg.to_dict()
+    result["slot_cache"] = {"path": str(task.table.path), "hit": task.table.hit}
+    result["samples_per_s"] = result["img_per_s"]
     return result

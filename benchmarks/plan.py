@@ -1,0 +1,65 @@
+"""Speed of one replanning step: S samples x horizon h x I iterations of CEM through SlotGNN, and where time goes.
+
+    python benchmarks/plan.py [--samples 512] [--horizon 3] [--iters 4] [--repeats 10] [--json]
+
+Uses a SlotGNN of train-gnn's default shapes (K = 5, d = 64, hidden 128) with random weights: speed does not depend
+on the weights. `dynamics_ms` is the time spent in the batched dynamics rollouts (only feasible samples are rolled:
+`feasible_per_iter` of them per iteration); the rest of `replan_ms` is sampling, feasibility checks and the refit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from report import emit
+
+from slotctl.models.dynamics import DynamicsConfig, WorldModel
+from slotctl.models.transport import SlotTransport, TransportConfig
+from slotctl.plan.mpc import PlanConfig, SlotPlanner
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, default=512)
+    ap.add_argument("--horizon", type=int, default=3)
+    ap.add_argument("--iters", type=int, default=4)
+    ap.add_argument("--model", default="gnn")
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    world = WorldModel(SlotTransport(TransportConfig()), DynamicsConfig(num_slots=5, slot_dim=64, model=args.model))
+    world.eval()
+    ws = [[0.169, 0.311], [0.022, 0.806], [0.978, 0.806], [0.831, 0.311]]  # the default angled camera's workspace
+    planner = SlotPlanner(world, PlanConfig(horizon=args.horizon, samples=args.samples, iters=args.iters), ws)
+    z, zg = torch.randn(5, 64), torch.randn(5, 64)
+    for _ in range(3):
+        planner.plan(z, zg)
+    inner, spent, rolled = planner.rollout_cost, [0.0], [0]
+
+    def timed(*a):  # the batched dynamics rollouts of the feasible samples, timed inside plan()
+        t = time.perf_counter()
+        out = inner(*a)
+        spent[0] += time.perf_counter() - t
+        rolled[0] += len(a[2])
+        return out
+
+    planner.rollout_cost = timed
+    total, dyn, n = [], [], []
+    for _ in range(args.repeats):
+        spent[0], rolled[0] = 0.0, 0
+        total.append(planner.plan(z, zg)["replan_ms"])
+        dyn.append(1000 * spent[0])
+        n.append(rolled[0] / args.iters)
+    emit({"samples": args.samples, "horizon": args.horizon, "iters": args.iters, "model": args.model,
+          "threads": torch.get_num_threads(), "replan_ms": round(statistics.median(total), 1),
+          "dynamics_ms": round(statistics.median(dyn), 1),
+          "feasible_per_iter": round(statistics.mean(n), 1),
+          "other_ms": round(statistics.median(total) - statistics.median(dyn), 1)}, args.json)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,137 @@
+"""Evaluation of dynamics checkpoints: single-step MSE and mIoU at t+1, long-horizon rollout MSE, pictures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slotctl import checkpoint, episodes
+from slotctl.data import Frames, to_float
+from slotctl.eval import metrics
+from slotctl.models.dynamics import DynamicsConfig, WorldModel
+from slotctl.models.transport import SlotTransport, TransportConfig
+
+MODEL_NAMES = {"gnn": "SlotGNN", "mlp": "SlotMLP"}
+
+
+def load_world(ckpt: str | Path, transport: str | Path | None = None) -> tuple[WorldModel, checkpoint.Checkpoint]:
+    """A dynamics checkpoint with its SlotTransport (stored inside it). With `transport`, that checkpoint must be the
+    parent it was trained on: another one is refused."""
+    ck = checkpoint.load(ckpt, kind="dynamics")
+    if transport is not None:
+        other = checkpoint.load(transport, kind="transport")
+        if other.fingerprint != ck.meta["parent"]["fingerprint"]:
+            raise checkpoint.CheckpointError(
+                f"{ck.path} was trained on transport {ck.meta['parent']['fingerprint']} "
+                f"({ck.meta['parent']['path']}), not on {other.path} ({other.fingerprint}); retrain it with train-gnn")
+    world = WorldModel(SlotTransport(checkpoint.model_config(TransportConfig, ck, "transport")),
+                       checkpoint.model_config(DynamicsConfig, ck))
+    world.load_state_dict(ck.model)
+    return world.eval(), ck
+
+
+def _bf16(device: torch.device):
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu")
+
+
+@torch.no_grad()
+def decode_images(world: WorldModel, z: torch.Tensor, device, batch: int = 128) -> tuple[torch.Tensor, torch.Tensor]:
+    """Slots (N, K, d) -> images (N, 3, H, W) float in [0, 1] and slot label maps (N, H, W), on the CPU."""
+    imgs, labels = [], []
+    for i in range(0, len(z), batch):
+        with _bf16(device):
+            out = world.decode(z[i:i + batch].to(device))
+        imgs.append(out["recon"].float().clamp(0, 1).cpu())
+        labels.append(out["masks"][:, :, 0].float().argmax(1).cpu())
+    return torch.cat(imgs), torch.cat(labels)
+
+
+@torch.no_grad()
+def encode_images(world: WorldModel, images: torch.Tensor, device, batch: int = 128) -> torch.Tensor:
+    out = []
+    for i in range(0, len(images), batch):
+        with _bf16(device):
+            out.append(world.encode(to_float(images[i:i + batch], device)).float().cpu())
+    return torch.cat(out)
+
+
+@torch.no_grad()
+def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, actions: list[np.ndarray],
+                 num_entities: int, device, horizon: int = 10) -> dict:
+    """Metrics of one dynamics model on every (I_t, a_t, I_t+1) of the frames' episodes and H-step rollouts."""
+    dev = torch.device(device)
+    z = encode_images(world, frames.images, dev)
+    n, off = frames.lengths, frames.offsets
+    t_idx = np.concatenate([o + np.arange(k - 1) for o, k in zip(off, n)])  # every frame that has a next frame
+    acts = torch.from_numpy(np.concatenate(actions)).float()
+    with _bf16(dev):
+        z1 = torch.cat([world.dynamics(z[t_idx[i:i + 512]].to(dev), acts[i:i + 512].to(dev)).float().cpu()
+                        for i in range(0, len(t_idx), 512)])
+    img1, lab1 = decode_images(world, z1, dev)
+    nxt = torch.from_numpy(t_idx + 1)
+    truth = to_float(frames.images[nxt], "cpu", channels_last=False)
+    ep_of = np.repeat(np.arange(len(n)), n - 1)
+    k = world.cfg.num_slots
+    mse1 = metrics.mse(img1, truth)
+    miou1 = metrics.miou(lab1, frames.masks[nxt], k, num_entities)
+    miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities)
+    h = int(min(horizon, (n - 1).min()))
+    a0 = torch.from_numpy(np.stack([a[:h] for a in actions])).float()
+    with _bf16(dev):
+        zh = world(z[torch.from_numpy(off)].to(dev), a0.to(dev)).float().cpu()  # (E, h, K, d)
+    imgh, _ = decode_images(world, zh.flatten(0, 1), dev)
+    truth_h = to_float(frames.images[torch.from_numpy(off[:, None] + np.arange(1, h + 1)).flatten()], "cpu",
+                       channels_last=False)
+    roll = metrics.mse(imgh, truth_h).reshape(len(n), h).mean(0)
+    return {"kind": "dynamics", "checkpoint": str(ck.path), "model": ck.meta["model"]["model"],
+            "name": MODEL_NAMES[ck.meta["model"]["model"]], "step": ck.meta["step"],
+            "mse_1step": round(float(mse1.mean()), 6), "miou_1step": round(float(miou1.mean()), 4),
+            "miou_1step_consistent": round(float(miou1c.mean()), 4),
+            "rollout_mse": [round(float(v), 6) for v in roll], "horizon": h,
+            "n_tuples": int(len(t_idx)), "n_episodes": int(len(n))}
+
+
+def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", device: str = "cpu",
+             horizon: int = 10, plot: Path | None = None) -> dict:
+    """The first checkpoint's metrics at the top level; with several, every one under `compare` and one plot."""
+    ds = episodes.Dataset.open(data)
+    frames = Frames(ds, split, "memory", with_masks=True)
+    actions = [ds.read(e, "actions") for e in frames.episodes]
+    results = []
+    for c in ckpts:
+        world, ck = load_world(c)
+        if ds.size != world.transport.cfg.image_size:
+            raise ValueError(f"{data}: images are {ds.size}px but {ck.path} works on "
+                             f"{world.transport.cfg.image_size}px")
+        world.to(device)
+        results.append(evaluate_one(world, ck, frames, actions, len(ds.legend), device, horizon))
+    out = {**results[0], "data": str(data), "split": split, "plot": str(plot) if plot else None}
+    if len(results) > 1:
+        out["compare"] = results
+    if plot is not None:
+        from slotctl.viz import line_plot, save_png
+
+        save_png(plot, line_plot({f"{r['name']} ({Path(r['checkpoint']).parent.name})": r["rollout_mse"]
+                                  for r in results}, xlabel="prediction step", ylabel="image MSE"))
+    return out
+
+
+@torch.no_grad()
+def step_picture(world, z: torch.Tensor, a: torch.Tensor, nxt: torch.Tensor, device, path: Path) -> None:
+    """Rows: I_t reconstructed, true I_t+1, predicted I_t+1, predicted slot masks (with the push drawn)."""
+    from slotctl.viz import colour, draw_push, grid, save_png, to_uint8
+
+    world.eval()
+    dev = torch.device(device)
+    z = z.to(dev)
+    with _bf16(dev):
+        now = world.decode(z)["recon"].float().clamp(0, 1)
+        out = world.decode(world.dynamics(z, a.to(dev)))
+    pred = out["recon"].float().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
+    labels = out["masks"][:, :, 0].float().argmax(1).cpu().numpy()
+    now = now.permute(0, 2, 3, 1).cpu().numpy()
+    rows = [[draw_push(to_uint8(now[i]), a[i].tolist()), nxt[i].numpy(), to_uint8(pred[i]), colour(labels[i])]
+            for i in range(len(z))]
+    save_png(path, grid(rows))

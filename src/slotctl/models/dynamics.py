@@ -1,0 +1,154 @@
+"""Slot dynamics conditioned on a push: SlotGNN (f_edge, f_node over a fully connected slot graph) and SlotMLP."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """Shapes of a dynamics model over K slots of size d and a 4-number push a_t."""
+
+    num_slots: int
+    slot_dim: int
+    model: str = "gnn"  # gnn | mlp
+    hidden: int = 128  # edge embedding and MLP width
+    rounds: int = 1  # message-passing rounds (gnn)
+    action_dim: int = 4
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def validate(self) -> None:
+        if self.model not in ("gnn", "mlp"):
+            raise ValueError(f"--model must be gnn or mlp, got {self.model!r}")
+        if self.rounds < 1:
+            raise ValueError(f"--rounds must be at least 1, got {self.rounds}")
+
+
+def mlp(i: int, h: int, o: int) -> nn.Sequential:
+    """Linear-LayerNorm-ReLU, Linear-ReLU, Linear: the normalised MLP of graph-network dynamics models."""
+    return nn.Sequential(nn.Linear(i, h), nn.LayerNorm(h), nn.ReLU(inplace=True), nn.Linear(h, h),
+                         nn.ReLU(inplace=True), nn.Linear(h, o))
+
+
+def _zero(layer: nn.Linear) -> nn.Linear:
+    """Zero-initialised output layer: an untrained model predicts z^{t+1} = z^t (no change), the right prior."""
+    nn.init.zeros_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class SlotGNN(nn.Module):
+    """z^{t+1} = z^t + Delta z, Delta z_k = f_out(n_k') after rounds of
+    e_ij' = f_edge(e_ij, n_i, n_j) and n_k' = f_node(n_k, sum_{i != k} e_ik', a_t); n_i = z_i, e_ij = f_e0(z_i, z_j).
+
+    f_edge and f_node are plain MLPs (Linear-LayerNorm-ReLU, Linear-ReLU, Linear); `forward` evaluates them exactly,
+    but in the cheap order: f_edge's first layer is linear in (e_ij, n_i, n_j), so its node terms are computed once
+    per node and broadcast to the K(K-1) edges, and in the last round the sum over senders is taken before
+    f_edge's (linear) last layer. Only the LayerNorm, one hidden matmul and the sum run per edge.
+    """
+
+    def __init__(self, cfg: DynamicsConfig):
+        super().__init__()
+        d, h, a, k = cfg.slot_dim, cfg.hidden, cfg.action_dim, cfg.num_slots
+        self.cfg = cfg
+        self.f_e0 = nn.Linear(2 * d, h)  # initial edge embedding from the two slots it joins
+        self.f_edge = mlp(h + 2 * d, h, h)
+        self.f_node = mlp(d + h + a, h, d)
+        self.f_out = _zero(nn.Linear(d, d))
+        # edges receiver-major: row k holds the K - 1 edges i -> k, i != k
+        send = torch.tensor([i for r in range(k) for i in range(k) if i != r])
+        self.register_buffer("send", send, persistent=False)
+        self.register_buffer("recv", torch.arange(k).repeat_interleave(k - 1), persistent=False)
+
+    def forward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """z (B, K, d), a (B, 4) in [0, 1] -> z^{t+1} (B, K, d). Equivariant to any permutation of the slots."""
+        b, k, d = z.shape
+        h = self.cfg.hidden
+        lin1, norm, lin2, lin3 = self.f_edge[0], self.f_edge[1], self.f_edge[3], self.f_edge[5]
+        w_e, w_i, w_j = lin1.weight.split([h, d, d], dim=1)
+        e0_i, e0_j = self.f_e0.weight.split([d, d], dim=1)
+        act = (a * 2 - 1).unsqueeze(1).expand(b, k, -1)  # centred push, one copy per node
+        n, e = z, None
+        for r in range(self.cfg.rounds):
+            if e is None:  # e_ij = f_e0(z_i, z_j) is linear too: fold it into the node terms
+                pre_i = F.linear(n, w_e @ e0_i + w_i)
+                pre_j = F.linear(n, w_e @ e0_j + w_j, w_e @ self.f_e0.bias + lin1.bias)
+                pre = pre_i[:, self.send] + pre_j[:, self.recv]
+            else:
+                pre = F.linear(e, w_e) + F.linear(n, w_i)[:, self.send] + F.linear(n, w_j, lin1.bias)[:, self.recv]
+            hid = F.relu(lin2(F.relu(norm(pre)))).reshape(b, k, k - 1, h)
+            if r == self.cfg.rounds - 1:  # sum_i f_edge(...) = W3 sum_i hidden + (K - 1) b3
+                incoming = F.linear(hid.sum(2), lin3.weight, lin3.bias * (k - 1))
+            else:
+                e = lin3(hid).flatten(1, 2)
+                incoming = e.reshape(b, k, k - 1, h).sum(2)
+            n = self.f_node(torch.cat([n, incoming, act], dim=-1))
+        return z + self.f_out(n)
+
+    def reference(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """The same function written as the paper states it, edge by edge (K x K, diagonal masked): for tests."""
+        b, k, d = z.shape
+        act = (a * 2 - 1).unsqueeze(1).expand(b, k, -1)
+        n_i = lambda n: n.unsqueeze(2).expand(b, k, k, n.shape[-1])  # noqa: E731  sender i on dim 1
+        n_j = lambda n: n.unsqueeze(1).expand(b, k, k, n.shape[-1])  # noqa: E731  receiver j on dim 2
+        off_diag = (1 - torch.eye(k, device=z.device)).reshape(1, k, k, 1)
+        e, n = self.f_e0(torch.cat([n_i(z), n_j(z)], dim=-1)), z
+        for _ in range(self.cfg.rounds):
+            e = self.f_edge(torch.cat([e, n_i(n), n_j(n)], dim=-1))
+            n = self.f_node(torch.cat([n, (e * off_diag).sum(dim=1), act], dim=-1))
+        return z + self.f_out(n)
+
+
+class SlotMLP(nn.Module):
+    """The ablation without a graph: [Delta z_1 .. Delta z_K] = MLP([z_1 .. z_K, a_t]), z^{t+1} = z^t + Delta z."""
+
+    def __init__(self, cfg: DynamicsConfig):
+        super().__init__()
+        k, d = cfg.num_slots, cfg.slot_dim
+        self.cfg = cfg
+        self.net = mlp(k * d + cfg.action_dim, 4 * cfg.hidden, k * d)
+        _zero(self.net[-1])
+
+    def forward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        b, k, d = z.shape
+        return z + self.net(torch.cat([z.reshape(b, k * d), a * 2 - 1], dim=-1)).reshape(b, k, d)
+
+
+def build(cfg: DynamicsConfig) -> nn.Module:
+    cfg.validate()
+    return SlotGNN(cfg) if cfg.model == "gnn" else SlotMLP(cfg)
+
+
+class WorldModel(nn.Module):
+    """A frozen SlotTransport (encode an image to slots, decode slots to an image) around a trainable dynamics model."""
+
+    def __init__(self, transport: nn.Module, cfg: DynamicsConfig):
+        super().__init__()
+        self.transport = transport.eval().requires_grad_(False)
+        self.dynamics = build(cfg)
+        self.cfg = cfg
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.transport.eval()  # frozen, whatever the loop asks
+        return self
+
+    def encode(self, img: torch.Tensor) -> torch.Tensor:
+        return self.transport.slots(img)
+
+    def decode(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
+        return self.transport.decode(z)
+
+    def forward(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """z^0 (B, K, d), pushes (B, H, 4) -> predicted slots z^1..z^H (B, H, K, d), each step fed the last prediction."""
+        out = []
+        for t in range(actions.shape[1]):  # the horizon is sequential by nature; everything else is batched
+            z = self.dynamics(z, actions[:, t])
+            out.append(z)
+        return torch.stack(out, dim=1)

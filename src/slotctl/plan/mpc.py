@@ -1,0 +1,131 @@
+"""Model-predictive control in slot space: choose pushes a_{0:h} minimising L_slot(z_hat^{t+h}, z^G).
+
+Sampling-based optimisers over push sequences in normalised image coordinates: the cross-entropy method (CEM) and
+MPPI. Every sample of an iteration rolls through the dynamics in one batched call per step of the horizon.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    optimizer: str = "cem"  # cem | mppi
+    horizon: int = 2  # pushes per planned sequence
+    samples: int = 512  # sequences per iteration
+    iters: int = 4
+    elite_frac: float = 0.1  # CEM: the best 10% refit the sampling distribution
+    temperature: float = 0.1  # MPPI: weights exp(-(cost - min) / (temperature * cost spread))
+    init_std: float = 0.25  # initial std of each push coordinate (the mean starts at the image centre)
+    min_std: float = 0.02
+    min_length: float = 0.03  # pushes shorter than this (normalised) are not worth a robot motion
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.optimizer not in ("cem", "mppi"):
+            raise ValueError(f"--optimizer must be cem or mppi, got {self.optimizer!r}")
+        for name in ("horizon", "samples", "iters"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
+        if not 0 < self.elite_frac <= 1:
+            raise ValueError(f"elite fraction must be in (0, 1], got {self.elite_frac}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def inside(points: torch.Tensor, polygon: torch.Tensor) -> torch.Tensor:
+    """Points (..., 2) inside a convex polygon (P, 2) given in order (either orientation): bool (...)."""
+    a, b = polygon, polygon.roll(-1, dims=0)
+    cross = (b[:, 0] - a[:, 0]) * (points[..., None, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (points[..., None, 0] - a[:, 0])
+    return (cross >= 0).all(-1) | (cross <= 0).all(-1)
+
+
+def feasible(actions: torch.Tensor, workspace: torch.Tensor | None, min_length: float) -> torch.Tensor:
+    """Pushes (..., 4) whose both ends lie in the image and the workspace, and that are long enough: bool (...)."""
+    ends = actions.reshape(*actions.shape[:-1], 2, 2)
+    ok = ((actions >= 0) & (actions <= 1)).all(-1)
+    ok &= (ends[..., 1, :] - ends[..., 0, :]).norm(dim=-1) >= min_length
+    if workspace is not None:
+        ok &= inside(ends, workspace).all(-1)
+    return ok
+
+
+def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, init_mean: torch.Tensor | None = None,
+             device="cpu") -> dict:
+    """Minimise cost_fn(actions (N, h, 4)) -> (N,) over push sequences; returns the best sequence found and stats.
+
+    Infeasible samples (outside the image or workspace, or too short) are never chosen: their cost is +inf."""
+    g = torch.Generator(device="cpu").manual_seed(cfg.seed)
+    h = cfg.horizon
+    mean = torch.full((h, 4), 0.5) if init_mean is None else init_mean.clone().float()
+    std = torch.full((h, 4), cfg.init_std)
+    n_elite = max(1, int(round(cfg.elite_frac * cfg.samples)))
+    best, best_cost, history = None, float("inf"), []
+    ws = workspace.cpu() if workspace is not None else None
+    for _ in range(cfg.iters):
+        x = (mean + std * torch.randn(cfg.samples, h, 4, generator=g)).clamp(0, 1)
+        x[0] = mean.clamp(0, 1)  # keep the current mean among the candidates
+        ok = feasible(x, ws, cfg.min_length).all(-1)
+        cost = torch.full((cfg.samples,), float("inf"))
+        if ok.any():
+            cost[ok] = cost_fn(x[ok].to(device)).float().cpu()
+        i = int(cost.argmin())
+        if cost[i] < best_cost:
+            best, best_cost = x[i].clone(), float(cost[i])
+        history.append(float(cost[i]))
+        finite = torch.isfinite(cost)
+        if not finite.any():
+            std = std * 1.5
+            continue
+        if cfg.optimizer == "cem":
+            elite = x[cost.topk(min(n_elite, int(finite.sum())), largest=False).indices]
+            mean, std = elite.mean(0), elite.std(0, unbiased=False).clamp_min(cfg.min_std) if len(elite) > 1 else std
+        else:
+            c = cost[finite]
+            w = torch.softmax(-(c - c.min()) / (cfg.temperature * (c.max() - c.min()).clamp_min(1e-12)), dim=0)
+            xs = x[finite]
+            mean = (w[:, None, None] * xs).sum(0)
+            std = ((w[:, None, None] * (xs - mean) ** 2).sum(0)).sqrt().clamp_min(cfg.min_std)
+    if best is None:
+        raise ValueError("no feasible push found: the workspace is empty in this image, or --horizon is too long")
+    return {"actions": best, "cost": best_cost, "history": history}
+
+
+class SlotPlanner:
+    """MPC with a dynamics WorldModel: encode the current and goal images, optimise, return the plan."""
+
+    def __init__(self, world, cfg: PlanConfig, workspace_uv=None, device="cpu"):
+        cfg.validate()
+        self.world, self.cfg, self.device = world, cfg, torch.device(device)
+        self.workspace = torch.tensor(workspace_uv, dtype=torch.float32) if workspace_uv else None
+
+    @torch.no_grad()
+    def encode(self, image_uint8: torch.Tensor) -> torch.Tensor:
+        """uint8 (H, W, 3) -> slots (K, d)."""
+        from slotctl.eval.dynamics import encode_images
+
+        return encode_images(self.world, image_uint8[None], self.device)[0]
+
+    @torch.no_grad()
+    def rollout_cost(self, z: torch.Tensor, z_goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """L_slot = mean over slots and dims of (z_hat^{t+h} - z^G)^2 for every sequence: (N, h, 4) -> (N,)."""
+        zs = z.to(self.device).expand(len(actions), *z.shape)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.device.type == "cpu"):
+            for t in range(actions.shape[1]):
+                zs = self.world.dynamics(zs, actions[:, t])
+        return ((zs.float() - z_goal.to(self.device)) ** 2).mean(dim=(1, 2))
+
+    @torch.no_grad()
+    def plan(self, z: torch.Tensor, z_goal: torch.Tensor, seed: int | None = None,
+             init_mean: torch.Tensor | None = None) -> dict:
+        cfg = self.cfg if seed is None else PlanConfig(**{**self.cfg.to_dict(), "seed": seed})
+        t0 = time.perf_counter()
+        out = optimise(lambda a: self.rollout_cost(z, z_goal, a), cfg, self.workspace, init_mean, self.device)
+        out["replan_ms"] = round(1000 * (time.perf_counter() - t0), 1)
+        out["start_cost"] = float(((z - z_goal) ** 2).mean())
+        return out

@@ -1,0 +1,98 @@
+"""Long-horizon prediction: from I_0 and pushes a_0..a_{h-1}, z^{t+1} = dynamics(z^t, a_t) recurrently, each decoded."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slotctl import episodes
+from slotctl.eval.dynamics import decode_images, encode_images, load_world
+
+
+def read_actions(path: Path) -> np.ndarray:
+    """A JSON list of pushes [[u0, v0, u1, v1], ...] in [0, 1]; a one-line ValueError when malformed."""
+    try:
+        raw = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such actions file")
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})")
+    if isinstance(raw, dict):
+        raw = raw.get("actions")
+    if not isinstance(raw, list) or not raw:
+        raise ValueError(f"{path}: expected a non-empty JSON list of pushes [u0, v0, u1, v1]")
+    try:
+        a = np.asarray(raw, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: every push must be 4 numbers [u0, v0, u1, v1]")
+    if a.ndim != 2 or a.shape[1] != 4:
+        raise ValueError(f"{path}: every push must be 4 numbers [u0, v0, u1, v1], got shape {list(a.shape)}")
+    if not np.isfinite(a).all() or a.min() < 0 or a.max() > 1:
+        raise ValueError(f"{path}: push coordinates must be finite and in [0, 1] (normalised image coordinates)")
+    return a
+
+
+def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, image: Path | None = None,
+            actions: Path | None = None, horizon: int | None = None, device: str = "cpu") -> dict:
+    """Predict, write frames, masks, a strip, a GIF and rollout.json; returns the summary."""
+    from slotctl.viz import colour, draw_push, grid, load_image, save_gif, save_png, to_uint8
+
+    world, ck = load_world(ckpt)
+    size = world.transport.cfg.image_size
+    truth = None
+    if data is not None:
+        if image is not None or actions is not None:
+            raise ValueError("give either --data/--episode or --image/--actions, not both")
+        ds = episodes.Dataset.open(data)
+        eps = {e.index: e for e in ds.episodes}
+        if episode not in eps:
+            raise ValueError(f"{data}: no episode {episode} (it holds {len(eps)} episodes, "
+                             f"indices {min(eps)}..{max(eps)})")
+        if ds.size != size:
+            raise ValueError(f"{data}: images are {ds.size}px but {ck.path} works on {size}px")
+        frames = ds.read(eps[episode], "images")
+        acts = ds.read(eps[episode], "actions").astype(np.float32)
+        if horizon:
+            acts = acts[:horizon]
+        first, truth = frames[0], frames[1:len(acts) + 1]
+    else:
+        if image is None or actions is None:
+            raise ValueError("give --data DATA --episode I, or --image I0.png --actions actions.json")
+        first = load_image(image)
+        if first.shape[:2] != (size, size):
+            raise ValueError(f"{image}: image is {first.shape[1]}x{first.shape[0]} but {ck.path} works on "
+                             f"{size}x{size}; resize it first")
+        acts = read_actions(actions)
+        if horizon:
+            acts = acts[:horizon]
+    dev = torch.device(device)
+    world.to(dev)
+    z0 = encode_images(world, torch.from_numpy(first[None].copy()), dev)
+    with torch.no_grad(), torch.autocast(dev.type, dtype=torch.bfloat16, enabled=dev.type == "cpu"):
+        zs = world(z0.to(dev), torch.from_numpy(acts)[None].to(dev)).float().cpu()[0]  # (h, K, d)
+    pred, labels = decode_images(world, torch.cat([z0, zs]), dev)
+    pred = to_uint8(pred.permute(0, 2, 3, 1).numpy())
+    labels = labels.numpy()
+    out.mkdir(parents=True, exist_ok=True)
+    for t in range(len(pred)):
+        save_png(out / f"pred_{t:03d}.png", pred[t])
+        save_png(out / f"masks_{t:03d}.png", colour(labels[t]))
+    top = [draw_push(first, acts[0])] + ([draw_push(truth[t], acts[t + 1]) if t + 1 < len(acts) else truth[t]
+                                          for t in range(len(acts))] if truth is not None else [])
+    mid = [draw_push(pred[t], acts[t]) if t < len(acts) else pred[t] for t in range(len(pred))]
+    rows = ([top] if truth is not None else []) + [mid, [colour(x) for x in labels]]
+    save_png(out / "strip.png", grid(rows))
+    frames_gif = [grid([[top[t], mid[t]]] if truth is not None else [[mid[t]]], scale=3) for t in range(len(pred))]
+    save_gif(out / "rollout.gif", frames_gif)
+    summary = {"checkpoint": str(ck.path), "model": ck.meta["model"]["model"], "horizon": int(len(acts)),
+               "actions": acts.round(5).tolist(), "out": str(out), "strip": str(out / "strip.png"),
+               "gif": str(out / "rollout.gif"),
+               "source": {"data": str(data), "episode": episode} if data is not None else {"image": str(image)}}
+    if truth is not None:
+        err = ((pred[1:].astype(np.float32) - truth.astype(np.float32)) / 255.0) ** 2
+        summary["mse"] = [round(float(v), 6) for v in err.reshape(len(err), -1).mean(1)]
+    (out / "rollout.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary

@@ -1,0 +1,115 @@
+"""What dynamics training adds to the loop: cached slots, k-step windows, L_slot + w L_rec, 1-step checks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slotctl import checkpoint, episodes, slotcache
+from slotctl.data import WindowBatches, to_float
+from slotctl.models.dynamics import DynamicsConfig, WorldModel
+from slotctl.sim.workspace import workspace_uv
+
+
+def load_transport(ck: checkpoint.Checkpoint):
+    from slotctl.eval.transport import load_model
+
+    return load_model(ck)
+
+
+@dataclass
+class DynamicsTask:
+    data: Path
+    transport_ckpt: Path
+    model_cfg: DynamicsConfig | None
+    batch: int
+    seed: int
+    rollout_steps: int = 1
+    image_weight: float = 1.0
+    cache_dir: Path | None = None
+    kind: str = "dynamics"
+    images_per_item: int = 1  # samples/s counts (I_t, a_t, I_t+1) windows
+
+    def __post_init__(self):
+        self.ds = episodes.Dataset.open(self.data)
+        self.parent = checkpoint.load(self.transport_ckpt, kind="transport")
+        transport = load_transport(self.parent)
+        tcfg = transport.cfg
+        if self.ds.size != tcfg.image_size:
+            raise ValueError(f"{self.data}: images are {self.ds.size}px but {self.parent.path} is for "
+                             f"{tcfg.image_size}px")
+        if self.model_cfg is None:
+            self.model_cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.slot_dim)
+        torch.manual_seed(self.seed)
+        self.model = WorldModel(transport, self.model_cfg)
+        self.table = slotcache.slot_table(self.ds, transport, self.parent.fingerprint, torch.device("cpu"),
+                                          self.cache_dir)
+        self.fingerprint = self.ds.fingerprint()
+        self.train_windows = self._windows("train")
+        self._valid = None
+
+    def _windows(self, split: str, k: int | None = None) -> WindowBatches:
+        """Slots, pushes and frames of a split's episodes, back to back."""
+        names = {e.key for e in self.ds.split(split)}
+        sel = [i for i, key in enumerate(self.table.keys) if key in names]
+        eps = [e for e in self.ds.split("all") if e.key in names]
+        frames = np.concatenate([np.arange(self.table.offsets[i], self.table.offsets[i] + self.table.lengths[i])
+                                 for i in sel])
+        slots = self.table.slots[torch.from_numpy(frames)]
+        actions = torch.from_numpy(np.concatenate([self.ds.read(e, "actions") for e in eps])).float()
+        images = torch.from_numpy(np.concatenate([self.ds.read(e, "images") for e in eps]))
+        self.ds.close()
+        return WindowBatches(slots, actions, images, self.table.lengths[sel], self.batch,
+                             k or self.rollout_steps, self.seed)
+
+    def batches(self, rank: int) -> WindowBatches:
+        w = self.train_windows
+        w.rank = rank
+        return w
+
+    def loss(self, model, batch, device):
+        """L = L_slot(z^{t+1..t+k}, z_hat) + w L_rec(I_{t+1..t+k}, f_dec/f_rec(z_hat)), z_hat rolled from z^t."""
+        z, a, img = batch
+        z, a = z.to(device), a.to(device)
+        pred = model(z[:, 0], a)  # (B, k, K, d), through DDP's forward when distributed
+        slot_loss = ((pred.float() - z[:, 1:]) ** 2).mean()
+        logs = {"slot_loss": round(slot_loss.item(), 6)}
+        if self.image_weight > 0:
+            world = getattr(model, "module", model)
+            recon = world.decode(pred.flatten(0, 1))["recon"].float()
+            image_loss = ((recon - to_float(img.flatten(0, 1), device)) ** 2).mean()
+            logs["image_loss"] = round(image_loss.item(), 6)
+            return slot_loss + self.image_weight * image_loss, logs
+        return slot_loss, logs
+
+    @torch.no_grad()
+    def evaluate(self, model, device) -> dict:
+        """Quick held-out check during training: single-step image MSE on up to 256 valid tuples."""
+        if self._valid is None:
+            split = "valid" if self.ds.split("valid") else "train"
+            self._valid = self._windows(split, k=1)
+            self._valid.batch = 256
+        model.eval()
+        z, a, img = self._valid[0]
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
+            recon = model.decode(model(z[:, 0].to(device), a.to(device))[:, 0])["recon"].float().clamp(0, 1)
+        return {"mse_1step": float(((recon - to_float(img[:, 0], device)) ** 2).mean())}
+
+    def picture(self, model, batch, device, path: Path) -> None:
+        from slotctl.eval.dynamics import step_picture
+
+        z, a, img = batch
+        step_picture(model, z[:4, 0], a[:4, 0], img[:4, 0], device, path)
+
+    def meta(self) -> dict:
+        p = self.parent
+        return {"model": self.model_cfg.to_dict(), "transport": p.meta["model"],
+                "parent": {"path": str(p.path), "fingerprint": p.fingerprint, "step": p.meta["step"]},
+                "loss": {"rollout_steps": self.rollout_steps, "image_weight": self.image_weight},
+                "slot_cache": {"path": str(self.table.path), "hit": self.table.hit},
+                "workspace_uv": workspace_uv(self.ds.meta["camera"]) if "camera" in self.ds.meta else None,
+                "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
+                            "legend": self.ds.meta["legend"]}}

@@ -1,0 +1,202 @@
+"""SlotGNN/SlotMLP: equivariance, action conditioning, training through the CLI, slot cache, rollout, evaluate."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from conftest import SMALL, slotctl, slotctl_json
+from slotctl import checkpoint
+from slotctl.models.dynamics import DynamicsConfig, SlotGNN, SlotMLP, build
+
+
+def _inputs(b=3, k=5, d=16, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(b, k, d, generator=g), torch.rand(b, 4, generator=g)
+
+
+def _untrained(net):
+    """Random weights in the zero-initialised output layers too, so the checks below are not about the identity."""
+    with torch.no_grad():
+        for p in net.parameters():
+            if not p.any():
+                p.normal_(0, 0.1)
+    return net
+
+
+@pytest.mark.parametrize("rounds", [1, 2])
+def test_slotgnn_is_permutation_equivariant(rounds):
+    torch.manual_seed(0)
+    net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds)))
+    z, a = _inputs()
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    out, out_perm = net(z, a), net(z[:, perm], a)
+    assert out.shape == z.shape and not torch.allclose(out, z, atol=1e-3)
+    assert torch.allclose(out[:, perm], out_perm, atol=1e-5)
+
+
+def test_slotmlp_shapes_and_is_not_equivariant():
+    torch.manual_seed(0)
+    net = _untrained(SlotMLP(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, model="mlp")))
+    z, a = _inputs()
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    assert net(z, a).shape == z.shape
+    assert not torch.allclose(net(z, a)[:, perm], net(z[:, perm], a), atol=1e-4)
+
+
+@pytest.mark.parametrize("model", ["gnn", "mlp"])
+def test_the_action_changes_the_prediction(model):
+    torch.manual_seed(0)
+    net = _untrained(build(DynamicsConfig(num_slots=4, slot_dim=16, hidden=32, model=model)))
+    z, a = _inputs(k=4)
+    assert not torch.allclose(net(z, a), net(z, 1 - a), atol=1e-4)
+
+
+@pytest.mark.parametrize("model", ["gnn", "mlp"])
+def test_loss_falls_on_a_known_push_dynamics(model):
+    """Each slot moves along a push-dependent direction, by an amount its own content sets: both models learn it."""
+    torch.manual_seed(0)
+    net = build(DynamicsConfig(num_slots=4, slot_dim=8, hidden=64, model=model))
+    opt = torch.optim.Adam(net.parameters(), lr=2e-3)
+    w = torch.randn(4, 8)
+    losses = []
+    for step in range(300):
+        z, a = _inputs(b=64, k=4, d=8, seed=step)
+        target = z + torch.tanh(z[..., :1]) * ((a * 2 - 1) @ w).unsqueeze(1)
+        loss = ((net(z, a) - target) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-20:]) < 0.2 * np.mean(losses[:5]), (losses[:5], losses[-20:])
+
+
+def test_one_batched_step_for_1000_slot_sets():
+    """The planner's load runs as one batched call (speed is measured in benchmarks/dynamics.py, not here)."""
+    net = build(DynamicsConfig(num_slots=5, slot_dim=64))
+    z, a = _inputs(b=1000, d=64)
+    with torch.no_grad():
+        assert net(z, a).shape == (1000, 5, 64)
+
+
+def test_training_reduces_the_loss_and_uses_the_cache(dyn, trained):
+    root, cache, gnn, mlp = dyn
+    for key in ("steps", "seconds", "img_per_s", "final_loss", "checkpoint"):
+        assert key in gnn
+    assert gnn["slot_cache"]["hit"] is False and mlp["slot_cache"]["hit"] is True  # built once, then reused
+    assert gnn["slot_cache"]["path"] == mlp["slot_cache"]["path"]
+    rows = [json.loads(x) for x in (root / "gnn" / "metrics.jsonl").read_text().splitlines()]
+    assert all(np.isfinite([r["loss"] for r in rows if "loss" in r]))
+    assert any("eval_mse_1step" in r for r in rows)
+    ck = checkpoint.load(root / "gnn", kind="dynamics")
+    assert ck.meta["parent"]["fingerprint"] == checkpoint.load(trained[0]).fingerprint
+    assert ck.meta["model"]["model"] == "gnn" and ck.meta["loss"]["rollout_steps"] == 1
+    assert slotctl_json("info", root / "mlp")["kind"] == "dynamics"
+
+
+@torch.no_grad()
+def test_trained_model_beats_no_change_on_its_training_tuples(dyn, small_dataset):
+    """The objective L_slot + L_rec over every training tuple, trained model against z^{t+1} = z^t (its start)."""
+    from slotctl import episodes
+    from slotctl.data import to_float
+    from slotctl.eval.dynamics import load_world
+
+    world, _ = load_world(dyn[0] / "gnn")
+    ds = episodes.Dataset.open(small_dataset[0])
+    table = np.load(dyn[2]["slot_cache"]["path"])
+    objective = {"trained": 0.0, "no change": 0.0}
+    for i, e in enumerate(ds.split("all")):
+        if e.split != "train":
+            continue
+        n = ds.length(e)
+        z = torch.from_numpy(table["slots"][table["lengths"][:i].sum():][: n + 1])
+        a = torch.from_numpy(ds.read(e, "actions")).float()
+        nxt = to_float(torch.from_numpy(ds.read(e, "images")[1:]), "cpu")
+        for name, pred in (("trained", world.dynamics(z[:-1], a)), ("no change", z[:-1])):
+            recon = world.decode(pred)["recon"]
+            objective[name] += float(((pred - z[1:]) ** 2).mean() + ((recon - nxt) ** 2).mean())
+    assert objective["trained"] < objective["no change"], objective
+
+
+def test_slot_cache_is_invalidated_when_its_inputs_change(trained, small_dataset, dyn, tmp_path):
+    _, cache, _, _ = dyn
+    data = tmp_path / "grown.h5"
+    data.write_bytes(small_dataset[0].read_bytes())
+    common = ["--steps", "2", "--batch", "4", "--cache-dir", cache]
+    same = slotctl_json("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "a", *common)
+    assert same["slot_cache"]["hit"] is True  # same content under another name: same fingerprint
+    slotctl("collect", "--out", data, *SMALL[:1], "3", *SMALL[2:], "--resume")  # one more episode
+    grown = slotctl_json("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", *common)
+    assert grown["slot_cache"]["hit"] is False and grown["slot_cache"]["path"] != same["slot_cache"]["path"]
+    t2 = tmp_path / "transport2"
+    slotctl("train-transport", small_dataset[0], "--out", t2, "--steps", "2", "--batch", "2")
+    other = slotctl_json("train-gnn", data, "--transport", t2, "--out", tmp_path / "c", *common)
+    assert other["slot_cache"]["hit"] is False and other["slot_cache"]["path"] != grown["slot_cache"]["path"]
+    bad = slotctl("train-gnn", data, "--transport", t2, "--out", tmp_path / "b", "--resume", *common, check=False)
+    assert bad.returncode == 2 and "trained on transport" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_evaluate_compares_dynamics_checkpoints(dyn, small_dataset, tmp_path):
+    root = dyn[0]
+    out = slotctl_json("evaluate", root / "gnn", small_dataset[0], "--split", "all", "--compare", root / "mlp",
+                       "--out", tmp_path / "plot.png")
+    for key in ("kind", "model", "mse_1step", "miou_1step", "miou_1step_consistent", "rollout_mse"):
+        assert key in out
+    assert out["kind"] == "dynamics" and out["model"] == "gnn" and out["n_tuples"] == 6
+    assert len(out["rollout_mse"]) == 3 and all(0 < v < 1 for v in out["rollout_mse"])  # H = episode length
+    assert [c["model"] for c in out["compare"]] == ["gnn", "mlp"]
+    assert (tmp_path / "plot.png").stat().st_size > 0
+
+
+def test_rollout_from_an_episode_and_from_files(dyn, small_dataset, tmp_path):
+    root = dyn[0]
+    ep = slotctl_json("rollout", root / "gnn", "--data", small_dataset[0], "--episode", "1", "--out", tmp_path / "e")
+    assert ep["horizon"] == 3 and len(ep["mse"]) == 3
+    for name in ("strip.png", "rollout.gif", "rollout.json", "pred_003.png", "masks_003.png"):
+        assert (tmp_path / "e" / name).stat().st_size > 0
+    assert json.loads((tmp_path / "e" / "rollout.json").read_text())["mse"] == ep["mse"]
+    (tmp_path / "a.json").write_text(json.dumps([[0.3, 0.6, 0.5, 0.6], [0.5, 0.6, 0.5, 0.4]]))
+    files = slotctl_json("rollout", root / "gnn", "--image", tmp_path / "e" / "pred_000.png",
+                         "--actions", tmp_path / "a.json", "--out", tmp_path / "f")
+    assert files["horizon"] == 2 and "mse" not in files and (tmp_path / "f" / "pred_002.png").exists()
+
+
+def test_bad_rollout_and_training_input_is_refused(dyn, trained, small_dataset, tmp_path):
+    root = dyn[0]
+    Image.fromarray(np.zeros((32, 32, 3), np.uint8)).save(tmp_path / "small.png")
+    Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(tmp_path / "ok.png")
+    (tmp_path / "short.json").write_text("[[0.1, 0.2]]")
+    (tmp_path / "range.json").write_text("[[0.1, 0.2, 1.5, 0.3]]")
+    (tmp_path / "broken.json").write_text("[[0.1, 0.2")
+    (tmp_path / "a.json").write_text("[[0.1, 0.2, 0.3, 0.4]]")
+    o = ["--out", tmp_path / "o"]
+    cases = [
+        ([*o, "rollout", root / "gnn", "--image", tmp_path / "small.png", "--actions", tmp_path / "a.json"], "32x32"),
+        ([*o, "rollout", root / "gnn", "--image", tmp_path / "ok.png", "--actions", tmp_path / "short.json"], "4 numbers"),
+        ([*o, "rollout", root / "gnn", "--image", tmp_path / "ok.png", "--actions", tmp_path / "range.json"], "[0, 1]"),
+        ([*o, "rollout", root / "gnn", "--image", tmp_path / "ok.png", "--actions", tmp_path / "broken.json"], "JSON"),
+        ([*o, "rollout", root / "gnn", "--image", tmp_path / "a.json", "--actions", tmp_path / "a.json"], "image"),
+        ([*o, "rollout", trained[0], "--data", small_dataset[0]], "needs a dynamics checkpoint"),
+        ([*o, "rollout", root / "gnn", "--data", small_dataset[0], "--episode", "7"], "no episode 7"),
+        (["train-gnn", small_dataset[0], "--transport", root / "gnn", "--out", tmp_path / "x"], "transport checkpoint"),
+        (["train-gnn", small_dataset[0], "--transport", trained[0], "--out", tmp_path / "x", "--model", "rnn"], "gnn or mlp"),
+        (["train-gnn", small_dataset[0], "--transport", trained[0], "--out", root / "gnn"], "--resume"),
+    ]
+    for args, words in cases:
+        if args[0] == "--out":  # rollout's --out goes after the command name
+            args = [args[2], *args[:2], *args[3:]]
+        proc = slotctl(*args, check=False)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)
+
+
+@pytest.mark.parametrize("rounds", [1, 2])
+def test_fast_slotgnn_equals_the_edge_by_edge_form(rounds):
+    torch.manual_seed(0)
+    net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds)))
+    z, a = _inputs()
+    assert torch.allclose(net(z, a), net.reference(z, a), atol=1e-5)

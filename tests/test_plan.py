@@ -1,0 +1,113 @@
+"""Planning: CEM/MPPI on known costs, workspace constraints, the planner on a dynamics model, `slotctl plan`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from conftest import slotctl, slotctl_json
+from slotctl.models.dynamics import DynamicsConfig, WorldModel
+from slotctl.models.transport import SlotTransport, TransportConfig
+from slotctl.plan.mpc import PlanConfig, SlotPlanner, feasible, inside, optimise
+
+TARGET = torch.tensor([[0.2, 0.7, 0.6, 0.3], [0.8, 0.4, 0.3, 0.5]])
+
+
+@pytest.mark.parametrize("optimizer", ["cem", "mppi"])
+def test_optimiser_finds_the_optimum_of_a_known_cost(optimizer):
+    cfg = PlanConfig(optimizer=optimizer, horizon=2, samples=512, iters=8, min_length=0.0)
+    out = optimise(lambda a: ((a - TARGET) ** 2).sum(dim=(1, 2)), cfg)
+    assert out["actions"].shape == (2, 4)
+    assert (out["actions"] - TARGET).abs().max() < 0.06, out["actions"]
+    assert out["history"][-1] <= out["history"][0]
+
+
+def test_pushes_stay_inside_the_workspace_and_the_image():
+    square = torch.tensor([[0.25, 0.25], [0.75, 0.25], [0.75, 0.75], [0.25, 0.75]])
+    pts = torch.tensor([[0.5, 0.5], [0.1, 0.5], [0.74, 0.26], [0.8, 0.8]])
+    assert inside(pts, square).tolist() == [True, False, True, False]
+    assert inside(pts, square.flip(0)).tolist() == [True, False, True, False]  # either orientation
+    acts = torch.tensor([[0.3, 0.3, 0.6, 0.6], [0.3, 0.3, 0.9, 0.6], [0.3, 0.3, 0.31, 0.3]])
+    assert feasible(acts, square, 0.03).tolist() == [True, False, False]  # one end outside; too short
+    # the optimum of this cost lies outside the square: the planner returns the best push inside it
+    cfg = PlanConfig(horizon=1, samples=256, iters=4)
+    out = optimise(lambda a: ((a - 0.95) ** 2).sum(dim=(1, 2)), cfg, workspace=square)
+    assert feasible(out["actions"], square, cfg.min_length).all()
+
+
+def _random_world(seed=0):
+    torch.manual_seed(seed)
+    world = WorldModel(SlotTransport(TransportConfig(num_slots=4)), DynamicsConfig(num_slots=4, slot_dim=64))
+    with torch.no_grad():
+        for p in world.dynamics.parameters():
+            if not p.any():
+                p.normal_(0, 0.2)
+    return world.eval()
+
+
+def test_the_chosen_push_moves_the_predicted_slots_toward_the_goal():
+    """Goal = the model's own prediction for a hidden push: the planner's push gets most of the way there."""
+    world = _random_world()
+    z = torch.randn(4, 64)
+    hidden = torch.tensor([[0.3, 0.6, 0.7, 0.4]])
+    with torch.no_grad():
+        z_goal = world.dynamics(z[None], hidden)[0]
+    planner = SlotPlanner(world, PlanConfig(horizon=1, samples=256, iters=4))
+    res = planner.plan(z, z_goal)
+    assert res["cost"] < 0.25 * res["start_cost"], res
+    other = planner.rollout_cost(z, z_goal, torch.tensor([[[0.7, 0.4, 0.3, 0.6]]]))  # the opposite push
+    assert res["cost"] < float(other)
+
+
+def test_plan_from_images(dyn, small_dataset, tmp_path):
+    from slotctl import episodes
+
+    ds = episodes.Dataset.open(small_dataset[0])
+    frames = ds.read(ds.episodes[0], "images")
+    Image.fromarray(frames[0]).save(tmp_path / "now.png")
+    Image.fromarray(frames[-1]).save(tmp_path / "goal.png")
+    out = slotctl_json("plan", dyn[0] / "gnn", "--image", tmp_path / "now.png", "--goal", tmp_path / "goal.png",
+                       "--samples", "64", "--iters", "2", "--out", tmp_path / "p")
+    for key in ("action", "action_px", "plan", "predicted_cost", "replan_ms"):
+        assert key in out
+    assert len(out["action"]) == 4 and all(0 <= x <= 1 for x in out["action"]) and len(out["plan"]) == 2
+    assert np.allclose(np.array(out["action"]) * 64, out["action_px"], atol=0.01)
+    assert (tmp_path / "p" / "plan.png").stat().st_size > 0
+    Image.fromarray(frames[0]).resize((96, 96)).save(tmp_path / "big.png")
+    proc = slotctl("plan", dyn[0] / "gnn", "--image", tmp_path / "big.png", "--goal", tmp_path / "goal.png",
+                   "--samples", "32", "--iters", "1", "--json")
+    assert "resized" in proc.stderr and proc.returncode == 0
+
+
+def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
+    (tmp_path / "junk.png").write_text("not an image")
+    Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(tmp_path / "ok.png")
+    gnn = dyn[0] / "gnn"
+    cases = [
+        (["plan", gnn, "--image", tmp_path / "junk.png", "--goal", tmp_path / "ok.png"], "not a readable image"),
+        (["plan", gnn, "--image", tmp_path / "missing.png", "--goal", tmp_path / "ok.png"], "no such image"),
+        (["plan", trained[0], "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png"], "dynamics checkpoint"),
+        (["plan", gnn, "--image", tmp_path / "ok.png"], "--goal"),
+        (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--optimizer", "adam"], "cem or mppi"),
+        (["plan", gnn, "--sim", "--trials", "0"], "--trials"),
+    ]
+    for args, words in cases:
+        proc = slotctl(*args, check=False)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)
+
+
+def test_closed_loop_in_simulation(dyn, tmp_path):
+    out = slotctl_json("plan", dyn[0] / "gnn", "--sim", "--trials", "1", "--max-steps", "2", "--goal-pushes", "2",
+                       "--samples", "64", "--iters", "2", "--compare", dyn[0] / "mlp", "--out", tmp_path / "sim")
+    for key in ("success_rate", "mean_final_error_cm", "replan_ms_mean", "baseline_random", "trials"):
+        assert key in out
+    trial = out["trials"][0]
+    assert 1 <= trial["pushes"] <= 2 and len(trial["errors_cm"]) == trial["pushes"] + 1
+    assert trial["start_error_cm"] > 0  # the goal pushes moved something
+    assert out["random_trials"][0]["start_error_cm"] == trial["start_error_cm"]  # same start, same goal
+    assert [c["model"] for c in out["compare"]] == ["gnn", "mlp"]
+    assert set(out["baseline_random"]) >= {"success_rate", "mean_final_error_cm"}
+    assert (tmp_path / "sim" / "trial_000_gnn.png").stat().st_size > 0
