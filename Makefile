@@ -3,7 +3,6 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-DEMO   := datasets/demo.h5
 
 .PHONY: install demo test bench clean demo-clean
 
@@ -20,17 +19,56 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m slotctl.sim.glcheck
 	@touch $(STAMP)
 
-demo: install
-	$(BIN)/slotctl collect --out $(DEMO) --episodes 20 --steps 20 --workers 2 --resume
-	$(BIN)/slotctl info $(DEMO) --check
-	$(BIN)/slotctl train-transport $(DEMO) --out checkpoints/demo-transport --steps 800 --batch 16 --eval-every 400 --resume
-	$(BIN)/slotctl evaluate checkpoints/demo-transport $(DEMO) --split valid
-	$(BIN)/slotctl train-gnn $(DEMO) --transport checkpoints/demo-transport --out checkpoints/demo-gnn --model gnn \
-	  --steps 600 --cache-dir checkpoints/slot-cache --resume
-	$(BIN)/slotctl train-gnn $(DEMO) --transport checkpoints/demo-transport --out checkpoints/demo-mlp --model mlp \
-	  --steps 600 --cache-dir checkpoints/slot-cache --resume
-	$(BIN)/slotctl evaluate checkpoints/demo-gnn $(DEMO) --split valid --compare checkpoints/demo-mlp
-	$(BIN)/slotctl rollout checkpoints/demo-gnn --data $(DEMO) --episode 0 --out results/demo-rollout
+# The demo: the paper's pipeline end to end on the default scene, sized for about 25 minutes on 2 CPU cores.
+# Every stage is a file in $(R); a stage whose file exists is reused (like make), `make demo-clean` starts over.
+R       := results/demo
+TRAIN   := datasets/demo-train.h5
+TEST    := datasets/demo-test.h5
+SC      := $(BIN)/slotctl
+STAGE   := scripts/stage
+EPISODES ?= 60
+T_MIN   ?= 6
+D_MIN   ?= 2.5
+TRIALS  ?= 4
+CACHE   := --cache-dir checkpoints/slot-cache
+
+demo: install $(R)/report.md
+
+$(R)/collect-train.json: | $(STAMP)
+	@$(STAGE) "collect $(EPISODES) training episodes x 20 pushes (seed 0)" $@ -- \
+	  $(SC) collect --out $(TRAIN) --episodes $(EPISODES) --steps 20 --seed 0 --workers 2 --resume --json
+$(R)/collect-test.json: | $(STAMP)
+	@$(STAGE) "collect 8 held-out episodes (seed 1)" $@ -- \
+	  $(SC) collect --out $(TEST) --episodes 8 --steps 20 --seed 1 --workers 2 --resume --json
+$(R)/train-transport.json: $(R)/collect-train.json
+	@$(STAGE) "train SlotTransport for $(T_MIN) minutes" $@ -- \
+	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-transport --time-limit $(T_MIN) --batch 16 \
+	  --eval-every 500 --resume --json
+$(R)/train-slot-attention.json: $(R)/collect-train.json
+	@$(STAGE) "train the Slot Attention baseline (--no-transport) for $(T_MIN) minutes" $@ -- \
+	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-slot-attention --no-transport --time-limit $(T_MIN) \
+	  --batch 16 --eval-every 500 --resume --json
+$(R)/eval-%.json: $(R)/train-%.json $(R)/collect-test.json
+	@$(STAGE) "evaluate $* on held-out scenes" $@ -- \
+	  $(SC) evaluate checkpoints/demo-$* $(TEST) --split all --out $(R)/eval-$*.png --json
+$(R)/train-gnn.json $(R)/train-mlp.json: $(R)/train-%.json: $(R)/train-transport.json
+	@$(STAGE) "train Slot$(shell echo $* | tr a-z A-Z) for $(D_MIN) minutes" $@ -- \
+	  $(SC) train-gnn $(TRAIN) --transport checkpoints/demo-transport --out checkpoints/demo-$* --model $* \
+	  --time-limit $(D_MIN) $(CACHE) --resume --json
+$(R)/eval-dynamics.json: $(R)/train-gnn.json $(R)/train-mlp.json $(R)/collect-test.json
+	@$(STAGE) "evaluate SlotGNN beside SlotMLP (1-step and 10-step rollouts)" $@ -- \
+	  $(SC) evaluate checkpoints/demo-gnn $(TEST) --split all --compare checkpoints/demo-mlp \
+	  --out $(R)/rollout-error.png --json
+$(R)/rollout.json: $(R)/train-gnn.json $(R)/collect-test.json
+	@$(STAGE) "roll SlotGNN out over 10 pushes of a held-out episode" $@ -- \
+	  $(SC) rollout checkpoints/demo-gnn --data $(TEST) --episode 0 --horizon 10 --out $(R)/rollout --json
+$(R)/plan.json: $(R)/train-gnn.json $(R)/train-mlp.json
+	@$(STAGE) "plan pushes toward goal images: $(TRIALS) simulated trials" $@ -- \
+	  $(SC) plan checkpoints/demo-gnn --sim --trials $(TRIALS) --max-steps 6 --compare checkpoints/demo-mlp \
+	  --out $(R)/plan --json
+$(R)/report.md: $(R)/eval-transport.json $(R)/eval-slot-attention.json $(R)/eval-dynamics.json \
+                $(R)/rollout.json $(R)/plan.json
+	@$(SC) report $(R)
 
 test: install
 	$(BIN)/python -m pytest -q
@@ -42,8 +80,8 @@ bench: install
 	$(BIN)/python benchmarks/plan.py
 
 demo-clean:
-	rm -rf $(DEMO) $(DEMO).parts checkpoints/demo-transport checkpoints/demo-gnn checkpoints/demo-mlp \
-	  checkpoints/slot-cache results/demo-rollout
+	rm -rf $(TRAIN) $(TRAIN).parts $(TEST) $(TEST).parts checkpoints/demo-transport checkpoints/demo-slot-attention \
+	  checkpoints/demo-gnn checkpoints/demo-mlp checkpoints/slot-cache $(R)
 
 clean: demo-clean
 	rm -rf $(VENV) build src/*.egg-info

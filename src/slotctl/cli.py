@@ -299,6 +299,25 @@ def plan(
 
 
 @app.command()
+def report(
+    folder: Path = typer.Argument(Path("results/demo"), help="Results folder holding the stages' JSON outputs."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Markdown report to write (default FOLDER/report.md)."),
+    json_out: bool = _JSON,
+):
+    """Put a results folder's measured numbers beside the paper's: one table, and a Markdown report with pictures."""
+    with guarded():
+        from slotctl.report import print_results
+        from slotctl.results import gather, write_markdown
+
+        g = gather(folder)
+        path = write_markdown(g, out or folder / "report.md")
+        print_results(g)
+        err.print(f"report with pictures: {path}")
+        if json_out:
+            emit_json({"report": str(path), "rows": g["rows"], "times": g["times"], "total_s": g["total_s"]})
+
+
+@app.command()
 def info(
     path: Path = typer.Argument(..., help="A dataset (.h5 file or folder of shards), a checkpoint or a run directory."),
     check: bool = typer.Option(False, "--check", help="Verify a dataset's integrity; exit 1 naming the first problems."),

@@ -116,3 +116,21 @@ def print_sim(r: dict) -> None:
     start = sum(x["start_error_cm"] for x in r["trials"]) / max(len(r["trials"]), 1)
     err.print(f"mean start error {start:.2f} cm; replanning {r['replan_ms_mean']} ms per push"
               + (f"; strips in {r['out']}" if r.get("out") else ""))
+
+
+def print_results(g: dict) -> None:
+    from slotctl.results import UNITS, _fmt
+
+    t = Table(title=f"slotctl pipeline results ({g['folder']}) beside the paper", title_justify="left")
+    for col, just in (("table", "left"), ("method", "left"), ("metric", "left"), ("this run", "right"),
+                      ("paper", "right")):
+        t.add_column(col, justify=just)
+    last = None
+    for table, method, metric, ours, paper in g["rows"]:
+        if last is not None and table != last:
+            t.add_section()
+        last = table
+        t.add_row(table, method, UNITS[metric], _fmt(metric, ours), _fmt(metric, paper))
+    err.print(t)
+    done = {k: v for k, v in g["times"].items() if v is not None}
+    err.print("stage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in done.items()) + f"; total {g['total_s']:.0f} s")

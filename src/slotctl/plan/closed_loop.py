@@ -41,9 +41,13 @@ def object_error_cm(scene, goal_xy: np.ndarray) -> float:
 def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
     """Push with `choose(image, step) -> (action, predicted image or None, replan ms)` until success or max_steps."""
     frames, preds, actions, errors, ms = [], [], [], [object_error_cm(scene, goal_xy)], []
+    stopped = False
     while errors[-1] >= tcfg.success_cm and len(actions) < tcfg.max_steps:
         rgb, _ = scene.render()
         action, pred, t = choose(rgb, len(actions))
+        if action is None:  # the planner predicts no push sequence gets closer to the goal: it stops
+            stopped = True
+            break
         frames.append(rgb)
         preds.append(pred)
         actions.append(np.asarray(action, dtype=np.float32))
@@ -53,7 +57,7 @@ def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
     frames.append(scene.render()[0])
     return {"success": errors[-1] < tcfg.success_cm, "final_error_cm": round(errors[-1], 3),
             "start_error_cm": round(errors[0], 3), "errors_cm": [round(e, 3) for e in errors],
-            "pushes": len(actions), "actions": [a.astype(np.float64).round(4).tolist() for a in actions],
+            "pushes": len(actions), "stopped": stopped, "actions": [a.astype(np.float64).round(4).tolist() for a in actions],
             "replan_ms": ms, "_frames": frames, "_preds": preds}
 
 
@@ -72,6 +76,8 @@ def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int):
             init = torch.cat([prev[1:], torch.full((1, 4), 0.5)])
         res = planner.plan(z, z_goal, seed=seed * 1000 + step, init_mean=init)
         state["plan"] = res["actions"]
+        if res["cost"] >= res["start_cost"]:
+            return None, None, res["replan_ms"]
         with torch.no_grad():
             z1 = planner.world.dynamics(z[None].to(planner.device), res["actions"][:1].to(planner.device))
         pred, _ = decode_images(planner.world, z1, planner.device)
@@ -132,8 +138,8 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
         start = scene.get_state()
         for _ in range(tcfg.goal_pushes):
             pusher.execute(goal_sampler.sample(rng))
-        goal_img = scene.render()[0]
         goal_xy = scene.object_pose()[0][:, :2].copy()
+        goal_img = scene.render_with_arm_of(start)  # the goal shows objects, not where the arm last rested
         for name, planner, _ in methods:
             scene.set_state(start)
             run = _run(scene, pusher, _mpc_chooser(planner, goal_img, seed % 100_000), goal_xy, tcfg)

@@ -285,6 +285,18 @@ class Scene:
         mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
 
+    def render_with_arm_of(self, state: np.ndarray) -> np.ndarray:
+        """RGB of the scene as it is, but with the arm posed as in `state` (no physics step: nothing else moves)."""
+        now = self.get_state()
+        self.set_state(state)
+        arm_q = self.data.qpos[self.arm_qpos_adr].copy()
+        self.set_state(now)
+        self.data.qpos[self.arm_qpos_adr] = arm_q
+        mujoco.mj_forward(self.model, self.data)
+        rgb = self.render()[0]
+        self.set_state(now)
+        return rgb
+
     def reset(self, rng: np.random.Generator) -> None:
         self.env.place_objects(rng)
         self.data.ctrl[self.arm_act_ids] = self.data.qpos[self.arm_qpos_adr]

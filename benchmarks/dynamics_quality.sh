@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# SlotGNN / SlotMLP quality (issue 4): MINUTES of training each on the slots of a trained SlotTransport, evaluated
+# on held-out episodes (1-step MSE / mIoU, rollout MSE at 1..10), then closed-loop planning trials (issue 5).
+#   TRANSPORT=results/transport-quality/transport bash benchmarks/dynamics_quality.sh
+set -euo pipefail
+OUT=${OUT:-results/transport-quality}
+TRANSPORT=${TRANSPORT:-$OUT/transport}
+MINUTES=${MINUTES:-15}
+TRIALS=${TRIALS:-20}
+BIN=${BIN:-.venv/bin}
+for model in gnn mlp; do
+  "$BIN/slotctl" train-gnn "$OUT/train.h5" --transport "$TRANSPORT" --out "$OUT/$model" --model "$model" \
+    --time-limit "$MINUTES" --eval-every 1000 --json > "$OUT/train_$model.json"
+done
+"$BIN/slotctl" evaluate "$OUT/gnn" "$OUT/test.h5" --split all --compare "$OUT/mlp" --out "$OUT/rollout_error.png" \
+  --json > "$OUT/eval_dynamics.json"
+"$BIN/slotctl" plan "$OUT/gnn" --sim --trials "$TRIALS" --compare "$OUT/mlp" --out "$OUT/plan" --json > "$OUT/plan.json"
+cat "$OUT/eval_dynamics.json"
