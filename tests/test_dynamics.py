@@ -200,3 +200,13 @@ def test_fast_slotgnn_equals_the_edge_by_edge_form(rounds):
     net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds)))
     z, a = _inputs()
     assert torch.allclose(net(z, a), net.reference(z, a), atol=1e-5)
+
+
+def test_multi_step_rollout_training(dyn, trained, small_dataset, tmp_path):
+    out = slotctl_json("train-gnn", small_dataset[0], "--transport", trained[0], "--out", tmp_path / "k3",
+                       "--rollout-steps", "3", "--steps", "3", "--batch", "4", "--cache-dir", dyn[1])
+    assert out["steps"] == 3 and np.isfinite(out["final_loss"]) and out["slot_cache"]["hit"] is True
+    assert checkpoint.load(tmp_path / "k3").meta["loss"]["rollout_steps"] == 3
+    bad = slotctl("train-gnn", small_dataset[0], "--transport", trained[0], "--out", tmp_path / "k9",
+                  "--rollout-steps", "9", "--cache-dir", dyn[1], check=False)
+    assert bad.returncode == 2 and "--rollout-steps" in bad.stderr
