@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m slotctl.sim.glcheck
 	@touch $(STAMP)
 
-# The demo: the paper's pipeline end to end on the default scene, sized for about 25 minutes on 2 CPU cores.
+# The demo: the paper's pipeline end to end on the default scene, sized for about 25 minutes on 2 CPU cores (22 min measured with 6-minute trainings).
 # Every stage is a file in $(R); a stage whose file exists is reused (like make), `make demo-clean` starts over.
 R       := results/demo
 TRAIN   := datasets/demo-train.h5
@@ -27,8 +27,8 @@ TEST    := datasets/demo-test.h5
 SC      := $(BIN)/slotctl
 STAGE   := scripts/stage
 EPISODES ?= 60
-T_MIN   ?= 6
-D_MIN   ?= 2.5
+T_MIN   ?= 8
+D_MIN   ?= 2
 TRIALS  ?= 4
 CACHE   := --cache-dir checkpoints/slot-cache
 
