@@ -75,9 +75,9 @@ def test_kill_leaves_valid_file_and_resume_matches(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     parts = tmp_path / "killed.h5.parts"
     deadline = time.time() + 120
-    while time.time() < deadline and len(list(parts.glob("demo_*.h5")) if parts.exists() else []) < 2:
+    while time.time() < deadline and len(list(parts.glob("demo_*.h5")) if parts.exists() else []) < 3:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
+    proc.send_signal(signal.SIGKILL)  # the index is rewritten after each part: it may lag the parts by one
     proc.wait()
     info = slotctl_json("info", out, "--check")
     assert info["check"]["ok"] and 2 <= info["episodes"] < 12 and not info["complete"]

@@ -105,7 +105,9 @@ def test_closed_loop_in_simulation(dyn, tmp_path):
     for key in ("success_rate", "mean_final_error_cm", "replan_ms_mean", "baseline_random", "trials"):
         assert key in out
     trial = out["trials"][0]
-    assert 1 <= trial["pushes"] <= 2 and len(trial["errors_cm"]) == trial["pushes"] + 1
+    assert trial["pushes"] <= 2 and len(trial["errors_cm"]) == trial["pushes"] + 1
+    assert trial["pushes"] >= 1 or trial["stopped"]  # it pushes, or says it predicts no push gets closer
+    assert out["random_trials"][0]["pushes"] >= 1
     assert trial["start_error_cm"] > 0  # the goal pushes moved something
     assert out["random_trials"][0]["start_error_cm"] == trial["start_error_cm"]  # same start, same goal
     assert [c["model"] for c in out["compare"]] == ["gnn", "mlp"]

@@ -138,7 +138,9 @@ def test_bad_checkpoints_are_refused(trained, small_dataset, tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in proc.stderr, (name, lines)
     assert "schema_version 99" in slotctl("info", cases["newer"], check=False).stderr
-    assert "dynamics checkpoint" in slotctl("evaluate", cases["wrong_kind"], small_dataset[0], check=False).stderr
+    wrong = slotctl("train-gnn", small_dataset[0], "--transport", cases["wrong_kind"], "--out", tmp_path / "g",
+                    check=False)
+    assert wrong.returncode == 2 and "needs a transport checkpoint" in wrong.stderr
 
 
 def test_ddp_two_cpu_processes(small_dataset, tmp_path):

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from queue import Queue
@@ -202,6 +204,29 @@ def _existing(cfg: CollectConfig, meta: dict) -> dict[int, Path]:
     return episodes.completed_sources(cfg.out)
 
 
+@contextmanager
+def _ctrl_c_between_episodes():
+    """Ctrl-C stops collection once the episode being simulated is on disk (a second Ctrl-C stops at once).
+
+    A KeyboardInterrupt raised at an arbitrary point can land in a finaliser of h5py or the renderer, where Python
+    ignores it and collection would go on; checking a flag between episodes always stops."""
+    hit = {"n": 0}
+    if threading.current_thread() is not threading.main_thread():
+        yield hit
+        return
+
+    def handler(signum, frame):
+        hit["n"] += 1
+        if hit["n"] > 1:
+            raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield hit
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def collect(cfg: CollectConfig, progress=None) -> dict:
     """Collect this shard's episodes into cfg.out; resumable; returns a summary for --json."""
     cfg.validate()
@@ -224,12 +249,15 @@ def collect(cfg: CollectConfig, progress=None) -> dict:
         progress.start(total=len(wanted), completed=len(done), steps=cfg.steps)
     t0 = time.perf_counter()
     new = 0
-    for index in _run_all(cfg, todo):
-        done[index] = parts / f"{episodes.demo_key(index)}.h5"
-        new += 1
-        episodes.write_index(cfg.out, meta, done)
-        if progress:
-            progress.advance(new)
+    with _ctrl_c_between_episodes() as ctrl_c:
+        for index in _run_all(cfg, todo):
+            done[index] = parts / f"{episodes.demo_key(index)}.h5"
+            new += 1
+            episodes.write_index(cfg.out, meta, done)
+            if progress:
+                progress.advance(new)
+            if ctrl_c["n"]:
+                raise KeyboardInterrupt
     seconds = time.perf_counter() - t0
     if todo or not all(p == cfg.out for p in done.values()):
         episodes.merge(cfg.out, meta, done)
