@@ -7,7 +7,8 @@ import pytest
 
 from slotctl.sim.collect import run_episode
 from slotctl.sim.push import Pusher, PushSampler
-from slotctl.sim.scene import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y, Scene, SceneConfig
+from slotctl.sim.scene import Scene, SceneConfig
+from slotctl.sim.workspace import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y
 
 
 @pytest.fixture(scope="module")

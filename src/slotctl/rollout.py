@@ -9,7 +9,9 @@ import numpy as np
 import torch
 
 from slotctl import episodes
-from slotctl.eval.dynamics import decode_images, encode_images, load_world
+from slotctl.data import inference_autocast
+from slotctl.eval.dynamics import decode_images, load_world
+from slotctl.slotcache import encode_frames
 
 
 def read_actions(path: Path) -> np.ndarray:
@@ -70,8 +72,8 @@ def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, i
             acts = acts[:horizon]
     dev = torch.device(device)
     world.to(dev)
-    z0 = encode_images(world, torch.from_numpy(first[None].copy()), dev)
-    with torch.no_grad(), torch.autocast(dev.type, dtype=torch.bfloat16, enabled=dev.type == "cpu"):
+    z0 = encode_frames(world.transport, torch.from_numpy(first[None].copy()), dev)
+    with torch.no_grad(), inference_autocast(dev):
         zs = world(z0.to(dev), torch.from_numpy(acts)[None].to(dev)).float().cpu()[0]  # (h, K, d)
     pred, labels = decode_images(world, torch.cat([z0, zs]), dev)
     pred = to_uint8(pred.permute(0, 2, 3, 1).numpy())

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from slotctl import episodes
-from slotctl.data import to_float
+from slotctl.data import inference_autocast, to_float
 
 
 def default_dir() -> Path:
@@ -40,17 +40,18 @@ def encode_frames(model, images: torch.Tensor, device, batch: int = 128) -> torc
     out = []
     for i in range(0, len(images), batch):
         x = to_float(images[i:i + batch], device)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
+        with inference_autocast(device):
             out.append(model.slots(x).float().cpu())
     return torch.cat(out) if out else torch.zeros(0)
 
 
 def slot_table(ds: episodes.Dataset, transport, transport_fp: str, device, cache_dir: Path | None = None,
-               progress=None) -> SlotTable:
-    """The cached table for (transport_fp, dataset fingerprint), building and saving it on a miss."""
+               progress=None, data_fp: str | None = None) -> SlotTable:
+    """The cached table for (transport_fp, dataset fingerprint), building and saving it on a miss. Pass data_fp
+    when the caller already has ds.fingerprint() (it reads every episode)."""
     cache_dir = Path(cache_dir) if cache_dir else default_dir()
     eps = ds.split("all")
-    path = cache_dir / f"slots-{transport_fp}-{ds.fingerprint()}.npz"
+    path = cache_dir / f"slots-{transport_fp}-{data_fp or ds.fingerprint()}.npz"
     lengths = np.array([ds.length(e) + 1 for e in eps])
     offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     keys = [e.key for e in eps]

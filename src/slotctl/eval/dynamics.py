@@ -8,10 +8,11 @@ import numpy as np
 import torch
 
 from slotctl import checkpoint, episodes
-from slotctl.data import Frames, to_float
+from slotctl.data import Frames, inference_autocast, to_float
 from slotctl.eval import metrics
 from slotctl.models.dynamics import DynamicsConfig, WorldModel
 from slotctl.models.transport import SlotTransport, TransportConfig
+from slotctl.slotcache import encode_frames
 
 MODEL_NAMES = {"gnn": "SlotGNN", "mlp": "SlotMLP"}
 
@@ -32,16 +33,12 @@ def load_world(ckpt: str | Path, transport: str | Path | None = None) -> tuple[W
     return world.eval(), ck
 
 
-def _bf16(device: torch.device):
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu")
-
-
 @torch.no_grad()
 def decode_images(world: WorldModel, z: torch.Tensor, device, batch: int = 128) -> tuple[torch.Tensor, torch.Tensor]:
     """Slots (N, K, d) -> images (N, 3, H, W) float in [0, 1] and slot label maps (N, H, W), on the CPU."""
     imgs, labels = [], []
     for i in range(0, len(z), batch):
-        with _bf16(device):
+        with inference_autocast(device):
             out = world.decode(z[i:i + batch].to(device))
         imgs.append(out["recon"].float().clamp(0, 1).cpu())
         labels.append(out["masks"][:, :, 0].float().argmax(1).cpu())
@@ -49,24 +46,15 @@ def decode_images(world: WorldModel, z: torch.Tensor, device, batch: int = 128) 
 
 
 @torch.no_grad()
-def encode_images(world: WorldModel, images: torch.Tensor, device, batch: int = 128) -> torch.Tensor:
-    out = []
-    for i in range(0, len(images), batch):
-        with _bf16(device):
-            out.append(world.encode(to_float(images[i:i + batch], device)).float().cpu())
-    return torch.cat(out)
-
-
-@torch.no_grad()
 def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, actions: list[np.ndarray],
                  num_entities: int, device, horizon: int = 10) -> dict:
     """Metrics of one dynamics model on every (I_t, a_t, I_t+1) of the frames' episodes and H-step rollouts."""
     dev = torch.device(device)
-    z = encode_images(world, frames.images, dev)
+    z = encode_frames(world.transport, frames.images, dev)
     n, off = frames.lengths, frames.offsets
     t_idx = np.concatenate([o + np.arange(k - 1) for o, k in zip(off, n)])  # every frame that has a next frame
     acts = torch.from_numpy(np.concatenate(actions)).float()
-    with _bf16(dev):
+    with inference_autocast(dev):
         z1 = torch.cat([world.dynamics(z[t_idx[i:i + 512]].to(dev), acts[i:i + 512].to(dev)).float().cpu()
                         for i in range(0, len(t_idx), 512)])
     img1, lab1 = decode_images(world, z1, dev)
@@ -79,7 +67,7 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
     miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities)
     h = int(min(horizon, (n - 1).min()))
     a0 = torch.from_numpy(np.stack([a[:h] for a in actions])).float()
-    with _bf16(dev):
+    with inference_autocast(dev):
         zh = world(z[torch.from_numpy(off)].to(dev), a0.to(dev)).float().cpu()  # (E, h, K, d)
     imgh, _ = decode_images(world, zh.flatten(0, 1), dev)
     truth_h = to_float(frames.images[torch.from_numpy(off[:, None] + np.arange(1, h + 1)).flatten()], "cpu",
@@ -126,7 +114,7 @@ def step_picture(world, z: torch.Tensor, a: torch.Tensor, nxt: torch.Tensor, dev
     world.eval()
     dev = torch.device(device)
     z = z.to(dev)
-    with _bf16(dev):
+    with inference_autocast(dev):
         now = world.decode(z)["recon"].float().clamp(0, 1)
         out = world.decode(world.dynamics(z, a.to(dev)))
     pred = out["recon"].float().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()

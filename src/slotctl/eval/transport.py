@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from slotctl import checkpoint, episodes
-from slotctl.data import Frames, to_float
+from slotctl.data import Frames, inference_autocast, to_float
 from slotctl.eval import metrics
 from slotctl.models.transport import SlotTransport, TransportConfig
 
@@ -45,7 +45,7 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
     errs, lp, preds = [], [], []
     for i in range(0, len(images), batch):
         x = to_float(images[i:i + batch], device)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
+        with inference_autocast(device):
             out = model(x)
         recon = out["recon"].float().clamp(0, 1)
         errs.append(metrics.mse(recon, x).cpu())
@@ -88,7 +88,7 @@ def slot_picture(model, images: torch.Tensor, device, path: Path, gt_masks: torc
 
     model.eval()
     x = to_float(images, device)
-    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
+    with inference_autocast(device):
         out = model(x)
     f = lambda t: t.float().cpu().numpy()  # noqa: E731
     save_png(path, slot_panel(f(x.permute(0, 2, 3, 1)), f(out["recon"].permute(0, 2, 3, 1)),

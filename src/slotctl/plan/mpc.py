@@ -107,18 +107,19 @@ class SlotPlanner:
     @torch.no_grad()
     def encode(self, image_uint8: torch.Tensor) -> torch.Tensor:
         """uint8 (H, W, 3) -> slots (K, d)."""
-        from slotctl.eval.dynamics import encode_images
+        from slotctl.slotcache import encode_frames
 
-        return encode_images(self.world, image_uint8[None], self.device)[0]
+        return encode_frames(self.world.transport, image_uint8[None], self.device)[0]
 
     @torch.no_grad()
     def rollout_cost(self, z: torch.Tensor, z_goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """L_slot = mean over slots and dims of (z_hat^{t+h} - z^G)^2 for every sequence: (N, h, 4) -> (N,)."""
+        from slotctl.data import inference_autocast
+
         zs = z.to(self.device).expand(len(actions), *z.shape)
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.device.type == "cpu"):
-            for t in range(actions.shape[1]):
-                zs = self.world.dynamics(zs, actions[:, t])
-        return ((zs.float() - z_goal.to(self.device)) ** 2).mean(dim=(1, 2))
+        with inference_autocast(self.device):
+            last = self.world(zs, actions)[:, -1]
+        return ((last.float() - z_goal.to(self.device)) ** 2).mean(dim=(1, 2))
 
     @torch.no_grad()
     def plan(self, z: torch.Tensor, z_goal: torch.Tensor, seed: int | None = None,

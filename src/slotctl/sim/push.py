@@ -12,7 +12,8 @@ import mujoco
 import numpy as np
 
 from slotctl.sim.camera import Camera
-from slotctl.sim.scene import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y, Scene
+from slotctl.sim.scene import Scene
+from slotctl.sim.workspace import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y
 
 PUSHER_RADIUS = 0.015
 TIP_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # pusher tip frame: z points down

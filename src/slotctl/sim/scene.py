@@ -33,7 +33,7 @@ from robosuite.models.tasks import ManipulationTask  # noqa: E402
 from robosuite.utils.placement_samplers import UniformRandomSampler  # noqa: E402
 
 from slotctl.sim.camera import look_at_quat  # noqa: E402
-from slotctl.sim.workspace import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y  # noqa: E402, F401
+from slotctl.sim.workspace import TABLE_TOP  # noqa: E402
 
 logging.disable(logging.NOTSET)
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)

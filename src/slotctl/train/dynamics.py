@@ -9,15 +9,9 @@ import numpy as np
 import torch
 
 from slotctl import checkpoint, episodes, slotcache
-from slotctl.data import WindowBatches, to_float
+from slotctl.data import WindowBatches, inference_autocast, to_float
 from slotctl.models.dynamics import DynamicsConfig, WorldModel
 from slotctl.sim.workspace import workspace_uv
-
-
-def load_transport(ck: checkpoint.Checkpoint):
-    from slotctl.eval.transport import load_model
-
-    return load_model(ck)
 
 
 @dataclass
@@ -36,7 +30,9 @@ class DynamicsTask:
     def __post_init__(self):
         self.ds = episodes.Dataset.open(self.data)
         self.parent = checkpoint.load(self.transport_ckpt, kind="transport")
-        transport = load_transport(self.parent)
+        from slotctl.eval.transport import load_model
+
+        transport = load_model(self.parent)
         tcfg = transport.cfg
         if self.ds.size != tcfg.image_size:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but {self.parent.path} is for "
@@ -45,9 +41,9 @@ class DynamicsTask:
             self.model_cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.slot_dim)
         torch.manual_seed(self.seed)
         self.model = WorldModel(transport, self.model_cfg)
-        self.table = slotcache.slot_table(self.ds, transport, self.parent.fingerprint, torch.device("cpu"),
-                                          self.cache_dir)
         self.fingerprint = self.ds.fingerprint()
+        self.table = slotcache.slot_table(self.ds, transport, self.parent.fingerprint, torch.device("cpu"),
+                                          self.cache_dir, data_fp=self.fingerprint)
         self.train_windows = self._windows("train")
         self._valid = None
 
@@ -94,7 +90,7 @@ class DynamicsTask:
             self._valid.batch = 256
         model.eval()
         z, a, img = self._valid[0]
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu"):
+        with inference_autocast(device):
             recon = model.decode(model(z[:, 0].to(device), a.to(device))[:, 0])["recon"].float().clamp(0, 1)
         return {"mse_1step": float(((recon - to_float(img[:, 0], device)) ** 2).mean())}
 
