@@ -60,6 +60,22 @@ def test_transport_uses_the_source():
     assert not torch.allclose(a, b)
 
 
+def test_transport_fades_in_from_the_plain_decode():
+    from slotctl.train.transport import transport_mix
+
+    assert [transport_mix(s, 4) for s in (0, 3, 4, 6, 8, 100)] == [0.0, 0.0, 0.0, 0.5, 1.0, 1.0]
+    assert transport_mix(0, 0) == 1.0
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig())
+    plain = SlotTransport(TransportConfig(transport=False))
+    plain.load_state_dict(model.state_dict())
+    src, tgt = torch.rand(2, 3, 64, 64), torch.rand(2, 3, 64, 64)
+    off, half, full = (model.pair(src, tgt, mix)["recon_t"] for mix in (0.0, 0.5, 1.0))
+    assert torch.equal(off, plain.pair(src, tgt)["recon_t"])
+    assert torch.equal(full, model.pair(src, tgt)["recon_t"])
+    assert not torch.allclose(half, off) and not torch.allclose(half, full)
+
+
 def test_training_reduces_the_loss(trained):
     run, result = trained
     for key in ("steps", "seconds", "img_per_s", "final_loss", "checkpoint"):
@@ -69,6 +85,8 @@ def test_training_reduces_the_loss(trained):
     assert result["steps"] == 60 and losses[-1] < 0.5 * losses[0], losses
     assert any("eval_miou" in r for r in rows)
     assert list((run / "images").glob("step_*.png"))
+    mix = {r["step"]: r["transport_mix"] for r in rows if "transport_mix" in r}
+    assert 0 < mix[25] < 1 and mix[60] == 1.0, mix  # fading in at step 25 (off for the first 20), then on
 
 
 def test_checkpoint_metadata_and_info(trained, small_dataset):
@@ -96,11 +114,12 @@ def test_evaluate_reports_every_metric(trained, small_dataset, tmp_path):
 
 def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     data = small_dataset[0]
-    slotctl("train-transport", data, "--out", tmp_path / "full", "--steps", "6", *FAST)
-    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "3", *FAST)
-    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
+    fade = ["--transport-warmup", "2"]  # transport off for steps 0-1, fading in across the resume (2-3), then on
+    slotctl("train-transport", data, "--out", tmp_path / "full", "--steps", "6", *fade, *FAST)
+    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "3", *fade, *FAST)
+    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *fade, *FAST)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
-    assert a.meta["step"] == b.meta["step"] == 6
+    assert a.meta["step"] == b.meta["step"] == 6 and a.meta["transport_warmup"] == 2
     # Equal up to float rounding: oneDNN may pick another summation order in a fresh process (buffer alignment),
     # which shows as ~1e-9 differences; a wrong batch, lost optimizer state or a skipped step shows as >= 1e-6.
     for k in a.model:
@@ -154,7 +173,8 @@ def test_ddp_two_cpu_processes(small_dataset, tmp_path):
 
 
 def test_bad_training_input(small_dataset, tmp_path):
-    for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"]):
+    for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
+                 ["--transport-warmup", "-1"]):
         proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)

@@ -113,6 +113,8 @@ def train_transport(
     device: str = _TRAIN_DEVICE,
     precision: str = _PRECISION,
     no_transport: bool = typer.Option(False, "--no-transport", help="Plain Slot Attention baseline."),
+    transport_warmup: int = typer.Option(
+        1500, help="Steps trained without the transport (plain slot attention), then as many to fade it in."),
     resume: bool = _RESUME,
     max_gap: Optional[int] = typer.Option(None, help="Most frames between source and target (default: any)."),
     eval_every: int = typer.Option(0, help="Held-out MSE and mIoU every N steps (0: never)."),
@@ -128,7 +130,7 @@ def train_transport(
         result = run(data=data, out=out, slots=slots, steps=steps, time_limit=time_limit, batch=batch, lr=lr,
                      warmup=warmup, seed=seed, device=device, precision=precision, transport=not no_transport,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
-                     workers=workers, progress=progress)
+                     workers=workers, transport_warmup=transport_warmup, progress=progress)
         _trained(result, out, "", "img/s", json_out)
 
 

@@ -139,22 +139,24 @@ class SlotTransport(nn.Module):
         rgb = self.f_rec(phi)
         return {"masks": masks, "rgb": rgb, "recon": compose(rgb, masks), "phi": phi}
 
-    def forward(self, img: torch.Tensor, tgt: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    def forward(self, img: torch.Tensor, tgt: torch.Tensor | None = None, mix: float = 1.0) -> dict[str, torch.Tensor]:
         """One image (B, 3, H, W) in [0, 1]: its slots and own reconstruction (inference). With tgt: `pair`."""
         if tgt is not None:
-            return self.pair(img, tgt)
+            return self.pair(img, tgt, mix)
         z = self.slots(img)
         return {**self.decode(z), "slots": z}
 
-    def pair(self, src: torch.Tensor, tgt: torch.Tensor) -> dict[str, torch.Tensor]:
+    def pair(self, src: torch.Tensor, tgt: torch.Tensor, mix: float = 1.0) -> dict[str, torch.Tensor]:
         """Both images of a pair (B, 3, H, W) encoded in one batch; each reconstructed from the other's transported
-        features (or from its own slots when cfg.transport is off). Returns recon_s, recon_t and the masks."""
+        features (or from its own slots when cfg.transport is off). mix in [0, 1] fades the transport in:
+        Phi = Phi_own + mix (Phi_transported - Phi_own). Returns recon_s, recon_t and the masks."""
         b = src.shape[0]
         z = self.slots(torch.cat([src, tgt]))
         phi, logits = self.f_dec(z)
         masks = slot_masks(logits)
-        if self.cfg.transport:
+        if self.cfg.transport and mix > 0:
             phi_s, phi_t, m_s, m_t = phi[:b], phi[b:], masks[:b], masks[b:]
-            phi = torch.cat([transport(phi_t, m_t, phi_s, m_s), transport(phi_s, m_s, phi_t, m_t)])
+            moved = torch.cat([transport(phi_t, m_t, phi_s, m_s), transport(phi_s, m_s, phi_t, m_t)])
+            phi = moved if mix >= 1 else torch.lerp(phi, moved, mix)
         recon = compose(self.f_rec(phi), masks)
         return {"recon_s": recon[:b], "recon_t": recon[b:], "masks": masks, "slots": z}

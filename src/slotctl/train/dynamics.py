@@ -66,7 +66,7 @@ class DynamicsTask:
         w.rank = rank
         return w
 
-    def loss(self, model, batch, device):
+    def loss(self, model, batch, device, step: int = 0):
         """L = L_slot(z^{t+1..t+k}, z_hat) + w L_rec(I_{t+1..t+k}, f_dec/f_rec(z_hat)), z_hat rolled from z^t."""
         z, a, img = batch
         z, a = z.to(device), a.to(device)

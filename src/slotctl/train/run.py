@@ -11,7 +11,8 @@ from slotctl.train.loop import LoopConfig, train
 
 def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_limit: float | None, batch: int,
                     lr: float, warmup: int, seed: int, device: str, precision: str, transport: bool, resume: bool,
-                    max_gap: int | None, eval_every: int, ckpt_every: int, workers: int, progress=None) -> dict:
+                    max_gap: int | None, eval_every: int, ckpt_every: int, workers: int, transport_warmup: int = 0,
+                    progress=None) -> dict:
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask
 
@@ -20,6 +21,8 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     if max_gap is not None and max_gap < 0:
         raise ValueError(f"--max-gap must be >= 0, got {max_gap}")
+    if transport_warmup < 0:
+        raise ValueError(f"--transport-warmup must be >= 0 steps, got {transport_warmup}")
     k = slots if slots is not None else meta["scene"]["objects"] + 2
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport)
     cfg.validate()
@@ -34,7 +37,8 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         if checkpoint.model_config(TransportConfig, old).to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --slots/--no-transport to resume")
-    task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap)
+    task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap,
+                         transport_warmup=transport_warmup)
     result = train(task, loop, out, progress)
     result["rank"] = int(os.environ.get("RANK", "0"))
     result["model"] = cfg.to_dict()

@@ -13,6 +13,11 @@ from slotctl.data import Frames, PairBatches, to_float
 from slotctl.models.transport import SlotTransport, TransportConfig
 
 
+def transport_mix(step: int, warmup: int) -> float:
+    """Weight of the transport at a step: 0 for the first N = warmup steps, then linear to 1 at step 2N."""
+    return 1.0 if warmup <= 0 else min(max(step / warmup - 1.0, 0.0), 1.0)
+
+
 @dataclass
 class TransportTask:
     data: Path
@@ -21,6 +26,7 @@ class TransportTask:
     seed: int
     max_gap: int | None = None
     cache: str = "auto"
+    transport_warmup: int = 0  # steps without transport, then as many to fade it in
     kind: str = "transport"
     images_per_item: int = 2  # each pair is two images, both encoded and reconstructed
 
@@ -37,12 +43,13 @@ class TransportTask:
     def batches(self, rank: int) -> PairBatches:
         return PairBatches(self.frames, self.batch, self.seed, rank, self.max_gap)
 
-    def loss(self, model, batch, device):
+    def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
         src, tgt = (to_float(b, device) for b in batch)
-        out = model(src, tgt)  # through DDP's forward when distributed, so gradients are all-reduced
+        mix = transport_mix(step, self.transport_warmup) if self.model_cfg.transport else 0.0
+        out = model(src, tgt, mix=mix)  # through DDP's forward when distributed, so gradients are all-reduced
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
-        return loss, {}
+        return loss, ({"transport_mix": round(mix, 4)} if self.model_cfg.transport else {})
 
     def valid_frames(self) -> Frames | None:
         if self._valid is None:
@@ -69,6 +76,6 @@ class TransportTask:
         slot_picture(model, batch[1][:4], device, path)
 
     def meta(self) -> dict:
-        return {"model": self.model_cfg.to_dict(),
+        return {"model": self.model_cfg.to_dict(), "transport_warmup": self.transport_warmup,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
                             "legend": self.ds.meta["legend"]}}
