@@ -3,17 +3,19 @@
 # without the transport, then evaluate both on 10 held-out episodes collected with another seed.
 #   bash benchmarks/transport_quality.sh                      # default scene, 30 minutes each
 #   CAMERA=top OBJECTS=5 OUT=results/top5 bash benchmarks/transport_quality.sh   # the paper's discovery setting
+#   WARMUP=0 bash benchmarks/transport_quality.sh    # SlotTransport with the transport from step 0
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 MINUTES=${MINUTES:-30}
 CAMERA=${CAMERA:-angled}
 OBJECTS=${OBJECTS:-3}
+WARMUP=${WARMUP:-1500}
 BIN=${BIN:-.venv/bin}
 scene=(--camera "$CAMERA" --objects "$OBJECTS" --steps 20 --workers 2 --resume)
 "$BIN/slotctl" collect --out "$OUT/train.h5" --episodes 100 --seed 0 "${scene[@]}"
 "$BIN/slotctl" collect --out "$OUT/test.h5" --episodes 10 --seed 1 "${scene[@]}"
 "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/transport" --time-limit "$MINUTES" --batch 16 \
-  --eval-every 500 --json > "$OUT/train_transport.json"
+  --transport-warmup "$WARMUP" --eval-every 500 --json > "$OUT/train_transport.json"
 "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/slot-attention" --no-transport --time-limit "$MINUTES" \
   --batch 16 --eval-every 500 --json > "$OUT/train_slot_attention.json"
 for run in transport slot-attention; do
