@@ -11,7 +11,7 @@ from slotctl.train.loop import LoopConfig, train
 
 def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_limit: float | None, batch: int,
                     lr: float, warmup: int, seed: int, device: str, precision: str, transport: bool, resume: bool,
-                    max_gap: int | None, eval_every: int, ckpt_every: int, workers: int, transport_warmup: int = 0,
+                    max_gap: int | None, eval_every: int, ckpt_every: int, workers: int, transport_warmup: int,
                     progress=None) -> dict:
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask

@@ -46,7 +46,7 @@ class TransportTask:
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
         src, tgt = (to_float(b, device) for b in batch)
-        mix = transport_mix(step, self.transport_warmup) if self.model_cfg.transport else 0.0
+        mix = transport_mix(step, self.transport_warmup)  # the model ignores it under --no-transport
         out = model(src, tgt, mix=mix)  # through DDP's forward when distributed, so gradients are all-reduced
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         return loss, ({"transport_mix": round(mix, 4)} if self.model_cfg.transport else {})
