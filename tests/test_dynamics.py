@@ -138,6 +138,9 @@ def test_slot_cache_is_invalidated_when_its_inputs_change(trained, small_dataset
     assert other["slot_cache"]["hit"] is False and other["slot_cache"]["path"] != grown["slot_cache"]["path"]
     bad = slotctl("train-gnn", data, "--transport", t2, "--out", tmp_path / "b", "--resume", *common, check=False)
     assert bad.returncode == 2 and "trained on transport" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    changed = slotctl("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", "--resume", *common,
+                      "--image-weight", "0.5", check=False)
+    assert changed.returncode == 2 and "--image-weight" in changed.stderr
 
 
 def test_evaluate_compares_dynamics_checkpoints(dyn, small_dataset, tmp_path):

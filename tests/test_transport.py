@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import shutil
 import subprocess
 import sys
 
@@ -115,9 +116,18 @@ def test_evaluate_reports_every_metric(trained, small_dataset, tmp_path):
 def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     data = small_dataset[0]
     fade = ["--transport-warmup", "2"]  # transport off for steps 0-1, fading in across the resume (2-3), then on
-    slotctl("train-transport", data, "--out", tmp_path / "full", "--steps", "6", *fade, *FAST)
-    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "3", *fade, *FAST)
-    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *fade, *FAST)
+    slotctl("train-transport", data, "--out", tmp_path / "full", "--steps", "6", *fade, *FAST, "--ckpt-every", "3")
+    # a kill after step 3's checkpoint: the same run directory with `latest` still at step 3
+    shutil.copytree(tmp_path / "full", tmp_path / "half")
+    (tmp_path / "half" / "step_0000006.pt").unlink()
+    (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
+    for changed in (["--transport-warmup", "5"], ["--lr", "0.01"], ["--batch", "2"], ["--max-gap", "1"]):
+        args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
+        proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
+                       check=False)
+        assert proc.returncode == 2 and changed[0] in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    # without --transport-warmup the resumed run keeps its own (2), not the default
+    slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
     assert a.meta["step"] == b.meta["step"] == 6 and a.meta["transport_warmup"] == 2
     # Equal up to float rounding: oneDNN may pick another summation order in a fresh process (buffer alignment),
@@ -174,7 +184,7 @@ def test_ddp_two_cpu_processes(small_dataset, tmp_path):
 
 def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
-                 ["--transport-warmup", "-1"]):
+                 ["--transport-warmup", "-1"], ["--decay", "1.5"]):
         proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)

@@ -42,6 +42,8 @@ def _shard(text: str) -> tuple[int, int]:
 _STEPS = typer.Option(100_000, help="Training steps (a time limit may stop it first).")
 _TIME_LIMIT = typer.Option(None, "--time-limit", help="Stop after this many minutes, checkpoint, exit 0.")
 _LR = typer.Option(1e-3, help="Peak learning rate (Adam).")
+_DECAY = typer.Option(0.2, help="Learning rate flat after warm-up, then a cosine to 0 over this last fraction "
+                                  "of --steps (or of --time-limit, whichever ends the run first).")
 _SEED = typer.Option(0, help="Seed for initialisation and batches.")
 _TRAIN_DEVICE = typer.Option("auto", help="auto, cpu or cuda.")
 _PRECISION = typer.Option("auto", help="auto (bf16 where fast), bf16 or fp32.")
@@ -109,12 +111,14 @@ def train_transport(
     batch: int = typer.Option(32, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
     warmup: int = typer.Option(300, help="Linear learning-rate warm-up steps."),
+    decay: float = _DECAY,
     seed: int = _SEED,
     device: str = _TRAIN_DEVICE,
     precision: str = _PRECISION,
     no_transport: bool = typer.Option(False, "--no-transport", help="Plain Slot Attention baseline."),
-    transport_warmup: int = typer.Option(
-        1500, help="Steps trained without the transport (plain slot attention), then as many to fade it in."),
+    transport_warmup: Optional[int] = typer.Option(
+        None, help="Steps trained without the transport (plain slot attention), then as many to fade it in "
+                   "(default 1500; with --resume, the run's own)."),
     resume: bool = _RESUME,
     max_gap: Optional[int] = typer.Option(None, help="Most frames between source and target (default: any)."),
     eval_every: int = typer.Option(0, help="Held-out MSE and mIoU every N steps (0: never)."),
@@ -128,7 +132,7 @@ def train_transport(
 
         progress = TrainProgress("train-transport")
         result = run(data=data, out=out, slots=slots, steps=steps, time_limit=time_limit, batch=batch, lr=lr,
-                     warmup=warmup, seed=seed, device=device, precision=precision, transport=not no_transport,
+                     warmup=warmup, decay=decay, seed=seed, device=device, precision=precision, transport=not no_transport,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
                      workers=workers, transport_warmup=transport_warmup, progress=progress)
         _trained(result, out, "", "img/s", json_out)
@@ -147,6 +151,7 @@ def train_gnn(
     batch: int = typer.Option(32, help="Windows per step."),
     lr: float = _LR,
     warmup: int = typer.Option(200, help="Linear learning-rate warm-up steps."),
+    decay: float = _DECAY,
     seed: int = _SEED,
     device: str = _TRAIN_DEVICE,
     precision: str = _PRECISION,
@@ -164,7 +169,7 @@ def train_gnn(
 
         progress = TrainProgress("train-gnn", unit="samples/s")
         result = run(data=data, transport=transport, out=out, model=model, rounds=rounds, hidden=hidden, steps=steps,
-                     time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, seed=seed, device=device,
+                     time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed, device=device,
                      precision=precision, resume=resume, rollout_steps=rollout_steps, image_weight=image_weight,
                      eval_every=eval_every, ckpt_every=ckpt_every, cache_dir=cache_dir, progress=progress)
         _trained(result, out, f"{model} ", "samples/s", json_out)

@@ -1,8 +1,9 @@
-"""One training loop for every trainer: AMP, clipping, warm-up + decay, time limit, DDP, checkpoints, logs."""
+"""One training loop for every trainer: AMP, clipping, warm-up/flat/cosine lr, time limit, DDP, checkpoints, logs."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -22,7 +23,7 @@ class LoopConfig:
     batch: int = 32
     lr: float = 4e-4
     warmup: int = 300  # linear learning-rate warm-up steps
-    half_life: int = 20_000  # then lr halves every half_life steps
+    decay: float = 0.2  # then flat, then a cosine to 0 over this last fraction of the run (steps or time limit)
     clip: float = 1.0  # gradient-norm clipping
     seed: int = 0
     device: str = "auto"
@@ -40,6 +41,8 @@ class LoopConfig:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if self.lr <= 0:
             raise ValueError(f"--lr must be positive, got {self.lr}")
+        if not 0 <= self.decay <= 1:
+            raise ValueError(f"--decay must be a fraction of the run in [0, 1], got {self.decay}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ValueError(f"--time-limit must be positive minutes, got {self.time_limit}")
         if self.device not in ("auto", "cpu", "cuda"):
@@ -101,12 +104,29 @@ def autocast_dtype(cfg: LoopConfig, device: torch.device) -> torch.dtype | None:
     return torch.bfloat16 if fast else None
 
 
-def _stop_everywhere(flag: bool, dist: Dist) -> bool:
+def lr_factor(step: int, cfg: LoopConfig, elapsed: float, start: int = 0) -> float:
+    """lr / peak: linear warm-up, flat, then 0.5 (1 + cos(pi u)) over the last `decay` of the run, u in [0, 1].
+
+    The run's progress is the larger of step / --steps and, with --time-limit, this invocation's training time
+    over the limit: a step-limited run's schedule depends on the step alone (resume stays exact); a time-limited
+    one ends at lr 0 whenever the limit stops it, however fast the machine."""
+    warm = min(1.0, (step + 1) / max(cfg.warmup, 1))
+    progress = step / cfg.steps
+    if cfg.time_limit:
+        progress = max(progress, elapsed / (cfg.time_limit * 60))
+    if cfg.decay <= 0 or progress <= 1 - cfg.decay:
+        return warm
+    u = min((progress - 1 + cfg.decay) / cfg.decay, 1.0)
+    return warm * 0.5 * (1 + math.cos(math.pi * u))
+
+
+def _agreed_elapsed(elapsed: float, dist: Dist) -> float:
+    """The slowest rank's training time, so every rank uses the same learning rate and stops at the same step."""
     if dist.world == 1:
-        return flag
-    t = torch.tensor([1.0 if flag else 0.0], device=dist.device)
+        return elapsed
+    t = torch.tensor([elapsed], dtype=torch.float64, device=dist.device)
     torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
-    return bool(t.item())
+    return float(t.item())
 
 
 class Log:
@@ -131,14 +151,11 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     torch.manual_seed(cfg.seed)
     model = task.model.to(dist.device, memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min(1.0, (s + 1) / max(cfg.warmup, 1)) * 0.5 ** (s / cfg.half_life))
     start = 0
     if cfg.resume and (out / "latest").exists():
         ck = checkpoint.load(out, kind=task.kind)
         model.load_state_dict(ck.model)
         opt.load_state_dict(ck.state["optimizer"])
-        sched.load_state_dict(ck.state["scheduler"])
         torch.set_rng_state(ck.state["rng"])
         start = ck.meta["step"]
     out.mkdir(parents=True, exist_ok=True)
@@ -154,32 +171,34 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
         if not dist.main:
             return None
         meta = {**task.meta(), "train": {**asdict(cfg), "world_size": dist.world}, "metrics": metrics}
-        state = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "rng": torch.get_rng_state()}
+        state = {"optimizer": opt.state_dict(), "rng": torch.get_rng_state()}
         return checkpoint.save(out, task.kind, step, meta, model.state_dict(), state)
 
     limit = cfg.time_limit * 60 if cfg.time_limit else None
     if progress and dist.main:
         progress.start(total=(cfg.steps - start) if not limit else None, limit=limit)
     t0 = time.perf_counter()
-    warm_t, warm_step, done, last, batch = None, None, start, {}, None
+    warm_t, warm_step, done, last, batch, elapsed = None, None, start, {}, None, 0.0
     try:
         for step, batch in enumerate(loader, start=start):
             model.train()
+            lr = cfg.lr * lr_factor(step, cfg, elapsed)
+            for group in opt.param_groups:
+                group["lr"] = lr
             with torch.autocast(dist.device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
                 loss, logs = task.loss(net, batch, dist.device, step)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
             opt.step()
-            sched.step()
             done = step + 1
-            elapsed = time.perf_counter() - t0
+            elapsed = _agreed_elapsed(time.perf_counter() - t0, dist)
             if done - start == 5:  # throughput is measured after warm-up
                 warm_t, warm_step = time.perf_counter(), done
-            stop = _stop_everywhere(limit is not None and elapsed >= limit, dist)
+            stop = limit is not None and elapsed >= limit
             if done % cfg.log_every == 0 or done == cfg.steps or stop:
                 rate = _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item)
-                last = {"step": done, "loss": round(loss.item(), 6), "lr": sched.get_last_lr()[0],
+                last = {"step": done, "loss": round(loss.item(), 6), "lr": lr,
                         "grad_norm": round(grad_norm.item(), 4), "img_per_s": rate,
                         "elapsed_s": round(elapsed, 1), **logs}
                 log.write(**last)

@@ -8,11 +8,28 @@ from pathlib import Path
 from slotctl import episodes
 from slotctl.train.loop import LoopConfig, train
 
+DEFAULT_TRANSPORT_WARMUP = 1500  # steps of plain slot attention before the transport fades in (docs/architecture.md)
+
+# Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
+_SAME_ON_RESUME = ("batch", "lr", "warmup", "decay", "seed")
+
+
+def _refuse_changed(out: Path, stored: dict, now: dict) -> None:
+    """One-line refusal naming each course-setting flag whose value differs from the run being resumed."""
+    diff = [f"--{k.replace('_', '-')} {stored[k]} (now {now[k]})" for k in now if k in stored and stored[k] != now[k]]
+    if diff:
+        raise ValueError(f"{out} was trained with {', '.join(diff)}; pass the same values to --resume it")
+
+
+def _loop_flags(loop: LoopConfig) -> dict:
+    return {k: getattr(loop, k) for k in _SAME_ON_RESUME}
+
 
 def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_limit: float | None, batch: int,
-                    lr: float, warmup: int, seed: int, device: str, precision: str, transport: bool, resume: bool,
-                    max_gap: int | None, eval_every: int, ckpt_every: int, workers: int, transport_warmup: int,
-                    progress=None) -> dict:
+                    lr: float, warmup: int, decay: float, seed: int, device: str, precision: str, transport: bool,
+                    resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
+                    transport_warmup: int | None, progress=None) -> dict:
+    """transport_warmup None: the resumed run's own value, else DEFAULT_TRANSPORT_WARMUP."""
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask
 
@@ -21,12 +38,12 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     if max_gap is not None and max_gap < 0:
         raise ValueError(f"--max-gap must be >= 0, got {max_gap}")
-    if transport_warmup < 0:
+    if transport_warmup is not None and transport_warmup < 0:
         raise ValueError(f"--transport-warmup must be >= 0 steps, got {transport_warmup}")
     k = slots if slots is not None else meta["scene"]["objects"] + 2
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport)
     cfg.validate()
-    loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, seed=seed,
+    loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
                       device=device, precision=precision, workers=workers, eval_every=eval_every,
                       ckpt_every=ckpt_every, resume=resume)
     loop.validate()
@@ -37,6 +54,13 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         if checkpoint.model_config(TransportConfig, old).to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --slots/--no-transport to resume")
+        stored = {**old.meta["train"], "transport_warmup": old.meta.get("transport_warmup", 0),
+                  "max_gap": old.meta.get("max_gap", max_gap)}
+        if transport_warmup is None:
+            transport_warmup = stored["transport_warmup"]
+        _refuse_changed(out, stored, {**_loop_flags(loop), "transport_warmup": transport_warmup, "max_gap": max_gap})
+    if transport_warmup is None:
+        transport_warmup = DEFAULT_TRANSPORT_WARMUP
     task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap,
                          transport_warmup=transport_warmup)
     result = train(task, loop, out, progress)
@@ -46,8 +70,8 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
 
 
 def train_gnn(data: Path, transport: Path, out: Path, model: str, rounds: int, hidden: int, steps: int,
-              time_limit: float | None, batch: int, lr: float, warmup: int, seed: int, device: str, precision: str,
-              resume: bool, rollout_steps: int, image_weight: float, eval_every: int, ckpt_every: int,
+              time_limit: float | None, batch: int, lr: float, warmup: int, decay: float, seed: int, device: str,
+              precision: str, resume: bool, rollout_steps: int, image_weight: float, eval_every: int, ckpt_every: int,
               cache_dir: Path | None, progress=None) -> dict:
     from slotctl import checkpoint
     from slotctl.models.dynamics import DynamicsConfig
@@ -63,7 +87,7 @@ def train_gnn(data: Path, transport: Path, out: Path, model: str, rounds: int, h
     cfg = DynamicsConfig(num_slots=parent.meta["model"]["num_slots"], slot_dim=parent.meta["model"]["slot_dim"],
                          model=model, hidden=hidden, rounds=rounds)
     cfg.validate()
-    loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, seed=seed,
+    loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
                       device=device, precision=precision, eval_every=eval_every, ckpt_every=ckpt_every,
                       resume=resume)
     loop.validate()
@@ -76,6 +100,8 @@ def train_gnn(data: Path, transport: Path, out: Path, model: str, rounds: int, h
         if checkpoint.model_config(DynamicsConfig, old) != cfg:
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --model/--rounds/--hidden to resume")
+        _refuse_changed(out, {**old.meta["train"], **old.meta.get("loss", {})},
+                        {**_loop_flags(loop), "rollout_steps": rollout_steps, "image_weight": image_weight})
     task = DynamicsTask(data=data, transport_ckpt=transport, model_cfg=cfg, batch=batch, seed=seed,
                         rollout_steps=rollout_steps, image_weight=image_weight, cache_dir=cache_dir)
     if progress is not None:

@@ -76,6 +76,6 @@ class TransportTask:
         slot_picture(model, batch[1][:4], device, path)
 
     def meta(self) -> dict:
-        return {"model": self.model_cfg.to_dict(), "transport_warmup": self.transport_warmup,
+        return {"model": self.model_cfg.to_dict(), "transport_warmup": self.transport_warmup, "max_gap": self.max_gap,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
                             "legend": self.ds.meta["legend"]}}
