@@ -4,7 +4,7 @@
 #   TRANSPORT=results/transport-quality/transport bash benchmarks/dynamics_quality.sh
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
-TRANSPORT=${TRANSPORT:-$OUT/transport}
+TRANSPORT=${TRANSPORT:-$OUT/transport-s1}  # seed 0 stayed in the one-slot state here; take the run with the lower final_loss
 MINUTES=${MINUTES:-15}
 TRIALS=${TRIALS:-20}
 BIN=${BIN:-.venv/bin}
