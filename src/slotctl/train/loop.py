@@ -104,7 +104,7 @@ def autocast_dtype(cfg: LoopConfig, device: torch.device) -> torch.dtype | None:
     return torch.bfloat16 if fast else None
 
 
-def lr_factor(step: int, cfg: LoopConfig, elapsed: float, start: int = 0) -> float:
+def lr_factor(step: int, cfg: LoopConfig, elapsed: float) -> float:
     """lr / peak: linear warm-up, flat, then 0.5 (1 + cos(pi u)) over the last `decay` of the run, u in [0, 1].
 
     The run's progress is the larger of step / --steps and, with --time-limit, this invocation's training time
