@@ -91,6 +91,18 @@ def test_every_visible_object_is_in_its_mask(world):
     assert arrays["images"].dtype == np.uint8 and arrays["images"].shape == (4, 64, 64, 3)
 
 
+def test_robot_mask_is_the_arm_not_its_fixed_mount(world):
+    """Entity 1 is what moves (arm, pusher); the pedestal the arm stands on is scenery, labelled background."""
+    scene, _ = world
+    m = scene.model
+    body = np.array([m.body(b).name for b in m.geom_bodyid])
+    mount = np.char.startswith(body, scene.env.robots[0].robot_model.base.naming_prefix)
+    arm = np.char.startswith(body, "robot0_") | np.char.startswith(body, "gripper0_")
+    assert mount.any() and arm.any()
+    assert (scene.geom_entity[mount] == 0).all()
+    assert (scene.geom_entity[arm] == 1).all()
+
+
 @pytest.mark.parametrize("cfg", [SceneConfig(objects=5, camera="top"), SceneConfig(objects=2, object_set="household")])
 def test_other_scenes_render(cfg):
     scene = Scene(cfg)

@@ -213,18 +213,22 @@ class Scene:
         """Mask ids: 0 background/table, 1 robot, 2.. objects in scene order."""
         return {0: "background", 1: "robot", **{i + 2: n for i, n in enumerate(self.object_names)}}
 
-    def _geom_entities(self) -> np.ndarray:
+    def _robot_geoms(self) -> np.ndarray:
+        """(ngeom,) bool: every geom of the robot's kinematic tree, its fixed mount included."""
         m = self.model
-        root = m.body_rootid
+        return m.body_rootid[m.geom_bodyid] == m.body_rootid[m.body("robot0_base").id]
+
+    def _geom_entities(self) -> np.ndarray:
+        """Entity id of every geom: objects by their root body; robot (1) = arm and pusher. The robot's fixed mount
+        (pedestal, torso, controller box) never moves, so it is scenery: background (0), as the legend documents."""
+        m = self.model
         ent = np.zeros(m.ngeom, dtype=np.uint8)
-        obj_roots = {int(b): k + 2 for k, b in enumerate(self.object_body_ids)}
-        robot_roots = {int(root[m.body("robot0_base").id])}
-        for g in range(m.ngeom):
-            r = int(root[m.geom_bodyid[g]])
-            if r in obj_roots:
-                ent[g] = obj_roots[r]
-            elif r in robot_roots:
-                ent[g] = 1
+        mount = self.env.robots[0].robot_model.base.naming_prefix
+        on_mount = np.array([m.body(b).name.startswith(mount) for b in m.geom_bodyid])
+        ent[self._robot_geoms() & ~on_mount] = 1
+        roots = m.body_rootid[m.geom_bodyid]
+        for k, b in enumerate(self.object_body_ids):
+            ent[roots == m.body_rootid[b]] = k + 2
         return ent
 
     # --- rendering -----------------------------------------------------------------------------------
@@ -234,7 +238,7 @@ class Scene:
         Arm visual geoms move to hidden group 4, arm collision geoms to drawn group 2 in UR5e colours; every other
         collision geom stays in hidden group 0."""
         m = self.model
-        arm = self.geom_entity == 1
+        arm = self._robot_geoms()  # the mount too: drawn as before, whatever its label
         visual = (m.geom_contype == 0) & (m.geom_conaffinity == 0)
         m.geom_group[arm & visual] = 4
         collide = arm & ~visual
