@@ -9,11 +9,13 @@ import shutil
 import subprocess
 import sys
 
+import pytest
 import torch
 
 from conftest import slotctl, slotctl_json
 from slotctl import checkpoint
 from slotctl.models.transport import SlotTransport, TransportConfig, transport
+from slotctl.train.transport import colour_explained
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
 
@@ -137,6 +139,49 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
         assert torch.allclose(a.model[k], b.model[k], rtol=1e-6, atol=1e-9), (k, diff)
 
 
+def test_colour_explained_by_the_masks():
+    """A red square on white: masks that follow it explain all the colour variance, fixed halves or one slot none."""
+    img = torch.ones(1, 3, 8, 8)
+    img[:, 1:, 2:4, 2:4] = 0  # red square
+    square = torch.zeros(1, 1, 8, 8)
+    square[..., 2:4, 2:4] = 1
+    follows = torch.stack([square, 1 - square], dim=1)
+    halves = torch.zeros(1, 2, 1, 8, 8)
+    halves[:, 0, ..., :4], halves[:, 1, ..., 4:] = 1, 1  # each half holds the same mix of colours
+    one = torch.stack([torch.ones(1, 1, 8, 8), torch.zeros(1, 1, 8, 8)], dim=1)
+    assert float(colour_explained(img, follows)) == pytest.approx(1.0)
+    assert float(colour_explained(img, one)) == pytest.approx(0.0, abs=1e-6)
+    assert float(colour_explained(img, halves)) < 0.1
+
+
+def test_stuck_slots_restart_from_a_fresh_initialisation(small_dataset, tmp_path):
+    """Untrained slots' masks do not follow the image: the check restarts the run once (--restarts 1), with a
+    new seed's weights and the warm-ups counted again from there; a resume across the restart stays exact."""
+    data = small_dataset[0]
+    full = tmp_path / "full"
+    args = ["--steps", "6", "--transport-warmup", "3", "--restart-check", "2", *FAST, "--ckpt-every", "3"]
+    result = slotctl_json("train-transport", data, "--out", full, *args)
+    assert result["restarts"] == 1
+    rows = [json.loads(x) for x in (full / "metrics.jsonl").read_text().splitlines()]
+    restarts = [r for r in rows if "restart" in r]
+    assert [r["step"] for r in restarts] == [2] and "colour variance" in restarts[0]["why"]
+    mix = {r["step"]: r["transport_mix"] for r in rows if "transport_mix" in r}
+    ck = checkpoint.load(full)
+    assert ck.meta["init"]["restarts"] == 1 and ck.meta["init"]["origin"] == 2
+    assert mix[6] == 0.0  # 3 steps since the restart: the transport has not begun to fade in again
+    assert "restarts" in slotctl("info", full).stderr and slotctl_json("info", full)["init"]["restarts"] == 1
+    plain = slotctl_json("train-transport", data, "--out", tmp_path / "plain", *args, "--restarts", "0")
+    assert plain["restarts"] == 0
+    shutil.copytree(full, tmp_path / "half")  # killed after step 3: one step after the restart
+    (tmp_path / "half" / "step_0000006.pt").unlink()
+    (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
+    slotctl("train-transport", data, "--out", tmp_path / "half", *args, "--resume")
+    b = checkpoint.load(tmp_path / "half")
+    assert b.meta["init"] == ck.meta["init"]
+    for k in ck.model:
+        assert torch.allclose(ck.model[k], b.model[k], rtol=1e-6, atol=1e-9), k
+
+
 class _Evil:
     def __reduce__(self):
         return (os.system, ("echo pwned > /dev/null",))
@@ -184,7 +229,7 @@ def test_ddp_two_cpu_processes(small_dataset, tmp_path):
 
 def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
-                 ["--transport-warmup", "-1"], ["--decay", "1.5"]):
+                 ["--transport-warmup", "-1"], ["--decay", "1.5"], ["--restarts", "-1"], ["--restart-check", "0"]):
         proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)

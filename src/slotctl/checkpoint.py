@@ -126,7 +126,7 @@ def summary(path: str | os.PathLike) -> dict:
     return {"kind": m["kind"], "path": str(ck.path), "schema_version": m["schema_version"],
             "slotctl_version": m["slotctl_version"], "step": m["step"], "fingerprint": m["fingerprint"],
             "model": m.get("model"), "train": m.get("train"), "dataset": m.get("dataset"),
-            "metrics": m.get("metrics"), "parent": m.get("parent"),
+            "metrics": m.get("metrics"), "parent": m.get("parent"), "init": m.get("init"),
             "parameters": int(sum(v.numel() for v in ck.model.values())),
             "size_bytes": ck.path.stat().st_size}
 

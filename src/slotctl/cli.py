@@ -124,6 +124,9 @@ def train_transport(
     eval_every: int = typer.Option(0, help="Held-out MSE and mIoU every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
     workers: int = typer.Option(0, help="DataLoader worker processes (0 reads in the training process)."),
+    restarts: int = typer.Option(1, help="Fresh initialisations (new seed) allowed when the slot masks are still "
+                                         "stuck (barely change between frames) at --restart-check (0: never)."),
+    restart_check: int = typer.Option(2000, help="Steps after an initialisation at which the stuck check runs."),
     json_out: bool = _JSON,
 ):
     """Train SlotTransport (or, with --no-transport, plain Slot Attention) on a dataset, no labels used."""
@@ -134,7 +137,8 @@ def train_transport(
         result = run(data=data, out=out, slots=slots, steps=steps, time_limit=time_limit, batch=batch, lr=lr,
                      warmup=warmup, decay=decay, seed=seed, device=device, precision=precision, transport=not no_transport,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
-                     workers=workers, transport_warmup=transport_warmup, progress=progress)
+                     workers=workers, transport_warmup=transport_warmup, restarts=restarts,
+                     restart_check=restart_check, progress=progress)
         _trained(result, out, "", "img/s", json_out)
 
 

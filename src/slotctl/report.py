@@ -66,6 +66,10 @@ def print_checkpoint(s: dict) -> None:
             ("dataset", f"{ds.get('path')} (fingerprint {ds.get('fingerprint')})"),
             ("metrics", ", ".join(f"{k}={v}" for k, v in (s.get("metrics") or {}).items())),
             ("size on disk", _bytes(s["size_bytes"]))]
+    init = s.get("init") or {}
+    if init.get("restarts"):
+        rows.insert(2, ("restarts", f"{init['restarts']}, this initialisation from step {init['origin']} "
+                                    f"({'; '.join(init['why'])})"))
     for k, v in rows:
         t.add_row(k, v)
     err.print(t)

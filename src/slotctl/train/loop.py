@@ -1,4 +1,5 @@
-"""One training loop for every trainer: AMP, clipping, warm-up/flat/cosine lr, time limit, DDP, checkpoints, logs."""
+"""One training loop for every trainer: AMP, clipping, warm-up/flat/cosine lr, time limit, DDP, checkpoints, logs,
+and a restart from a fresh initialisation when the task finds its model stuck."""
 
 from __future__ import annotations
 
@@ -34,6 +35,8 @@ class LoopConfig:
     image_every: int = 500
     log_every: int = 25
     resume: bool = False
+    restarts: int = 0  # fresh initialisations allowed when the task's stuck check fails
+    restart_check: int = 2000  # steps after an initialisation at which that check runs
 
     def validate(self) -> None:
         for name in ("steps", "batch"):
@@ -41,6 +44,9 @@ class LoopConfig:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if self.lr <= 0:
             raise ValueError(f"--lr must be positive, got {self.lr}")
+        if self.restarts < 0 or self.restart_check < 1:
+            raise ValueError(f"--restarts must be >= 0 and --restart-check >= 1 step, "
+                             f"got {self.restarts} and {self.restart_check}")
         if not 0 <= self.decay <= 1:
             raise ValueError(f"--decay must be a fraction of the run in [0, 1], got {self.decay}")
         if self.time_limit is not None and self.time_limit <= 0:
@@ -65,6 +71,7 @@ class Task(Protocol):
     def evaluate(self, model: nn.Module, device) -> dict: ...
     def picture(self, model: nn.Module, batch, device, path: Path) -> None: ...
     def meta(self) -> dict: ...
+    # optional: stuck(model, device) -> str | None (why the model is stuck) and reinit(model, seed)
 
 
 @dataclass
@@ -104,13 +111,14 @@ def autocast_dtype(cfg: LoopConfig, device: torch.device) -> torch.dtype | None:
     return torch.bfloat16 if fast else None
 
 
-def lr_factor(step: int, cfg: LoopConfig, elapsed: float) -> float:
+def lr_factor(step: int, cfg: LoopConfig, elapsed: float, origin: int = 0) -> float:
     """lr / peak: linear warm-up, flat, then 0.5 (1 + cos(pi u)) over the last `decay` of the run, u in [0, 1].
 
     The run's progress is the larger of step / --steps and, with --time-limit, this invocation's training time
     over the limit: a step-limited run's schedule depends on the step alone (resume stays exact); a time-limited
-    one ends at lr 0 whenever the limit stops it, however fast the machine."""
-    warm = min(1.0, (step + 1) / max(cfg.warmup, 1))
+    one ends at lr 0 whenever the limit stops it, however fast the machine. The warm-up counts from `origin`, the
+    step at which the current initialisation began (0, or the step of a restart)."""
+    warm = min(1.0, (step - origin + 1) / max(cfg.warmup, 1))
     progress = step / cfg.steps
     if cfg.time_limit:
         progress = max(progress, elapsed / (cfg.time_limit * 60))
@@ -118,6 +126,28 @@ def lr_factor(step: int, cfg: LoopConfig, elapsed: float) -> float:
         return warm
     u = min((progress - 1 + cfg.decay) / cfg.decay, 1.0)
     return warm * 0.5 * (1 + math.cos(math.pi * u))
+
+
+def _agreed_flag(flag: bool, dist: Dist) -> bool:
+    """True on every rank when it is true on any (rank 0's view decides nothing alone)."""
+    if dist.world == 1:
+        return flag
+    t = torch.tensor([float(flag)], device=dist.device)
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+    return bool(t.item())
+
+
+def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict, done: int, dist: Dist) -> dict | None:
+    """At --restart-check steps after the current initialisation, with restarts left: if the task finds the model
+    stuck (on any rank), re-initialise it in place (seed + 1000 n) and return the new init record; else None."""
+    if init["restarts"] >= cfg.restarts or done - init["origin"] != cfg.restart_check or not hasattr(task, "stuck"):
+        return None
+    why = task.stuck(model, dist.device)
+    if not _agreed_flag(why is not None, dist):
+        return None
+    n = init["restarts"] + 1
+    task.reinit(model, cfg.seed + 1000 * n)
+    return {"restarts": n, "origin": done, "why": [*init["why"], why or "stuck on another rank"]}
 
 
 def _agreed_elapsed(elapsed: float, dist: Dist) -> float:
@@ -151,13 +181,14 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     torch.manual_seed(cfg.seed)
     model = task.model.to(dist.device, memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    start = 0
+    start, init = 0, {"restarts": 0, "origin": 0, "why": []}  # origin: the step the current initialisation began
     if cfg.resume and (out / "latest").exists():
         ck = checkpoint.load(out, kind=task.kind)
         model.load_state_dict(ck.model)
         opt.load_state_dict(ck.state["optimizer"])
         torch.set_rng_state(ck.state["rng"])
         start = ck.meta["step"]
+        init = ck.meta.get("init", init)
     out.mkdir(parents=True, exist_ok=True)
     (out / "images").mkdir(exist_ok=True)
     log = Log(out / "metrics.jsonl", dist.main)
@@ -170,7 +201,7 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     def save(step: int, metrics: dict) -> Path | None:
         if not dist.main:
             return None
-        meta = {**task.meta(), "train": {**asdict(cfg), "world_size": dist.world}, "metrics": metrics}
+        meta = {**task.meta(), "train": {**asdict(cfg), "world_size": dist.world}, "metrics": metrics, "init": init}
         state = {"optimizer": opt.state_dict(), "rng": torch.get_rng_state()}
         return checkpoint.save(out, task.kind, step, meta, model.state_dict(), state)
 
@@ -182,11 +213,11 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     try:
         for step, batch in enumerate(loader, start=start):
             model.train()
-            lr = cfg.lr * lr_factor(step, cfg, elapsed)
+            lr = cfg.lr * lr_factor(step, cfg, elapsed, init["origin"])
             for group in opt.param_groups:
                 group["lr"] = lr
             with torch.autocast(dist.device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
-                loss, logs = task.loss(net, batch, dist.device, step)
+                loss, logs = task.loss(net, batch, dist.device, step - init["origin"])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
@@ -214,6 +245,13 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
                     if progress:
                         progress.note(f"step {done}: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.items()
                                                                   if isinstance(v, float)))
+            fresh = None if stop else _restart_if_stuck(task, model, cfg, init, done, dist)
+            if fresh:
+                init, opt = fresh, torch.optim.Adam(model.parameters(), lr=cfg.lr)
+                log.write(step=done, restart=init["restarts"], why=init["why"][-1])
+                if progress and dist.main:
+                    progress.note(f"step {done}: {init['why'][-1]}; restart {init['restarts']} from a fresh "
+                                  "initialisation")
             if cfg.ckpt_every and done % cfg.ckpt_every == 0 and done < cfg.steps and not stop:
                 save(done, last)
             if stop:
@@ -235,7 +273,7 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2), "img_per_s": rate,
             "final_loss": last.get("loss"), "checkpoint": str(path) if path else None, "run_dir": str(out),
             "device": str(dist.device), "precision": "bf16" if dtype else "fp32", "world_size": dist.world,
-            "metrics": last}
+            "restarts": init["restarts"], "metrics": last}
 
 
 def _rate(warm_t, warm_step, done, per_step) -> float | None:

@@ -28,7 +28,8 @@ def _loop_flags(loop: LoopConfig) -> dict:
 def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_limit: float | None, batch: int,
                     lr: float, warmup: int, decay: float, seed: int, device: str, precision: str, transport: bool,
                     resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
-                    transport_warmup: int | None, progress=None) -> dict:
+                    transport_warmup: int | None, restarts: int = 1, restart_check: int = 2000,
+                    progress=None) -> dict:
     """transport_warmup None: the resumed run's own value, else DEFAULT_TRANSPORT_WARMUP."""
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask
@@ -45,7 +46,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
     cfg.validate()
     loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
                       device=device, precision=precision, workers=workers, eval_every=eval_every,
-                      ckpt_every=ckpt_every, resume=resume)
+                      ckpt_every=ckpt_every, resume=resume, restarts=restarts, restart_check=restart_check)
     loop.validate()
     if resume and (out / "latest").exists():
         from slotctl import checkpoint
@@ -58,7 +59,8 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
                   "max_gap": old.meta.get("max_gap", max_gap)}
         if transport_warmup is None:
             transport_warmup = stored["transport_warmup"]
-        _refuse_changed(out, stored, {**_loop_flags(loop), "transport_warmup": transport_warmup, "max_gap": max_gap})
+        _refuse_changed(out, stored, {**_loop_flags(loop), "transport_warmup": transport_warmup, "max_gap": max_gap,
+                                      "restarts": restarts, "restart_check": restart_check})
     if transport_warmup is None:
         transport_warmup = DEFAULT_TRANSPORT_WARMUP
     task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap,

@@ -18,6 +18,19 @@ def transport_mix(step: int, warmup: int) -> float:
     return 1.0 if warmup <= 0 else min(max(step / warmup - 1.0, 0.0), 1.0)
 
 
+STUCK_EXPLAINED = 0.08  # slots explaining less of the colour variance are stuck (docs/architecture.md, Restarts)
+
+
+def colour_explained(img: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+    """Per image, 1 - sum_i sum_x M^i(x) |I(x) - mu_i|^2 / sum_x |I(x) - mu|^2, mu_i the M^i-weighted mean colour:
+    how much of the colour variance the slot partition accounts for. img (B, 3, H, W), masks (B, K, 1, H, W)."""
+    x = img[:, None]
+    mu = (masks * x).sum((3, 4), keepdim=True) / masks.sum((3, 4), keepdim=True).clamp(min=1e-6)
+    within = (masks * (x - mu) ** 2).sum((1, 2, 3, 4))
+    total = ((img - img.mean((2, 3), keepdim=True)) ** 2).sum((1, 2, 3)).clamp(min=1e-6)
+    return 1 - within / total
+
+
 @dataclass
 class TransportTask:
     data: Path
@@ -50,6 +63,33 @@ class TransportTask:
         out = model(src, tgt, mix=mix)  # through DDP's forward when distributed, so gradients are all-reduced
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         return loss, ({"transport_mix": round(mix, 4)} if self.model_cfg.transport else {})
+
+    @torch.no_grad()
+    def stuck(self, model, device) -> str | None:
+        """Why the slots are stuck, or None: stuck when the masks explain under STUCK_EXPLAINED of the images'
+        colour variance (one slot owns everything, or each slot a fixed region whatever the image shows). The same
+        256 training frames at every check; no labels."""
+        from slotctl.data import inference_autocast
+
+        f = self.frames
+        idx = np.linspace(0, len(f) - 1, min(len(f), 256)).astype(np.int64)
+        ep = np.searchsorted(f.offsets, idx, side="right") - 1
+        model.eval()
+        parts = []
+        for i in range(0, len(idx), 64):
+            img = to_float(f.get(ep[i:i + 64], idx[i:i + 64] - f.offsets[ep[i:i + 64]]), device)
+            with inference_autocast(device):
+                masks = model(img)["masks"]
+            parts.append(colour_explained(img.float(), masks.float()))
+        explained = float(torch.cat(parts).mean())
+        if explained >= STUCK_EXPLAINED:
+            return None
+        return f"the slot masks explain {explained:.1%} of the images' colour variance (< {STUCK_EXPLAINED:.0%})"
+
+    def reinit(self, model, seed: int) -> None:
+        """Fresh weights in place, as a new run with this seed would start (the optimizer is the loop's)."""
+        torch.manual_seed(seed)
+        model.load_state_dict(SlotTransport(self.model_cfg).state_dict())
 
     def valid_frames(self) -> Frames | None:
         if self._valid is None:
