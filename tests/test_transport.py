@@ -41,6 +41,25 @@ def test_same_image_gives_same_slots_in_the_same_order():
     assert torch.allclose(a, b[[2, 1, 0]], atol=1e-5)  # no random slot sampling
 
 
+def test_keys_see_what_a_pixel_shows_not_where_it_is():
+    """On a uniform image the keys' inputs are the same at every interior pixel (only the CNN's padding shows at the
+    borders); the values' inputs carry the position embedding. With key_position the keys carry it too."""
+    torch.manual_seed(0)
+    img = torch.full((1, 3, 64, 64), 0.7)
+    w, keys = SlotTransport(TransportConfig()).f_enc(img)
+    inner = lambda t: t.reshape(32, 32, -1)[6:-6, 6:-6].reshape(-1, t.shape[-1])  # noqa: E731
+    assert torch.allclose(inner(keys[0]), inner(keys[0])[:1].expand(20 * 20, -1), atol=1e-5)
+    assert inner(w[0]).std(0).max() > 1e-2
+    assert SlotTransport(TransportConfig(key_position=True)).f_enc(img)[1] is None  # keys = values' inputs
+
+
+def test_checkpoints_without_key_position_load_as_trained():
+    """A run from before the field existed had position in its keys: it must load that way, not with today's default."""
+    class Old:
+        meta = {"model": {k: v for k, v in TransportConfig().to_dict().items() if k != "key_position"}}
+    assert checkpoint.model_config(TransportConfig, Old()).key_position is True
+
+
 def test_transport_with_source_equal_target_is_the_plain_decode():
     torch.manual_seed(0)
     phi = torch.randn(2, 5, 8, 8, 8)

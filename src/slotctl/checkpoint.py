@@ -132,8 +132,9 @@ def summary(path: str | os.PathLike) -> dict:
 
 
 def model_config(cls, ck: Checkpoint, key: str = "model"):
-    """The dataclass config stored under meta[key]; a one-line CheckpointError when its fields do not fit."""
+    """The dataclass config stored under meta[key] (fields it lacks take cls.LEGACY's values, then the defaults);
+    a one-line CheckpointError when its fields do not fit."""
     try:
-        return cls(**ck.meta[key])
+        return cls(**{**getattr(cls, "LEGACY", {}), **ck.meta[key]})
     except (TypeError, KeyError) as exc:
         raise CheckpointError(f"{ck.path}: its {key} config does not fit this slotctl {__version__} ({exc})")

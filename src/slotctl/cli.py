@@ -116,6 +116,8 @@ def train_transport(
     device: str = _TRAIN_DEVICE,
     precision: str = _PRECISION,
     no_transport: bool = typer.Option(False, "--no-transport", help="Plain Slot Attention baseline."),
+    key_position: bool = typer.Option(False, "--key-position", help="Slot attention's keys see the position "
+                                      "embedding too (the usual recipe; slots then bind by place, not by look)."),
     transport_warmup: Optional[int] = typer.Option(
         None, help="Steps trained without the transport (plain slot attention), then as many to fade it in "
                    "(default 1500; with --resume, the run's own)."),
@@ -136,6 +138,7 @@ def train_transport(
         progress = TrainProgress("train-transport")
         result = run(data=data, out=out, slots=slots, steps=steps, time_limit=time_limit, batch=batch, lr=lr,
                      warmup=warmup, decay=decay, seed=seed, device=device, precision=precision, transport=not no_transport,
+                     key_position=key_position,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
                      workers=workers, transport_warmup=transport_warmup, restarts=restarts,
                      restart_check=restart_check, progress=progress)

@@ -46,11 +46,12 @@ class SlotAttention(nn.Module):
         self.gru = nn.GRUCell(dim, dim)
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, dim))
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """x (B, N, in_dim) -> slots (B, K, dim), attention (B, K, N) of the last iteration."""
+    def forward(self, x: torch.Tensor, keys: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """x (B, N, in_dim) -> slots (B, K, dim), attention (B, K, N) of the last iteration. k = to_k(keys), v = to_v(x);
+        keys (same shape as x) defaults to x."""
         b = x.shape[0]
         x = self.norm_in(x)
-        k, v = self.to_k(x), self.to_v(x)
+        k, v = self.to_k(x if keys is None else self.norm_in(keys)), self.to_v(x)
         slots = self.init.expand(b, -1, -1)
         for _ in range(self.iters):
             prev = slots

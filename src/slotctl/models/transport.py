@@ -22,6 +22,10 @@ class TransportConfig:
     feat_dim: int = 8  # m: channels of each slot's feature map Phi^i
     iters: int = 3
     transport: bool = True
+    key_position: bool = False  # True: slot attention's keys see the position embedding too (the usual recipe)
+
+    # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
+    LEGACY = {"key_position": True}
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -34,7 +38,11 @@ class TransportConfig:
 
 
 class Encoder(nn.Module):
-    """f_enc: I (B, 3, H, W) -> W (B, h*w, c), a stride-2 CNN with a soft position embedding; h = H / 2."""
+    """f_enc: I (B, 3, H, W) -> W (B, h*w, c), a stride-2 CNN with a soft position embedding; h = H / 2.
+
+    Returns (W, W_keys): slot attention's values come from W; its keys from the same MLP applied to the features
+    without the position embedding (cfg.key_position False), so slots compete for pixels by what they show, not
+    where they are, and slot i keeps its object wherever it moves (docs/architecture.md, SlotTransport)."""
 
     def __init__(self, cfg: TransportConfig):
         super().__init__()
@@ -46,10 +54,12 @@ class Encoder(nn.Module):
         )
         self.pos = SoftPositionEmbed(c, h, h)
         self.mlp = nn.Sequential(nn.LayerNorm(c), nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c))
+        self.key_position = cfg.key_position
 
-    def forward(self, img: torch.Tensor) -> torch.Tensor:
+    def forward(self, img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         x = self.cnn(img * 2 - 1).permute(0, 2, 3, 1)  # channels last
-        return self.mlp(self.pos(x).flatten(1, 2))
+        w = self.mlp(self.pos(x).flatten(1, 2))
+        return w, None if self.key_position else self.mlp(x.flatten(1, 2))
 
 
 class Decoder(nn.Module):
@@ -130,7 +140,8 @@ class SlotTransport(nn.Module):
 
     def slots(self, img: torch.Tensor) -> torch.Tensor:
         """z_{1:K} (B, K, d) of images (B, 3, H, W) in [0, 1]."""
-        return self.f_slot(self.f_enc(img))[0]
+        w, w_keys = self.f_enc(img)
+        return self.f_slot(w, keys=w_keys)[0]
 
     def decode(self, slots: torch.Tensor) -> dict[str, torch.Tensor]:
         """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W)."""

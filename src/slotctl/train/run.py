@@ -27,7 +27,7 @@ def _loop_flags(loop: LoopConfig) -> dict:
 
 def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_limit: float | None, batch: int,
                     lr: float, warmup: int, decay: float, seed: int, device: str, precision: str, transport: bool,
-                    resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
+                    key_position: bool, resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
                     transport_warmup: int | None, restarts: int = 1, restart_check: int = 2000,
                     progress=None) -> dict:
     """transport_warmup None: the resumed run's own value, else DEFAULT_TRANSPORT_WARMUP."""
@@ -42,7 +42,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
     if transport_warmup is not None and transport_warmup < 0:
         raise ValueError(f"--transport-warmup must be >= 0 steps, got {transport_warmup}")
     k = slots if slots is not None else meta["scene"]["objects"] + 2
-    cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport)
+    cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position)
     cfg.validate()
     loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
                       device=device, precision=precision, workers=workers, eval_every=eval_every,
@@ -54,7 +54,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         old = checkpoint.load(out, kind="transport")
         if checkpoint.model_config(TransportConfig, old).to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
-                             "pass the same --slots/--no-transport to resume")
+                             "pass the same --slots/--no-transport/--key-position to resume")
         stored = {**old.meta["train"], "transport_warmup": old.meta.get("transport_warmup", 0),
                   "max_gap": old.meta.get("max_gap", max_gap)}
         if transport_warmup is None:
