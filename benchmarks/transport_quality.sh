@@ -5,6 +5,7 @@
 #   bash benchmarks/transport_quality.sh                      # default scene, 30 minutes per run, seeds 0 and 1
 #   CAMERA=top OBJECTS=5 OUT=results/top5 bash benchmarks/transport_quality.sh   # the paper's discovery setting
 #   WARMUP=0 SEEDS=0 bash benchmarks/transport_quality.sh    # SlotTransport with the transport from step 0
+#   EXTRA=--key-position OUT=results/key-position SEEDS=1 bash benchmarks/transport_quality.sh  # keys see position
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 MINUTES=${MINUTES:-30}
@@ -12,15 +13,16 @@ CAMERA=${CAMERA:-angled}
 OBJECTS=${OBJECTS:-3}
 WARMUP=${WARMUP:-1500}
 SEEDS=${SEEDS:-0 1}
+EXTRA=${EXTRA:-}  # more train-transport flags for both models, e.g. --key-position
 BIN=${BIN:-.venv/bin}
 scene=(--camera "$CAMERA" --objects "$OBJECTS" --steps 20 --workers 2 --resume)
 "$BIN/slotctl" collect --out "$OUT/train.h5" --episodes 100 --seed 0 "${scene[@]}"
 "$BIN/slotctl" collect --out "$OUT/test.h5" --episodes 10 --seed 1 "${scene[@]}"
 for seed in $SEEDS; do
   "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/transport-s$seed" --seed "$seed" --time-limit "$MINUTES" \
-    --batch 16 --transport-warmup "$WARMUP" --eval-every 500 --json > "$OUT/train_transport-s$seed.json"
+    --batch 16 --transport-warmup "$WARMUP" --eval-every 500 $EXTRA --json > "$OUT/train_transport-s$seed.json"
   "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/slot-attention-s$seed" --no-transport --seed "$seed" \
-    --time-limit "$MINUTES" --batch 16 --eval-every 500 --json > "$OUT/train_slot-attention-s$seed.json"
+    --time-limit "$MINUTES" --batch 16 --eval-every 500 $EXTRA --json > "$OUT/train_slot-attention-s$seed.json"
   for run in transport-s$seed slot-attention-s$seed; do
     "$BIN/slotctl" evaluate "$OUT/$run" "$OUT/test.h5" --split all --out "$OUT/eval_$run.png" --json \
       > "$OUT/eval_$run.json"
