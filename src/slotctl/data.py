@@ -36,6 +36,11 @@ class Frames:
     def __len__(self) -> int:
         return int(self.lengths.sum())
 
+    def spread(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """min(n, len) frame indices spread evenly over the split, and the episode position of each."""
+        idx = np.linspace(0, len(self) - 1, min(n, len(self))).astype(np.int64)
+        return idx, np.searchsorted(self.offsets, idx, side="right") - 1
+
     def get(self, ep: np.ndarray, frame: np.ndarray) -> torch.Tensor:
         """uint8 (n, H, W, 3) for episode positions ep and frame indices frame."""
         if self.cached:

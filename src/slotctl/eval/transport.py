@@ -98,5 +98,5 @@ def slot_picture(model, images: torch.Tensor, device, path: Path, gt_masks: torc
 
 def _picture(model, frames: Frames, device, path: Path, n: int = 6) -> None:
     """Frames spread evenly over the split, with their ground truth."""
-    idx = torch.linspace(0, len(frames) - 1, n).long()
+    idx = torch.from_numpy(frames.spread(n)[0])
     slot_picture(model, frames.images[idx], device, path, frames.masks[idx])

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from slotctl import episodes
@@ -72,8 +71,7 @@ class TransportTask:
         from slotctl.data import inference_autocast
 
         f = self.frames
-        idx = np.linspace(0, len(f) - 1, min(len(f), 256)).astype(np.int64)
-        ep = np.searchsorted(f.offsets, idx, side="right") - 1
+        idx, ep = f.spread(256)
         model.eval()
         parts = []
         for i in range(0, len(idx), 64):
@@ -103,9 +101,8 @@ class TransportTask:
         from slotctl.eval.transport import slot_metrics
 
         v = self.valid_frames()
-        n = min(len(v), 256)
-        idx = torch.linspace(0, len(v) - 1, n).long()
-        ep = np.searchsorted(v.offsets, idx.numpy(), side="right") - 1
+        idx, ep = v.spread(256)
+        idx = torch.from_numpy(idx)
         model.eval()
         m = slot_metrics(model, v.images[idx], v.masks[idx], ep, len(self.ds.legend), device, batch=64)
         return {"mse": m["mse"], "miou": m["miou"], "miou_consistent": m["miou_consistent"]}
