@@ -5,7 +5,7 @@ iterations, a spatial broadcast decoder from 8x8 (5x5 transposed convs, 32 chann
 SlotTransport: slotctl's model and loss as `train-transport` runs them (bf16 autocast where the CPU supports it,
 channels_last), batch 16 pairs = 32 images. Random images: this measures compute, not data.
 
-    python benchmarks/transport.py [--steps 20] [--json]
+    python benchmarks/transport.py [--steps 20] [--key-position] [--json]
 """
 
 from __future__ import annotations
@@ -63,6 +63,7 @@ def _time(step, n: int) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--key-position", action="store_true", help="SlotTransport with position in its keys")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     torch.manual_seed(0)
@@ -81,7 +82,7 @@ def main(argv=None) -> int:
     ref_s = _time(ref_step, args.steps)
 
     dtype = autocast_dtype(LoopConfig(), torch.device("cpu"))
-    ours = SlotTransport(TransportConfig()).to(memory_format=torch.channels_last)
+    ours = SlotTransport(TransportConfig(key_position=args.key_position)).to(memory_format=torch.channels_last)
     opt2 = torch.optim.Adam(ours.parameters(), 4e-4)
 
     def our_step():

@@ -40,10 +40,11 @@ def small_dataset(tmp_path_factory) -> tuple[Path, dict]:
 @pytest.fixture(scope="session")
 def trained(small_dataset, tmp_path_factory):
     """A SlotTransport run: 60 real training steps on the small dataset through the CLI (20 without the transport,
-    20 fading it in, 20 with it)."""
+    20 fading it in, 20 with it; position in slot attention's keys for 20 steps, fading out over 20)."""
     run = tmp_path_factory.mktemp("runs") / "transport"
     result = slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "60", "--lr", "1e-3",
-                          "--warmup", "10", "--batch", "8", "--eval-every", "30", "--transport-warmup", "20")
+                          "--warmup", "10", "--batch", "8", "--eval-every", "30", "--transport-warmup", "20",
+                          "--key-fade", "20")
     return run, result
 
 

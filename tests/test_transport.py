@@ -53,6 +53,30 @@ def test_keys_see_what_a_pixel_shows_not_where_it_is():
     assert SlotTransport(TransportConfig(key_position=True)).f_enc(img)[1] is None  # keys = values' inputs
 
 
+def test_keys_see_position_while_it_fades_out():
+    """key_pos scales the position embedding in the keys: 1 gives the values' inputs exactly, 0.5 half-way; it is
+    a buffer, so a checkpoint keeps it, and a state dict from before it existed loads with 0 (no position)."""
+    from slotctl.train.transport import key_pos
+
+    assert [key_pos(s, 4) for s in (0, 3, 4, 6, 8, 100)] == [1.0, 1.0, 1.0, 0.5, 0.0, 0.0]
+    assert key_pos(0, 0) == 0.0
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig())
+    img = torch.rand(2, 3, 64, 64)
+    w, _ = model.f_enc(img)
+    model.f_enc.key_pos.fill_(1.0)
+    w1, keys1 = model.f_enc(img)
+    assert torch.equal(w1, w) and torch.allclose(keys1, w, atol=1e-6)
+    model.f_enc.key_pos.fill_(0.5)
+    assert not torch.allclose(model.f_enc(img)[1], keys1, atol=1e-3)
+    state = model.state_dict()
+    assert float(state["f_enc.key_pos"]) == 0.5
+    fresh = SlotTransport(TransportConfig())
+    fresh.f_enc.key_pos.fill_(0.7)
+    fresh.load_state_dict({k: v for k, v in state.items() if k != "f_enc.key_pos"})
+    assert float(fresh.f_enc.key_pos) == 0.0
+
+
 def test_checkpoints_without_key_position_load_as_trained():
     """A run from before the field existed had position in its keys: it must load that way, not with today's default."""
     class Old:
@@ -109,6 +133,9 @@ def test_training_reduces_the_loss(trained):
     assert list((run / "images").glob("step_*.png"))
     mix = {r["step"]: r["transport_mix"] for r in rows if "transport_mix" in r}
     assert 0 < mix[25] < 1 and mix[60] == 1.0, mix  # fading in at step 25 (off for the first 20), then on
+    kp = {r["step"]: r["key_pos"] for r in rows if "key_pos" in r}
+    assert 0 < kp[25] < 1 and kp[50] == kp[60] == 0.0, kp  # position in the keys for 20 steps, fading out by 40
+    assert float(checkpoint.load(run).model["f_enc.key_pos"]) == 0.0
 
 
 def test_checkpoint_metadata_and_info(trained, small_dataset):
@@ -136,21 +163,23 @@ def test_evaluate_reports_every_metric(trained, small_dataset, tmp_path):
 
 def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     data = small_dataset[0]
-    fade = ["--transport-warmup", "2"]  # transport off for steps 0-1, fading in across the resume (2-3), then on
+    # transport off for steps 0-1, fading in across the resume (2-3), then on; position in the keys fading out
+    fade = ["--transport-warmup", "2", "--key-fade", "2"]
     slotctl("train-transport", data, "--out", tmp_path / "full", "--steps", "6", *fade, *FAST, "--ckpt-every", "3")
     # a kill after step 3's checkpoint: the same run directory with `latest` still at step 3
     shutil.copytree(tmp_path / "full", tmp_path / "half")
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
-    for changed in (["--transport-warmup", "5"], ["--lr", "0.01"], ["--batch", "2"], ["--max-gap", "1"]):
+    for changed in (["--transport-warmup", "5"], ["--key-fade", "5"], ["--lr", "0.01"], ["--batch", "2"],
+                    ["--max-gap", "1"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)
         assert proc.returncode == 2 and changed[0] in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
-    # without --transport-warmup the resumed run keeps its own (2), not the default
+    # without --transport-warmup/--key-fade the resumed run keeps its own (2), not the default
     slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
-    assert a.meta["step"] == b.meta["step"] == 6 and a.meta["transport_warmup"] == 2
+    assert a.meta["step"] == b.meta["step"] == 6 and a.meta["transport_warmup"] == b.meta["key_fade"] == 2
     # Equal up to float rounding: oneDNN may pick another summation order in a fresh process (buffer alignment),
     # which shows as ~1e-9 differences; a wrong batch, lost optimizer state or a skipped step shows as >= 1e-6.
     for k in a.model:
@@ -248,7 +277,8 @@ def test_ddp_two_cpu_processes(small_dataset, tmp_path):
 
 def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
-                 ["--transport-warmup", "-1"], ["--decay", "1.5"], ["--restarts", "-1"], ["--restart-check", "0"]):
+                 ["--transport-warmup", "-1"], ["--key-fade", "-1"], ["--decay", "1.5"], ["--restarts", "-1"],
+                 ["--restart-check", "0"]):
         proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)

@@ -121,13 +121,17 @@ def train_transport(
     transport_warmup: Optional[int] = typer.Option(
         None, help="Steps trained without the transport (plain slot attention), then as many to fade it in "
                    "(default 1500; with --resume, the run's own)."),
+    key_fade: Optional[int] = typer.Option(
+        None, help="Steps whose slot-attention keys see the position (it breaks the slots' symmetry), then as many "
+                   "to fade it out (default 500; 0: never; with --resume, the run's own)."),
     resume: bool = _RESUME,
     max_gap: Optional[int] = typer.Option(None, help="Most frames between source and target (default: any)."),
     eval_every: int = typer.Option(0, help="Held-out MSE and mIoU every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
     workers: int = typer.Option(0, help="DataLoader worker processes (0 reads in the training process)."),
     restarts: int = typer.Option(1, help="Fresh initialisations (new seed) allowed when the slot masks are still "
-                                         "stuck (barely change between frames) at --restart-check (0: never)."),
+                                         "stuck (explain under 8% of the images' colour variance) at "
+                                         "--restart-check (0: never)."),
     restart_check: int = typer.Option(2000, help="Steps after an initialisation at which the stuck check runs."),
     json_out: bool = _JSON,
 ):
@@ -140,7 +144,7 @@ def train_transport(
                      warmup=warmup, decay=decay, seed=seed, device=device, precision=precision, transport=not no_transport,
                      key_position=key_position,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
-                     workers=workers, transport_warmup=transport_warmup, restarts=restarts,
+                     workers=workers, transport_warmup=transport_warmup, key_fade=key_fade, restarts=restarts,
                      restart_check=restart_check, progress=progress)
         _trained(result, out, "", "img/s", json_out)
 

@@ -22,8 +22,12 @@ class SoftPositionEmbed(nn.Module):
         self.proj = nn.Linear(4, channels)
         self.register_buffer("grid", grid(h, w), persistent=False)
 
+    def embedding(self) -> torch.Tensor:
+        """Linear(grid) (h, w, c)."""
+        return self.proj(self.grid)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.proj(self.grid)
+        return x + self.embedding()
 
 
 class SlotAttention(nn.Module):

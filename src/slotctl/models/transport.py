@@ -41,8 +41,9 @@ class Encoder(nn.Module):
     """f_enc: I (B, 3, H, W) -> W (B, h*w, c), a stride-2 CNN with a soft position embedding; h = H / 2.
 
     Returns (W, W_keys): slot attention's values come from W; its keys from the same MLP applied to the features
-    without the position embedding (cfg.key_position False), so slots compete for pixels by what they show, not
-    where they are, and slot i keeps its object wherever it moves (docs/architecture.md, SlotTransport)."""
+    with the position embedding scaled by the buffer key_pos (cfg.key_position False): 0 once trained, so slots
+    compete for pixels by what they show, not where they are, and slot i keeps its object wherever it moves; 1 at
+    the start of training, where position breaks the slots' symmetry (docs/architecture.md, SlotTransport)."""
 
     def __init__(self, cfg: TransportConfig):
         super().__init__()
@@ -55,11 +56,19 @@ class Encoder(nn.Module):
         self.pos = SoftPositionEmbed(c, h, h)
         self.mlp = nn.Sequential(nn.LayerNorm(c), nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c))
         self.key_position = cfg.key_position
+        self.register_buffer("key_pos", torch.zeros(()))  # set by training (--key-fade); in the checkpoint
+        self.register_load_state_dict_pre_hook(_key_pos_default)
 
     def forward(self, img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         x = self.cnn(img * 2 - 1).permute(0, 2, 3, 1)  # channels last
-        w = self.mlp(self.pos(x).flatten(1, 2))
-        return w, None if self.key_position else self.mlp(x.flatten(1, 2))
+        pos = self.pos.embedding()
+        w = self.mlp((x + pos).flatten(1, 2))
+        return w, None if self.key_position else self.mlp((x + self.key_pos * pos).flatten(1, 2))
+
+
+def _key_pos_default(module, state_dict, prefix, *args) -> None:
+    """Checkpoints from before --key-fade have no key_pos: their keys saw no position (0)."""
+    state_dict.setdefault(prefix + "key_pos", torch.zeros(()))
 
 
 class Decoder(nn.Module):

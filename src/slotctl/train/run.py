@@ -9,6 +9,7 @@ from slotctl import episodes
 from slotctl.train.loop import LoopConfig, train
 
 DEFAULT_TRANSPORT_WARMUP = 1500  # steps of plain slot attention before the transport fades in (docs/architecture.md)
+DEFAULT_KEY_FADE = 500  # steps with position in slot attention's keys before it fades out (docs/architecture.md)
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
 _SAME_ON_RESUME = ("batch", "lr", "warmup", "decay", "seed")
@@ -28,9 +29,9 @@ def _loop_flags(loop: LoopConfig) -> dict:
 def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_limit: float | None, batch: int,
                     lr: float, warmup: int, decay: float, seed: int, device: str, precision: str, transport: bool,
                     key_position: bool, resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
-                    transport_warmup: int | None, restarts: int = 1, restart_check: int = 2000,
-                    progress=None) -> dict:
-    """transport_warmup None: the resumed run's own value, else DEFAULT_TRANSPORT_WARMUP."""
+                    transport_warmup: int | None, key_fade: int | None = None, restarts: int = 1,
+                    restart_check: int = 2000, progress=None) -> dict:
+    """transport_warmup / key_fade None: the resumed run's own value, else DEFAULT_TRANSPORT_WARMUP / _KEY_FADE."""
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask
 
@@ -41,6 +42,8 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         raise ValueError(f"--max-gap must be >= 0, got {max_gap}")
     if transport_warmup is not None and transport_warmup < 0:
         raise ValueError(f"--transport-warmup must be >= 0 steps, got {transport_warmup}")
+    if key_fade is not None and key_fade < 0:
+        raise ValueError(f"--key-fade must be >= 0 steps, got {key_fade}")
     k = slots if slots is not None else meta["scene"]["objects"] + 2
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position)
     cfg.validate()
@@ -56,15 +59,15 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --slots/--no-transport/--key-position to resume")
         stored = {**old.meta["train"], "transport_warmup": old.meta.get("transport_warmup", 0),
-                  "max_gap": old.meta.get("max_gap", max_gap)}
-        if transport_warmup is None:
-            transport_warmup = stored["transport_warmup"]
-        _refuse_changed(out, stored, {**_loop_flags(loop), "transport_warmup": transport_warmup, "max_gap": max_gap,
-                                      "restarts": restarts, "restart_check": restart_check})
-    if transport_warmup is None:
-        transport_warmup = DEFAULT_TRANSPORT_WARMUP
+                  "key_fade": old.meta.get("key_fade", 0), "max_gap": old.meta.get("max_gap", max_gap)}
+        transport_warmup = stored["transport_warmup"] if transport_warmup is None else transport_warmup
+        key_fade = stored["key_fade"] if key_fade is None else key_fade
+        _refuse_changed(out, stored, {**_loop_flags(loop), "transport_warmup": transport_warmup, "key_fade": key_fade,
+                                      "max_gap": max_gap, "restarts": restarts, "restart_check": restart_check})
+    transport_warmup = DEFAULT_TRANSPORT_WARMUP if transport_warmup is None else transport_warmup
+    key_fade = DEFAULT_KEY_FADE if key_fade is None else key_fade
     task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap,
-                         transport_warmup=transport_warmup)
+                         transport_warmup=transport_warmup, key_fade=key_fade)
     result = train(task, loop, out, progress)
     result["rank"] = int(os.environ.get("RANK", "0"))
     result["model"] = cfg.to_dict()

@@ -17,6 +17,11 @@ def transport_mix(step: int, warmup: int) -> float:
     return 1.0 if warmup <= 0 else min(max(step / warmup - 1.0, 0.0), 1.0)
 
 
+def key_pos(step: int, fade: int) -> float:
+    """Weight of the position embedding in slot attention's keys: 1 for the first N = fade steps, 0 from step 2N."""
+    return 1.0 - transport_mix(step, fade)
+
+
 STUCK_EXPLAINED = 0.08  # slots explaining less of the colour variance are stuck (docs/architecture.md, Restarts)
 
 
@@ -39,6 +44,7 @@ class TransportTask:
     max_gap: int | None = None
     cache: str = "auto"
     transport_warmup: int = 0  # steps without transport, then as many to fade it in
+    key_fade: int = 0  # steps with position in the keys, then as many to fade it out
     kind: str = "transport"
     images_per_item: int = 2  # each pair is two images, both encoded and reconstructed
 
@@ -59,9 +65,12 @@ class TransportTask:
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
         src, tgt = (to_float(b, device) for b in batch)
         mix = transport_mix(step, self.transport_warmup)  # the model ignores it under --no-transport
+        kp = key_pos(step, self.key_fade)
+        self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
         out = model(src, tgt, mix=mix)  # through DDP's forward when distributed, so gradients are all-reduced
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
-        return loss, ({"transport_mix": round(mix, 4)} if self.model_cfg.transport else {})
+        logs = {"transport_mix": round(mix, 4)} if self.model_cfg.transport else {}
+        return loss, ({**logs, "key_pos": round(kp, 4)} if self.key_fade and not self.model_cfg.key_position else logs)
 
     @torch.no_grad()
     def stuck(self, model, device) -> str | None:
@@ -113,6 +122,7 @@ class TransportTask:
         slot_picture(model, batch[1][:4], device, path)
 
     def meta(self) -> dict:
-        return {"model": self.model_cfg.to_dict(), "transport_warmup": self.transport_warmup, "max_gap": self.max_gap,
+        return {"model": self.model_cfg.to_dict(), "transport_warmup": self.transport_warmup, "key_fade": self.key_fade,
+                "max_gap": self.max_gap,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
                             "legend": self.ds.meta["legend"]}}
