@@ -8,8 +8,9 @@ from pathlib import Path
 from slotctl import episodes
 from slotctl.train.loop import LoopConfig, train
 
-DEFAULT_TRANSPORT_WARMUP = 1500  # steps of plain slot attention before the transport fades in (docs/architecture.md)
-DEFAULT_KEY_FADE = 500  # steps with position in slot attention's keys before it fades out (docs/architecture.md)
+# SlotTransport's step schedules and their defaults (docs/architecture.md): plain slot attention before the transport
+# fades in; position in slot attention's keys before it fades out. A run stores its own; older runs had neither (0).
+SCHEDULES = {"transport_warmup": 1500, "key_fade": 500}
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
 _SAME_ON_RESUME = ("batch", "lr", "warmup", "decay", "seed")
@@ -31,7 +32,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
                     key_position: bool, resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
                     transport_warmup: int | None, key_fade: int | None = None, restarts: int = 1,
                     restart_check: int = 2000, progress=None) -> dict:
-    """transport_warmup / key_fade None: the resumed run's own value, else DEFAULT_TRANSPORT_WARMUP / _KEY_FADE."""
+    """transport_warmup / key_fade None: the resumed run's own value, else its SCHEDULES default."""
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask
 
@@ -40,10 +41,10 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     if max_gap is not None and max_gap < 0:
         raise ValueError(f"--max-gap must be >= 0, got {max_gap}")
-    if transport_warmup is not None and transport_warmup < 0:
-        raise ValueError(f"--transport-warmup must be >= 0 steps, got {transport_warmup}")
-    if key_fade is not None and key_fade < 0:
-        raise ValueError(f"--key-fade must be >= 0 steps, got {key_fade}")
+    schedules = {"transport_warmup": transport_warmup, "key_fade": key_fade}
+    for name, value in schedules.items():
+        if value is not None and value < 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 0 steps, got {value}")
     k = slots if slots is not None else meta["scene"]["objects"] + 2
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position)
     cfg.validate()
@@ -58,16 +59,13 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         if checkpoint.model_config(TransportConfig, old).to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --slots/--no-transport/--key-position to resume")
-        stored = {**old.meta["train"], "transport_warmup": old.meta.get("transport_warmup", 0),
-                  "key_fade": old.meta.get("key_fade", 0), "max_gap": old.meta.get("max_gap", max_gap)}
-        transport_warmup = stored["transport_warmup"] if transport_warmup is None else transport_warmup
-        key_fade = stored["key_fade"] if key_fade is None else key_fade
-        _refuse_changed(out, stored, {**_loop_flags(loop), "transport_warmup": transport_warmup, "key_fade": key_fade,
-                                      "max_gap": max_gap, "restarts": restarts, "restart_check": restart_check})
-    transport_warmup = DEFAULT_TRANSPORT_WARMUP if transport_warmup is None else transport_warmup
-    key_fade = DEFAULT_KEY_FADE if key_fade is None else key_fade
-    task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap,
-                         transport_warmup=transport_warmup, key_fade=key_fade)
+        stored = {**old.meta["train"], **{k: old.meta.get(k, 0) for k in SCHEDULES},
+                  "max_gap": old.meta.get("max_gap", max_gap)}
+        schedules = {k: stored[k] if v is None else v for k, v in schedules.items()}
+        _refuse_changed(out, stored, {**_loop_flags(loop), **schedules, "max_gap": max_gap, "restarts": restarts,
+                                      "restart_check": restart_check})
+    schedules = {k: SCHEDULES[k] if v is None else v for k, v in schedules.items()}
+    task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap, **schedules)
     result = train(task, loop, out, progress)
     result["rank"] = int(os.environ.get("RANK", "0"))
     result["model"] = cfg.to_dict()
