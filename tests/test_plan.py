@@ -61,6 +61,46 @@ def test_the_chosen_push_moves_the_predicted_slots_toward_the_goal():
     assert res["cost"] < float(other)
 
 
+class _ArmDynamics(torch.nn.Module):
+    """A known dynamics: the push puts slot 2 (the arm) where the push ends; slot 1 (an object) moves by the push."""
+
+    def __init__(self):
+        super().__init__()
+        g = torch.Generator().manual_seed(0)
+        self.arm = torch.randn(2, 8, generator=g)
+        self.obj = torch.randn(2, 8, generator=g)
+
+    def forward(self, z, a):
+        out = z.clone()
+        out[:, 2] = a[:, 2:] @ self.arm
+        out[:, 1] = z[:, 1] + 0.5 * (a[:, 2:] - a[:, :2]) @ self.obj
+        return out
+
+
+def test_the_arms_slot_is_found_and_left_out_of_the_cost():
+    """The goal shows the object moved and no arm: charging the arm's slot makes every push look worse than none."""
+    world = _random_world()
+    world.dynamics = _ArmDynamics()
+    z = torch.randn(4, 8)
+    hidden = torch.tensor([[0.3, 0.6, 0.7, 0.4]])
+    with torch.no_grad():
+        z_goal = world.dynamics(z[None], hidden)[0]
+    z_goal[2] = z[2]  # the goal image's arm is where it rests now, not where the push leaves it
+    auto = SlotPlanner(world, PlanConfig(horizon=1, samples=256, iters=4))
+    assert auto.arm_slot(z) == 2
+    res = auto.plan(z, z_goal)
+    assert res["arm_slot"] == 2 and res["cost"] < 0.1 * res["start_cost"], res
+    moved = res["actions"][0, 2:] - res["actions"][0, :2]
+    assert (moved - (hidden[0, 2:] - hidden[0, :2])).abs().max() < 0.1, res["actions"]
+    charged = SlotPlanner(world, PlanConfig(horizon=1, samples=256, iters=4, arm_slot="none")).plan(z, z_goal)
+    assert charged["arm_slot"] is None and charged["cost"] >= charged["start_cost"]  # the closed loop would stop
+    assert SlotPlanner(world, PlanConfig(arm_slot="1")).plan(z, z_goal)["arm_slot"] == 1
+    with pytest.raises(ValueError, match="--arm-slot"):
+        PlanConfig(arm_slot="robot").validate()
+    with pytest.raises(ValueError, match="4 slots"):
+        SlotPlanner(world, PlanConfig(arm_slot="7")).plan(z, z_goal)
+
+
 def test_plan_from_images(dyn, small_dataset, tmp_path):
     from slotctl import episodes
 
@@ -70,7 +110,7 @@ def test_plan_from_images(dyn, small_dataset, tmp_path):
     Image.fromarray(frames[-1]).save(tmp_path / "goal.png")
     out = slotctl_json("plan", dyn[0] / "gnn", "--image", tmp_path / "now.png", "--goal", tmp_path / "goal.png",
                        "--samples", "64", "--iters", "2", "--out", tmp_path / "p")
-    for key in ("action", "action_px", "plan", "predicted_cost", "replan_ms"):
+    for key in ("action", "action_px", "plan", "predicted_cost", "replan_ms", "arm_slot"):
         assert key in out
     assert len(out["action"]) == 4 and all(0 <= x <= 1 for x in out["action"]) and len(out["plan"]) == 2
     assert np.allclose(np.array(out["action"]) * 64, out["action_px"], atol=0.01)
@@ -91,6 +131,7 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
         (["plan", trained[0], "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png"], "dynamics checkpoint"),
         (["plan", gnn, "--image", tmp_path / "ok.png"], "--goal"),
         (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--optimizer", "adam"], "cem or mppi"),
+        (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--arm-slot", "9"], "slots (0 to"),
         (["plan", gnn, "--sim", "--trials", "0"], "--trials"),
     ]
     for args, words in cases:
@@ -107,6 +148,7 @@ def test_closed_loop_in_simulation(dyn, tmp_path):
     trial = out["trials"][0]
     assert trial["pushes"] <= 2 and len(trial["errors_cm"]) == trial["pushes"] + 1
     assert trial["pushes"] >= 1 or trial["stopped"]  # it pushes, or says it predicts no push gets closer
+    assert len(trial["arm_slots"]) >= 1 and all(0 <= k < 5 for k in trial["arm_slots"])  # one per replanning
     assert out["random_trials"][0]["pushes"] >= 1
     assert trial["start_error_cm"] > 0  # the goal pushes moved something
     assert out["random_trials"][0]["start_error_cm"] == trial["start_error_cm"]  # same start, same goal

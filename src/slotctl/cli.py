@@ -276,6 +276,8 @@ def plan(
     samples: int = typer.Option(512, help="Sampled sequences per optimiser iteration."),
     iters: int = typer.Option(4, help="Optimiser iterations per replanning step."),
     optimizer: str = typer.Option("cem", help="cem or mppi."),
+    arm_slot: str = typer.Option("auto", "--arm-slot", help="Slot left out of the cost: auto (the one a push moves "
+                                 "most: the robot's, which no goal image can place), none, or a slot index."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for pictures (plan strip, per-trial strips)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
@@ -286,7 +288,7 @@ def plan(
         from slotctl.report import print_plan, print_sim
 
         _cuda_check(device)
-        cfg = PlanConfig(optimizer=optimizer, horizon=horizon, samples=samples, iters=iters)
+        cfg = PlanConfig(optimizer=optimizer, horizon=horizon, samples=samples, iters=iters, arm_slot=arm_slot)
         cfg.validate()
         if sim:
             from slotctl.plan.closed_loop import TrialConfig, simulate

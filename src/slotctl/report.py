@@ -96,7 +96,8 @@ def print_plan(r: dict) -> None:
     err.print(f"next push: ({a[0]:.3f}, {a[1]:.3f}) -> ({a[2]:.3f}, {a[3]:.3f}) normalised, "
               f"({p[0]:.1f}, {p[1]:.1f}) -> ({p[2]:.1f}, {p[3]:.1f}) px of {r['image_size']}x{r['image_size']}")
     err.print(f"plan of {len(r['plan'])}: " + "; ".join("(" + ", ".join(f"{x:.3f}" for x in s) + ")" for s in r["plan"]))
-    err.print(f"slot cost {r['current_cost']:.5f} now -> {r['predicted_cost']:.5f} predicted after the plan "
+    arm = "all slots" if r.get("arm_slot") is None else f"slot {r['arm_slot']} (the arm's) left out"
+    err.print(f"slot cost {r['current_cost']:.5f} now -> {r['predicted_cost']:.5f} predicted after the plan, {arm} "
               f"({r['optimizer']}, {r['samples']} samples x {r['iters']} iterations, {r['replan_ms']:.0f} ms)")
     if r.get("picture"):
         err.print(f"current, goal, predicted: {r['picture']}")
@@ -118,7 +119,8 @@ def print_sim(r: dict) -> None:
                   f"{b['mean_pushes']:.1f}")
     err.print(t)
     start = sum(x["start_error_cm"] for x in r["trials"]) / max(len(r["trials"]), 1)
-    err.print(f"mean start error {start:.2f} cm; replanning {r['replan_ms_mean']} ms per push"
+    ms = "no push planned" if r["replan_ms_mean"] is None else f"replanning {r['replan_ms_mean']} ms per push"
+    err.print(f"mean start error {start:.2f} cm; {ms}"
               + (f"; strips in {r['out']}" if r.get("out") else ""))
 
 

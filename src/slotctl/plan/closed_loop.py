@@ -39,12 +39,14 @@ def object_error_cm(scene, goal_xy: np.ndarray) -> float:
 
 
 def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
-    """Push with `choose(image, step) -> (action, predicted image or None, replan ms)` until success or max_steps."""
-    frames, preds, actions, errors, ms = [], [], [], [object_error_cm(scene, goal_xy)], []
+    """Push with `choose(image, step) -> (action, predicted image or None, replan ms, arm slot or None)` until success
+    or max_steps."""
+    frames, preds, actions, errors, ms, arms = [], [], [], [object_error_cm(scene, goal_xy)], [], []
     stopped = False
     while errors[-1] >= tcfg.success_cm and len(actions) < tcfg.max_steps:
         rgb, _ = scene.render()
-        action, pred, t = choose(rgb, len(actions))
+        action, pred, t, arm = choose(rgb, len(actions))
+        arms.append(arm)
         if action is None:  # the planner predicts no push sequence gets closer to the goal: it stops
             stopped = True
             break
@@ -58,7 +60,7 @@ def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
     return {"success": errors[-1] < tcfg.success_cm, "final_error_cm": round(errors[-1], 3),
             "start_error_cm": round(errors[0], 3), "errors_cm": [round(e, 3) for e in errors],
             "pushes": len(actions), "stopped": stopped, "actions": [a.astype(np.float64).round(4).tolist() for a in actions],
-            "replan_ms": ms, "_frames": frames, "_preds": preds}
+            "replan_ms": ms, "arm_slots": arms, "_frames": frames, "_preds": preds}
 
 
 def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int):
@@ -77,11 +79,11 @@ def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int):
         res = planner.plan(z, z_goal, seed=seed * 1000 + step, init_mean=init)
         state["plan"] = res["actions"]
         if res["cost"] >= res["start_cost"]:
-            return None, None, res["replan_ms"]
+            return None, None, res["replan_ms"], res["arm_slot"]
         with torch.no_grad():
             z1 = planner.world.dynamics(z[None].to(planner.device), res["actions"][:1].to(planner.device))
         pred, _ = decode_images(planner.world, z1, planner.device)
-        return res["actions"][0].numpy(), to_uint8(pred[0].permute(1, 2, 0).numpy()), res["replan_ms"]
+        return res["actions"][0].numpy(), to_uint8(pred[0].permute(1, 2, 0).numpy()), res["replan_ms"], res["arm_slot"]
 
     return choose
 
@@ -154,7 +156,7 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
         if tcfg.random_baseline:
             scene.set_state(start)
             rrng = np.random.default_rng([seed, 1])
-            run = _run(scene, pusher, lambda rgb, step: (random_sampler.sample(rrng), None, 0.0), goal_xy, tcfg)
+            run = _run(scene, pusher, lambda rgb, step: (random_sampler.sample(rrng), None, 0.0, None), goal_xy, tcfg)
             run["seed"] = seed
             results["random"].append(run)
             done += 1

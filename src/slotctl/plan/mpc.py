@@ -23,6 +23,8 @@ class PlanConfig:
     init_std: float = 0.25  # initial std of each push coordinate (the mean starts at the image centre)
     min_std: float = 0.02
     min_length: float = 0.03  # pushes shorter than this (normalised) are not worth a robot motion
+    arm_slot: str = "auto"  # the slot left out of the cost: auto (the one the push moves most), none, or an index
+    arm_probes: int = 256  # auto: random pushes whose one-step predictions find the arm's slot
     seed: int = 0
 
     def validate(self) -> None:
@@ -33,6 +35,8 @@ class PlanConfig:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if not 0 < self.elite_frac <= 1:
             raise ValueError(f"elite fraction must be in (0, 1], got {self.elite_frac}")
+        if self.arm_slot not in ("auto", "none") and not (self.arm_slot.isdigit()):
+            raise ValueError(f"--arm-slot must be auto, none or a slot index, got {self.arm_slot!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -112,21 +116,62 @@ class SlotPlanner:
         return encode_frames(self.world.transport, image_uint8[None], self.device)[0]
 
     @torch.no_grad()
-    def rollout_cost(self, z: torch.Tensor, z_goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """L_slot = mean over slots and dims of (z_hat^{t+h} - z^G)^2 for every sequence: (N, h, 4) -> (N,)."""
+    def arm_slot(self, z: torch.Tensor, cfg: PlanConfig | None = None) -> int | None:
+        """The slot a push moves most, argmax_i mean_dims Var_a[f(z, a)_i] over random feasible pushes a: the robot's,
+        which every push carries to the push's end whatever it touches (cfg.arm_slot auto; none: None)."""
+        cfg = cfg or self.cfg
+        choice = cfg.arm_slot
+        if choice == "none":
+            return None
+        if choice != "auto":
+            if int(choice) >= z.shape[0]:
+                raise ValueError(f"--arm-slot {choice}: the model has {z.shape[0]} slots (0 to {z.shape[0] - 1})")
+            return int(choice)
+        from slotctl.data import inference_autocast
+
+        g = torch.Generator(device="cpu").manual_seed(cfg.seed)
+        a = torch.rand(cfg.arm_probes, 1, 4, generator=g)
+        a = a[feasible(a, self.workspace, cfg.min_length).all(-1)]
+        if len(a) < 2:
+            return None
+        with inference_autocast(self.device):
+            pred = self.world(z.to(self.device).expand(len(a), *z.shape), a.to(self.device))[:, 0].float()
+        return int(pred.var(dim=0).mean(dim=-1).argmax())
+
+    def weights(self, k: int, arm: int | None) -> torch.Tensor:
+        """Per-slot weights of the cost (K,): 1, and 0 for the arm's slot."""
+        w = torch.ones(k, device=self.device)
+        if arm is not None:
+            w[arm] = 0
+        return w
+
+    @staticmethod
+    def slot_cost(z: torch.Tensor, z_goal: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """L_slot = sum_i w_i mean_dims (z_i - z^G_i)^2 / sum_i w_i: (..., K, d) -> (...)."""
+        return ((z.float() - z_goal) ** 2).mean(dim=-1) @ w / w.sum()
+
+    @torch.no_grad()
+    def rollout_cost(self, z: torch.Tensor, z_goal: torch.Tensor, actions: torch.Tensor,
+                     w: torch.Tensor | None = None) -> torch.Tensor:
+        """L_slot(z_hat^{t+h}, z^G) for every sequence, weighted per slot (w; default all 1): (N, h, 4) -> (N,)."""
         from slotctl.data import inference_autocast
 
         zs = z.to(self.device).expand(len(actions), *z.shape)
         with inference_autocast(self.device):
             last = self.world(zs, actions)[:, -1]
-        return ((last.float() - z_goal.to(self.device)) ** 2).mean(dim=(1, 2))
+        w = self.weights(z.shape[0], None) if w is None else w
+        return self.slot_cost(last, z_goal.to(self.device), w)
 
     @torch.no_grad()
     def plan(self, z: torch.Tensor, z_goal: torch.Tensor, seed: int | None = None,
              init_mean: torch.Tensor | None = None) -> dict:
+        """The best push sequence from slots z toward z_goal; its cost and the current one leave out the arm's slot."""
         cfg = self.cfg if seed is None else PlanConfig(**{**self.cfg.to_dict(), "seed": seed})
         t0 = time.perf_counter()
-        out = optimise(lambda a: self.rollout_cost(z, z_goal, a), cfg, self.workspace, init_mean, self.device)
+        arm = self.arm_slot(z, cfg)
+        w = self.weights(z.shape[0], arm)
+        out = optimise(lambda a: self.rollout_cost(z, z_goal, a, w), cfg, self.workspace, init_mean, self.device)
         out["replan_ms"] = round(1000 * (time.perf_counter() - t0), 1)
-        out["start_cost"] = float(((z - z_goal) ** 2).mean())
+        out["start_cost"] = float(self.slot_cost(z.to(self.device), z_goal.to(self.device), w))
+        out["arm_slot"] = arm
         return out
