@@ -120,6 +120,11 @@ def test_transport_fades_in_from_the_plain_decode():
     assert torch.equal(off, plain.pair(src, tgt)["recon_t"])
     assert torch.equal(full, model.pair(src, tgt)["recon_t"])
     assert not torch.allclose(half, off) and not torch.allclose(half, full)
+    # the fade as one-channel weights equals the interpolation (1 - mix) Phi_T + mix Phi_{T<-S}
+    phi_s, phi_t = torch.randn(2, 2, 5, 8, 8, 8).unbind(0)
+    m_s, m_t = torch.softmax(torch.randn(2, 2, 5, 1, 8, 8), dim=2).unbind(0)
+    lerp = torch.lerp(phi_t, transport(phi_s, m_s, phi_t, m_t), 0.3)
+    assert torch.allclose(transport(phi_s, m_s, phi_t, m_t, 0.3), lerp, atol=1e-6)
 
 
 def test_training_reduces_the_loss(trained):

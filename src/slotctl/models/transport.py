@@ -119,9 +119,13 @@ def _glorot(m: nn.Module) -> None:
             nn.init.zeros_(m.bias)
 
 
-def transport(phi_s: torch.Tensor, m_s: torch.Tensor, phi_t: torch.Tensor, m_t: torch.Tensor) -> torch.Tensor:
-    """Phi_{T<-S}^i = (1 - M_T^i)(1 - M_S^i) Phi_S^i + M_T^i Phi_T^i: source features where neither mask is, target's inside M_T."""
-    return (1 - m_t) * (1 - m_s) * phi_s + m_t * phi_t
+def transport(phi_s: torch.Tensor, m_s: torch.Tensor, phi_t: torch.Tensor, m_t: torch.Tensor,
+              mix: float = 1.0) -> torch.Tensor:
+    """Phi_{T<-S}^i = (1 - M_T^i)(1 - M_S^i) Phi_S^i + M_T^i Phi_T^i: source features where neither mask is, target's inside M_T.
+
+    mix < 1 fades it in from the plain decode: (1 - mix) Phi_T + mix Phi_{T<-S}, computed as one-channel weights on
+    Phi_S and Phi_T, mix (1 - M_T)(1 - M_S) and 1 - mix + mix M_T, so the fade costs no more than the transport."""
+    return (mix * (1 - m_t) * (1 - m_s)) * phi_s + ((1 - mix) + mix * m_t) * phi_t
 
 
 def compose(rgb: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
@@ -176,7 +180,7 @@ class SlotTransport(nn.Module):
         masks = slot_masks(logits)
         if self.cfg.transport and mix > 0:
             phi_s, phi_t, m_s, m_t = phi[:b], phi[b:], masks[:b], masks[b:]
-            moved = torch.cat([transport(phi_t, m_t, phi_s, m_s), transport(phi_s, m_s, phi_t, m_t)])
-            phi = moved if mix >= 1 else torch.lerp(phi, moved, mix)
+            mix = min(mix, 1.0)
+            phi = torch.cat([transport(phi_t, m_t, phi_s, m_s, mix), transport(phi_s, m_s, phi_t, m_t, mix)])
         recon = compose(self.f_rec(phi), masks)
         return {"recon_s": recon[:b], "recon_t": recon[b:], "masks": masks, "slots": z}
