@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m slotctl.sim.glcheck
 	@touch $(STAMP)
 
-# The demo: the paper's pipeline end to end on the default scene: 24.5 minutes from a fresh clone on 2 CPU cores.
+# The demo: the paper's pipeline end to end on the default scene: about 24 minutes from a fresh clone on 2 CPU cores (22 of stages).
 # Every stage is a file in $(R); a stage whose file exists is reused (like make), `make demo-clean` starts over.
 R       := results/demo
 TRAIN   := datasets/demo-train.h5

@@ -64,6 +64,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--key-position", action="store_true", help="SlotTransport with position in its keys")
+    ap.add_argument("--mix", type=float, default=1.0,
+                    help="transport weight of the timed step: 1 the transport, 0 the plain decode, between: the fade-in")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     torch.manual_seed(0)
@@ -88,7 +90,7 @@ def main(argv=None) -> int:
     def our_step():
         src, tgt = to_float(imgs[:16], "cpu"), to_float(imgs[16:], "cpu")
         with torch.autocast("cpu", dtype=dtype or torch.float32, enabled=dtype is not None):
-            out = ours.pair(src, tgt)
+            out = ours.pair(src, tgt, args.mix)
             loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         opt2.zero_grad()
         loss.backward()
@@ -96,7 +98,7 @@ def main(argv=None) -> int:
 
     our_s = _time(our_step, args.steps)
     res = {"reference_fp32_img_per_s": round(32 / ref_s, 1), "slottransport_img_per_s": round(32 / our_s, 1),
-           "speedup": round(ref_s / our_s, 2), "precision": "bf16" if dtype else "fp32",
+           "speedup": round(ref_s / our_s, 2), "mix": args.mix, "precision": "bf16" if dtype else "fp32",
            "threads": torch.get_num_threads(), "target_speedup": ">= 3"}
     emit(res, args.json)
     return 0
