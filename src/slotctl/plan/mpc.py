@@ -35,7 +35,7 @@ class PlanConfig:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if not 0 < self.elite_frac <= 1:
             raise ValueError(f"elite fraction must be in (0, 1], got {self.elite_frac}")
-        if self.arm_slot not in ("auto", "none") and not (self.arm_slot.isdigit()):
+        if self.arm_slot not in ("auto", "none") and not self.arm_slot.isdigit():
             raise ValueError(f"--arm-slot must be auto, none or a slot index, got {self.arm_slot!r}")
 
     def to_dict(self) -> dict:
@@ -127,16 +127,12 @@ class SlotPlanner:
             if int(choice) >= z.shape[0]:
                 raise ValueError(f"--arm-slot {choice}: the model has {z.shape[0]} slots (0 to {z.shape[0] - 1})")
             return int(choice)
-        from slotctl.data import inference_autocast
-
         g = torch.Generator(device="cpu").manual_seed(cfg.seed)
         a = torch.rand(cfg.arm_probes, 1, 4, generator=g)
         a = a[feasible(a, self.workspace, cfg.min_length).all(-1)]
         if len(a) < 2:
             return None
-        with inference_autocast(self.device):
-            pred = self.world(z.to(self.device).expand(len(a), *z.shape), a.to(self.device))[:, 0].float()
-        return int(pred.var(dim=0).mean(dim=-1).argmax())
+        return int(self.predict(z, a).var(dim=0).mean(dim=-1).argmax())
 
     def weights(self, k: int, arm: int | None) -> torch.Tensor:
         """Per-slot weights of the cost (K,): 1, and 0 for the arm's slot."""
@@ -151,16 +147,19 @@ class SlotPlanner:
         return ((z.float() - z_goal) ** 2).mean(dim=-1) @ w / w.sum()
 
     @torch.no_grad()
+    def predict(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """z_hat^{t+h} (N, K, d) from slots z (K, d) after each push sequence (N, h, 4): one batched rollout."""
+        from slotctl.data import inference_autocast
+
+        with inference_autocast(self.device):
+            return self.world(z.to(self.device).expand(len(actions), *z.shape), actions.to(self.device))[:, -1].float()
+
+    @torch.no_grad()
     def rollout_cost(self, z: torch.Tensor, z_goal: torch.Tensor, actions: torch.Tensor,
                      w: torch.Tensor | None = None) -> torch.Tensor:
         """L_slot(z_hat^{t+h}, z^G) for every sequence, weighted per slot (w; default all 1): (N, h, 4) -> (N,)."""
-        from slotctl.data import inference_autocast
-
-        zs = z.to(self.device).expand(len(actions), *z.shape)
-        with inference_autocast(self.device):
-            last = self.world(zs, actions)[:, -1]
         w = self.weights(z.shape[0], None) if w is None else w
-        return self.slot_cost(last, z_goal.to(self.device), w)
+        return self.slot_cost(self.predict(z, actions), z_goal.to(self.device), w)
 
     @torch.no_grad()
     def plan(self, z: torch.Tensor, z_goal: torch.Tensor, seed: int | None = None,
