@@ -54,6 +54,20 @@ def test_slot_switching_objects_is_penalised_only_by_the_consistent_metric():
     assert np.allclose(separate, 1.0)
 
 
+def test_entity_breakdown_separates_outline_errors_from_the_rest():
+    gt = torch.zeros(1, 8, 8, dtype=torch.long)
+    gt[0, 1:5, 1:5] = 1  # entity 1: a 4x4 square; its 1-px band is rows/cols 0-5 less the 2x2 core at 2-3
+    pred = gt.clone()
+    pred[0, 1, 1] = 0  # a corner missed: at the edge
+    pred[0, 2, 2] = 0  # a core pixel missed: not at the edge
+    pred[0, 7, 7] = 1  # a far pixel claimed: not at the edge
+    iou, edge = metrics.entity_breakdown(pred, gt, np.array([0]), 3, 3)
+    assert iou[1] == pytest.approx(14 / 17) and edge[1] == pytest.approx(1 / 3)
+    assert iou[0] == pytest.approx(47 / 50) and edge[0] == pytest.approx(1 / 3)  # the same 3 pixels, seen from the table
+    assert np.isnan(iou[2]) and np.isnan(edge[2])  # entity 2 is in no image
+    assert metrics.miou_consistent(pred, gt, np.array([0]), 3, 3)[0] == pytest.approx((14 / 17 + 47 / 50) / 2)
+
+
 def test_absent_entities_are_not_counted():
     gt = torch.zeros(1, 4, 4, dtype=torch.long)
     gt[0, :2, :2] = 1  # entity 2 absent from this image

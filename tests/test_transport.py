@@ -163,6 +163,8 @@ def test_evaluate_reports_every_metric(trained, small_dataset, tmp_path):
     assert out["kind"] == "transport" and out["n_images"] == 8 and 0 < out["mse"] < 1
     assert 0 <= out["miou_consistent"] <= out["miou"] <= 1
     assert out["lpips"] is not None or "alexnet" in out["lpips_error"].lower()
+    assert [e["name"] for e in out["entities"]][:2] == ["background", "robot"]
+    assert all(e["iou"] is None or 0 <= e["iou"] <= 1 for e in out["entities"])
     assert (tmp_path / "eval.png").stat().st_size > 0
 
 

@@ -49,6 +49,14 @@ def print_eval(r: dict) -> None:
     name = "SlotTransport" if r.get("transport", True) else "SlotAttention"
     t.add_row(name, f"{100 * r['mse']:.3f}", lp, f"{100 * r['miou']:.1f}", f"{100 * r['miou_consistent']:.1f}")
     err.print(t)
+    if r.get("entities"):
+        t = Table(title="per entity, slots held per episode", title_justify="left")
+        for col in ("entity", "IoU %", "wrong pixels at its edge %"):
+            t.add_column(col, justify="right")
+        pct = lambda x: "n/a" if x is None else f"{100 * x:.1f}"  # noqa: E731
+        for e in r["entities"]:
+            t.add_row(e["name"], pct(e["iou"]), pct(e["edge_share"]))
+        err.print(t)
     if r.get("lpips_error"):
         err.print(f"[yellow]note:[/] {r['lpips_error']}")
     if r.get("picture"):

@@ -6,6 +6,9 @@
   entities, then over images.
 - miou_consistent: one slot -> entity assignment per episode (maximal IoU summed over the episode's frames),
   held fixed for every frame; then as miou.
+- per entity (diagnostics, not a target): each entity's IoU under the consistent assignment, averaged over the
+  images it is in, and the share of its wrong pixels (its slot's pixels outside it, or its pixels outside its slot)
+  that lie within one pixel of its ground-truth boundary: near 1 means its slot has the entity but not its outline.
 """
 
 from __future__ import annotations
@@ -81,13 +84,40 @@ def miou_consistent(pred: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, n
     """Per-image mIoU (N,) under one slot -> entity assignment per episode (IoU summed over its frames)."""
     iou = iou_matrix(pred, gt, num_slots, num_entities).numpy()
     present = _present(gt, num_entities)
+    return assigned_iou(iou, consistent_assignment(iou, present, episode), present)
+
+
+def consistent_assignment(iou: np.ndarray, present: np.ndarray, episode: np.ndarray) -> np.ndarray:
+    """The slot of each entity (N, E), one per episode: maximal IoU (N, K, E) summed over the episode's frames."""
     eps, inverse = np.unique(episode, return_inverse=True)
-    summed = np.zeros((len(eps), num_slots, num_entities))
+    summed = np.zeros((len(eps), *iou.shape[1:]))
     np.add.at(summed, inverse, iou * present[:, None, :])
-    ever = np.zeros((len(eps), num_entities), dtype=bool)
+    ever = np.zeros((len(eps), iou.shape[2]), dtype=bool)
     np.logical_or.at(ever, inverse, present)
-    assign = best_assignment(summed, ever)[inverse]
-    return assigned_iou(iou, assign, present)
+    return best_assignment(summed, ever)[inverse]
+
+
+def entity_breakdown(pred: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_slots: int,
+                     num_entities: int, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """Per entity (E,): consistent IoU averaged over the images it is in, and the share of its wrong pixels within
+    1 px of its boundary (dilation minus erosion of its ground truth, 3x3). NaN for an entity in no image."""
+    iou = iou_matrix(pred, gt, num_slots, num_entities).numpy()
+    present = _present(gt, num_entities)
+    assign = consistent_assignment(iou, present, episode)
+    vals = np.where(assign >= 0, np.take_along_axis(iou, np.clip(assign, 0, num_slots - 1)[:, None, :], 1)[:, 0], 0.0)
+    n_in = present.sum(0)
+    entity = np.where(n_in > 0, (vals * present).sum(0) / np.maximum(n_in, 1), np.nan)
+    wrong, near = np.zeros(num_entities), np.zeros(num_entities)
+    pool = torch.nn.functional.max_pool2d
+    for i in range(0, len(pred), chunk):  # (n, E, H, W) at a time
+        g = torch.nn.functional.one_hot(gt[i:i + chunk].long(), num_entities).permute(0, 3, 1, 2).float()
+        band = (pool(g, 3, 1, 1) - (-pool(-g, 3, 1, 1))) > 0
+        slot = torch.from_numpy(assign[i:i + chunk])[:, :, None, None]
+        err = ((pred[i:i + chunk, None] == slot) & (slot >= 0)) != (g > 0)
+        err &= torch.from_numpy(present[i:i + chunk])[:, :, None, None]
+        wrong += err.sum((0, 2, 3)).numpy()
+        near += (err & band).sum((0, 2, 3)).numpy()
+    return entity, np.where(wrong > 0, near / np.maximum(wrong, 1), np.nan)
 
 
 def _present(gt: torch.Tensor, num_entities: int) -> np.ndarray:

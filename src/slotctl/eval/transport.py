@@ -56,8 +56,10 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
     k = model.cfg.num_slots
     per_image = metrics.miou(pred, gt, k, num_entities)
     consistent = metrics.miou_consistent(pred, gt, episode, k, num_entities)
+    entity_iou, edge = metrics.entity_breakdown(pred, gt, episode, k, num_entities)
     return {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None,
-            "miou": float(per_image.mean()), "miou_consistent": float(consistent.mean())}
+            "miou": float(per_image.mean()), "miou_consistent": float(consistent.mean()),
+            "entity_iou": entity_iou, "edge_share": edge}
 
 
 def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: str = "cpu",
@@ -78,7 +80,13 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
             "transport": model.cfg.transport, "step": ck.meta["step"], "mse": round(m["mse"], 6),
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
             "miou": round(m["miou"], 4), "miou_consistent": round(m["miou_consistent"], 4),
+            "entities": [{"name": ds.legend.get(e, str(e)), "iou": _round(m["entity_iou"][e]),
+                          "edge_share": _round(m["edge_share"][e])} for e in range(len(ds.legend))],
             "n_images": len(frames), "n_episodes": len(frames.lengths), "picture": str(picture) if picture else None}
+
+
+def _round(x: float) -> float | None:
+    return None if np.isnan(x) else round(float(x), 4)
 
 
 @torch.no_grad()
