@@ -61,11 +61,13 @@ def test_entity_breakdown_separates_outline_errors_from_the_rest():
     pred[0, 1, 1] = 0  # a corner missed: at the edge
     pred[0, 2, 2] = 0  # a core pixel missed: not at the edge
     pred[0, 7, 7] = 1  # a far pixel claimed: not at the edge
-    iou, edge = metrics.entity_breakdown(pred, gt, np.array([0]), 3, 3)
+    scores = metrics.slot_scores(pred, gt, np.array([0]), 3, 3)
+    iou, edge = scores["entity_iou"], scores["edge_share"]
     assert iou[1] == pytest.approx(14 / 17) and edge[1] == pytest.approx(1 / 3)
     assert iou[0] == pytest.approx(47 / 50) and edge[0] == pytest.approx(1 / 3)  # the same 3 pixels, seen from the table
     assert np.isnan(iou[2]) and np.isnan(edge[2])  # entity 2 is in no image
     assert metrics.miou_consistent(pred, gt, np.array([0]), 3, 3)[0] == pytest.approx((14 / 17 + 47 / 50) / 2)
+    assert scores["miou_consistent"][0] == scores["miou"][0] == pytest.approx((14 / 17 + 47 / 50) / 2)
 
 
 def test_absent_entities_are_not_counted():

@@ -66,10 +66,13 @@ def best_assignment(score: np.ndarray, present: np.ndarray) -> np.ndarray:
 
 def assigned_iou(iou: np.ndarray, assign: np.ndarray, present: np.ndarray) -> np.ndarray:
     """Per-image mean over present entities of the IoU of the slot assigned to each (unmatched -> 0). (N,)"""
-    n, k, e = iou.shape
-    vals = np.take_along_axis(iou, np.clip(assign, 0, k - 1)[:, None, :], axis=1)[:, 0, :]
-    vals = np.where(assign >= 0, vals, 0.0)
-    return (vals * present).sum(1) / np.maximum(present.sum(1), 1)
+    return (_assigned_values(iou, assign) * present).sum(1) / np.maximum(present.sum(1), 1)
+
+
+def _assigned_values(iou: np.ndarray, assign: np.ndarray) -> np.ndarray:
+    """The IoU (N, E) of the slot assigned to each entity, 0 where it has none (assign -1)."""
+    vals = np.take_along_axis(iou, np.clip(assign, 0, iou.shape[1] - 1)[:, None, :], axis=1)[:, 0, :]
+    return np.where(assign >= 0, vals, 0.0)
 
 
 def miou(pred: torch.Tensor, gt: torch.Tensor, num_slots: int, num_entities: int) -> np.ndarray:
@@ -97,16 +100,25 @@ def consistent_assignment(iou: np.ndarray, present: np.ndarray, episode: np.ndar
     return best_assignment(summed, ever)[inverse]
 
 
-def entity_breakdown(pred: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_slots: int,
-                     num_entities: int, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """Per entity (E,): consistent IoU averaged over the images it is in, and the share of its wrong pixels within
-    1 px of its boundary (dilation minus erosion of its ground truth, 3x3). NaN for an entity in no image."""
+def slot_scores(pred: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_slots: int,
+                num_entities: int) -> dict[str, np.ndarray]:
+    """miou and miou_consistent per image (N,), and per entity (E,) entity_iou and edge_share (module docstring),
+    from one IoU matrix and one per-episode assignment."""
     iou = iou_matrix(pred, gt, num_slots, num_entities).numpy()
     present = _present(gt, num_entities)
     assign = consistent_assignment(iou, present, episode)
-    vals = np.where(assign >= 0, np.take_along_axis(iou, np.clip(assign, 0, num_slots - 1)[:, None, :], 1)[:, 0], 0.0)
+    entity_iou, edge_share = _entity_breakdown(pred, gt, iou, present, assign)
+    return {"miou": assigned_iou(iou, best_assignment(iou, present), present),
+            "miou_consistent": assigned_iou(iou, assign, present), "entity_iou": entity_iou, "edge_share": edge_share}
+
+
+def _entity_breakdown(pred: torch.Tensor, gt: torch.Tensor, iou: np.ndarray, present: np.ndarray,
+                      assign: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """Per entity (E,): IoU under assign averaged over the images it is in, and the share of its wrong pixels within
+    1 px of its boundary (dilation minus erosion of its ground truth, 3x3). NaN for an entity in no image."""
+    num_entities = iou.shape[2]
     n_in = present.sum(0)
-    entity = np.where(n_in > 0, (vals * present).sum(0) / np.maximum(n_in, 1), np.nan)
+    entity = np.where(n_in > 0, (_assigned_values(iou, assign) * present).sum(0) / np.maximum(n_in, 1), np.nan)
     wrong, near = np.zeros(num_entities), np.zeros(num_entities)
     pool = torch.nn.functional.max_pool2d
     for i in range(0, len(pred), chunk):  # (n, E, H, W) at a time

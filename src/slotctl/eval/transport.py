@@ -53,13 +53,10 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
         if lpips_net is not None:
             lp.append(lpips_net(recon.contiguous() * 2 - 1, x.contiguous() * 2 - 1).flatten().cpu())
     pred = torch.cat(preds)
-    k = model.cfg.num_slots
-    per_image = metrics.miou(pred, gt, k, num_entities)
-    consistent = metrics.miou_consistent(pred, gt, episode, k, num_entities)
-    entity_iou, edge = metrics.entity_breakdown(pred, gt, episode, k, num_entities)
+    scores = metrics.slot_scores(pred, gt, episode, model.cfg.num_slots, num_entities)
     return {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None,
-            "miou": float(per_image.mean()), "miou_consistent": float(consistent.mean()),
-            "entity_iou": entity_iou, "edge_share": edge}
+            "miou": float(scores["miou"].mean()), "miou_consistent": float(scores["miou_consistent"].mean()),
+            "entity_iou": scores["entity_iou"], "edge_share": scores["edge_share"]}
 
 
 def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: str = "cpu",
