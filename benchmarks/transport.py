@@ -5,7 +5,10 @@ iterations, a spatial broadcast decoder from 8x8 (5x5 transposed convs, 32 chann
 SlotTransport: slotctl's model and loss as `train-transport` runs them (bf16 autocast where the CPU supports it,
 channels_last), batch 16 pairs = 32 images. Random images: this measures compute, not data.
 
-    python benchmarks/transport.py [--steps 20] [--key-position] [--json]
+    python benchmarks/transport.py [--steps 20] [--key-position] [--compile] [--json]
+
+--compile times train-transport's default step (torch.compile'd forward); without it the eager step
+(`--no-compile`); the seconds the first three steps took (the compilation) are reported apart.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from torch import nn
 from slotctl.data import to_float
 from slotctl.models.slot_attention import SlotAttention, SoftPositionEmbed
 from slotctl.models.transport import SlotTransport, TransportConfig
-from slotctl.train.loop import LoopConfig, autocast_dtype
+from slotctl.train.loop import LoopConfig, autocast_dtype, compiled
 
 
 class UsualSlotAttentionAE(nn.Module):
@@ -51,13 +54,15 @@ class UsualSlotAttentionAE(nn.Module):
         return (masks * out[:, :, :3]).sum(1)
 
 
-def _time(step, n: int) -> float:
+def _time(step, n: int) -> tuple[float, float]:
+    """(seconds per step over n steps, seconds of the 3 warm-up steps before them)."""
+    t = time.perf_counter()
     for _ in range(3):
         step()
-    t = time.perf_counter()
+    warm, t = time.perf_counter() - t, time.perf_counter()
     for _ in range(n):
         step()
-    return (time.perf_counter() - t) / n
+    return (time.perf_counter() - t) / n, warm
 
 
 def main(argv=None) -> int:
@@ -66,6 +71,7 @@ def main(argv=None) -> int:
     ap.add_argument("--key-position", action="store_true", help="SlotTransport with position in its keys")
     ap.add_argument("--mix", type=float, default=1.0,
                     help="transport weight of the timed step: 1 the transport, 0 the plain decode, between: the fade-in")
+    ap.add_argument("--compile", action="store_true", help="torch.compile the SlotTransport forward, as train-transport does")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     torch.manual_seed(0)
@@ -81,24 +87,26 @@ def main(argv=None) -> int:
         loss.backward()
         opt.step()
 
-    ref_s = _time(ref_step, args.steps)
+    ref_s = _time(ref_step, args.steps)[0]
 
     dtype = autocast_dtype(LoopConfig(), torch.device("cpu"))
     ours = SlotTransport(TransportConfig(key_position=args.key_position)).to(memory_format=torch.channels_last)
     opt2 = torch.optim.Adam(ours.parameters(), 4e-4)
+    fwd = compiled(ours) if args.compile else ours
 
     def our_step():
         src, tgt = to_float(imgs[:16], "cpu"), to_float(imgs[16:], "cpu")
         with torch.autocast("cpu", dtype=dtype or torch.float32, enabled=dtype is not None):
-            out = ours.pair(src, tgt, args.mix)
+            out = fwd(src, tgt, mix=args.mix)
             loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         opt2.zero_grad()
         loss.backward()
         opt2.step()
 
-    our_s = _time(our_step, args.steps)
+    our_s, warm_s = _time(our_step, args.steps)
     res = {"reference_fp32_img_per_s": round(32 / ref_s, 1), "slottransport_img_per_s": round(32 / our_s, 1),
-           "speedup": round(ref_s / our_s, 2), "mix": args.mix, "precision": "bf16" if dtype else "fp32",
+           "speedup": round(ref_s / our_s, 2), "mix": args.mix, "compiled": args.compile,
+           "warmup_steps_s": round(warm_s, 1), "precision": "bf16" if dtype else "fp32",
            "threads": torch.get_num_threads(), "target_speedup": ">= 3"}
     emit(res, args.json)
     return 0

@@ -127,6 +127,22 @@ def test_transport_fades_in_from_the_plain_decode():
     assert torch.allclose(transport(phi_s, m_s, phi_t, m_t, 0.3), lerp, atol=1e-6)
 
 
+def test_compiled_forward_follows_the_schedules():
+    """torch.compile (`train-transport --compile`) computes what eager does, and sees each step's transport weight
+    and the key_pos buffer the loop sets in place (not the values it was compiled with)."""
+    from slotctl.train.loop import compiled, compiled_graphs
+
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(image_size=16, num_slots=3))
+    fast = compiled(model)
+    src, tgt = torch.rand(2, 3, 16, 16), torch.rand(2, 3, 16, 16)
+    for mix, kp in ((0.0, 1.0), (0.5, 0.3), (1.0, 0.0)):
+        model.f_enc.key_pos.fill_(kp)
+        want, got = model(src, tgt, mix=mix)["recon_t"], fast(src, tgt, mix=mix)["recon_t"]
+        assert torch.allclose(got, want, atol=1e-5), (mix, kp, float((got - want).abs().max()))
+    assert compiled_graphs() > 0
+
+
 def test_training_reduces_the_loss(trained):
     run, result = trained
     for key in ("steps", "seconds", "img_per_s", "final_loss", "checkpoint"):
@@ -134,6 +150,7 @@ def test_training_reduces_the_loss(trained):
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     losses = [r["loss"] for r in rows if "loss" in r]
     assert result["steps"] == 60 and losses[-1] < 0.5 * losses[0], losses
+    assert result["compiled_graphs"] == 0  # eager unless --compile
     assert any("eval_miou" in r for r in rows)
     assert list((run / "images").glob("step_*.png"))
     mix = {r["step"]: r["transport_mix"] for r in rows if "transport_mix" in r}

@@ -133,6 +133,9 @@ def train_transport(
                                          "stuck (explain under 8% of the images' colour variance) at "
                                          "--restart-check (0: never)."),
     restart_check: int = typer.Option(2000, help="Steps after an initialisation at which the stuck check runs."),
+    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the training step's forward: "
+                                 "~5-15 % more steps per minute here after up to a minute of compiling (eager where "
+                                 "it cannot compile)."),
     json_out: bool = _JSON,
 ):
     """Train SlotTransport (or, with --no-transport, plain Slot Attention) on a dataset, no labels used."""
@@ -145,7 +148,7 @@ def train_transport(
                      key_position=key_position,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
                      workers=workers, transport_warmup=transport_warmup, key_fade=key_fade, restarts=restarts,
-                     restart_check=restart_check, progress=progress)
+                     restart_check=restart_check, compile=compile, progress=progress)
         _trained(result, out, "", "img/s", json_out)
 
 

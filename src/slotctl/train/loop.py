@@ -37,6 +37,7 @@ class LoopConfig:
     resume: bool = False
     restarts: int = 0  # fresh initialisations allowed when the task's stuck check fails
     restart_check: int = 2000  # steps after an initialisation at which that check runs
+    compile: bool = False  # torch.compile the training forward (eager where it cannot compile)
 
     def validate(self) -> None:
         for name in ("steps", "batch"):
@@ -128,6 +129,26 @@ def lr_factor(step: int, cfg: LoopConfig, elapsed: float, origin: int = 0) -> fl
     return warm * 0.5 * (1 + math.cos(math.pi * u))
 
 
+def compiled(net: nn.Module) -> nn.Module:
+    """torch.compile of the training forward: inductor fuses the elementwise work on K x B full-resolution maps
+    (masks, transport, composition) that eager runs op by op. Where compilation fails (no C++ compiler, an
+    unsupported op) dynamo falls back to eager for that frame and training goes on."""
+    import logging
+
+    import torch._dynamo
+
+    torch._dynamo.config.suppress_errors = True
+    logging.getLogger("torch.utils.cpp_extension").setLevel(logging.ERROR)  # "No CUDA runtime is found" on CPUs
+    return torch.compile(net)
+
+
+def compiled_graphs() -> int:
+    """How many graphs torch.compile built in this process (0 where every compilation fell back to eager)."""
+    import torch._dynamo.utils
+
+    return int(torch._dynamo.utils.counters["stats"]["unique_graphs"])
+
+
 def _agreed_flag(flag: bool, dist: Dist) -> bool:
     """True on every rank when it is true on any (rank 0's view decides nothing alone)."""
     if dist.world == 1:
@@ -193,6 +214,7 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     (out / "images").mkdir(exist_ok=True)
     log = Log(out / "metrics.jsonl", dist.main)
     net = torch.nn.parallel.DistributedDataParallel(model) if dist.world > 1 else model
+    net = compiled(net) if cfg.compile else net
     dtype = autocast_dtype(cfg, dist.device)
     loader = torch.utils.data.DataLoader(
         task.batches(dist.rank), batch_size=None, sampler=range(start, cfg.steps), num_workers=cfg.workers,
@@ -208,6 +230,8 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     limit = cfg.time_limit * 60 if cfg.time_limit else None
     if progress and dist.main:
         progress.start(total=(cfg.steps - start) if not limit else None, limit=limit)
+        if cfg.compile:
+            progress.note("compiling the training step (torch.compile: up to a minute on a CPU)")
     t0 = time.perf_counter()
     warm_t, warm_step, done, last, batch, elapsed = None, None, start, {}, None, 0.0
     try:
@@ -273,7 +297,7 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2), "img_per_s": rate,
             "final_loss": last.get("loss"), "checkpoint": str(path) if path else None, "run_dir": str(out),
             "device": str(dist.device), "precision": "bf16" if dtype else "fp32", "world_size": dist.world,
-            "restarts": init["restarts"], "metrics": last}
+            "restarts": init["restarts"], "compiled_graphs": compiled_graphs() if cfg.compile else 0, "metrics": last}
 
 
 def _rate(warm_t, warm_step, done, per_step) -> float | None:

@@ -31,7 +31,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
                     lr: float, warmup: int, decay: float, seed: int, device: str, precision: str, transport: bool,
                     key_position: bool, resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
                     transport_warmup: int | None, key_fade: int | None = None, restarts: int = 1,
-                    restart_check: int = 2000, progress=None) -> dict:
+                    restart_check: int = 2000, compile: bool = False, progress=None) -> dict:
     """transport_warmup / key_fade None: the resumed run's own value, else its SCHEDULES default."""
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask
@@ -50,7 +50,8 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
     cfg.validate()
     loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
                       device=device, precision=precision, workers=workers, eval_every=eval_every,
-                      ckpt_every=ckpt_every, resume=resume, restarts=restarts, restart_check=restart_check)
+                      ckpt_every=ckpt_every, resume=resume, restarts=restarts, restart_check=restart_check,
+                      compile=compile)
     loop.validate()
     if resume and (out / "latest").exists():
         from slotctl import checkpoint
