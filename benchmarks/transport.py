@@ -7,8 +7,8 @@ channels_last), batch 16 pairs = 32 images. Random images: this measures compute
 
     python benchmarks/transport.py [--steps 20] [--key-position] [--compile] [--json]
 
---compile times train-transport's default step (torch.compile'd forward); without it the eager step
-(`--no-compile`); the seconds the first three steps took (the compilation) are reported apart.
+--compile times the step of `train-transport --compile` (torch.compile'd forward); without it the default eager
+step; the seconds the first three steps took (the compilation) are reported apart.
 """
 
 from __future__ import annotations

@@ -134,8 +134,8 @@ def train_transport(
                                          "--restart-check (0: never)."),
     restart_check: int = typer.Option(2000, help="Steps after an initialisation at which the stuck check runs."),
     compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the training step's forward: "
-                                 "~5-15 % more steps per minute here after up to a minute of compiling (eager where "
-                                 "it cannot compile)."),
+                                 "4-8 % more steps per minute on a 2-core CPU after 20-50 s of compiling (eager "
+                                 "where it cannot compile)."),
     json_out: bool = _JSON,
 ):
     """Train SlotTransport (or, with --no-transport, plain Slot Attention) on a dataset, no labels used."""
