@@ -28,6 +28,8 @@ SC      := $(BIN)/slotctl
 STAGE   := scripts/stage
 EPISODES ?= 60
 T_MIN   ?= 8
+# 8 minutes are ~2,100 steps: the default 3,000-step transport warm-up would never start the transport.
+T_WARM  ?= 1500
 D_MIN   ?= 2
 TRIALS  ?= 4
 CACHE   := --cache-dir checkpoints/slot-cache
@@ -45,7 +47,7 @@ $(R)/collect-test.json: | $(STAMP)
 $(R)/train-transport.json: $(R)/collect-train.json
 	@$(STAGE) "train SlotTransport for $(T_MIN) minutes" $@ -- \
 	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-transport --time-limit $(T_MIN) --batch 16 \
-	  --eval-every 500 --resume --json
+	  --transport-warmup $(T_WARM) --eval-every 500 --resume --json
 $(R)/train-slot-attention.json: $(R)/collect-train.json
 	@$(STAGE) "train the Slot Attention baseline (--no-transport) for $(T_MIN) minutes" $@ -- \
 	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-slot-attention --no-transport --time-limit $(T_MIN) \

@@ -120,7 +120,7 @@ def train_transport(
                                       "embedding too (the usual recipe; slots then bind by place, not by look)."),
     transport_warmup: Optional[int] = typer.Option(
         None, help="Steps trained without the transport (plain slot attention), then as many to fade it in "
-                   "(default 1500; with --resume, the run's own)."),
+                   "(default 3000; with --resume, the run's own)."),
     key_fade: Optional[int] = typer.Option(
         None, help="Steps whose slot-attention keys see the position (it breaks the slots' symmetry), then as many "
                    "to fade it out (default 500; 0: never; with --resume, the run's own)."),

@@ -10,7 +10,7 @@ from slotctl.train.loop import LoopConfig, train
 
 # SlotTransport's step schedules and their defaults (docs/architecture.md): plain slot attention before the transport
 # fades in; position in slot attention's keys before it fades out. A run stores its own; older runs had neither (0).
-SCHEDULES = {"transport_warmup": 1500, "key_fade": 500}
+SCHEDULES = {"transport_warmup": 3000, "key_fade": 500}
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
 _SAME_ON_RESUME = ("batch", "lr", "warmup", "decay", "seed")
