@@ -299,6 +299,18 @@ def test_ddp_two_cpu_processes(small_dataset, tmp_path):
     assert checkpoint.load(tmp_path / "ddp").meta["train"]["world_size"] == 2
 
 
+def test_runs_that_end_before_the_transport_fades_in_say_so(small_dataset, tmp_path):
+    data = small_dataset[0]
+    said = lambda proc: " ".join(proc.stderr.split())  # rich wraps long lines on a non-terminal
+    short = slotctl("train-transport", data, "--out", tmp_path / "short", "--steps", "2", *FAST)
+    assert "--steps 2 ends before the transport fades in (--transport-warmup 3000)" in said(short)
+    timed = slotctl("train-transport", data, "--out", tmp_path / "timed", "--time-limit", "0.001", *FAST)
+    assert "before the transport faded in (--transport-warmup 3000)" in said(timed)
+    for args in (["--no-transport"], ["--transport-warmup", "1"]):
+        proc = slotctl("train-transport", data, "--out", tmp_path / args[0][2:], "--steps", "3", *args, *FAST)
+        assert "note:" not in proc.stderr, (args, proc.stderr)
+
+
 def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
                  ["--transport-warmup", "-1"], ["--key-fade", "-1"], ["--decay", "1.5"], ["--restarts", "-1"],

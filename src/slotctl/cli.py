@@ -59,8 +59,9 @@ def _trained(result: dict, out: Path, what: str, unit: str, json_out: bool) -> N
     if result["new_steps"] == 0:
         err.print(f"nothing to train: {out} is already at step {result['steps']} -> {result['checkpoint']}")
     else:
+        rate = f"{result['img_per_s']} {unit}" if result["img_per_s"] else f"{unit}: too few steps to time"
         err.print(f"[green]trained[/] {what}to step {result['steps']} in {result['seconds']:.0f} s "
-                  f"({result['img_per_s']} {unit}), loss {result['final_loss']} -> {result['checkpoint']}")
+                  f"({rate}), loss {result['final_loss']} -> {result['checkpoint']}")
     if json_out:
         emit_json(result)
 

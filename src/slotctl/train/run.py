@@ -67,8 +67,16 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
                                       "restart_check": restart_check})
     schedules = {k: SCHEDULES[k] if v is None else v for k, v in schedules.items()}
     task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap, **schedules)
+    rank, w = int(os.environ.get("RANK", "0")), schedules["transport_warmup"]
+    short = transport and steps <= w
+    if short and progress is not None and rank == 0:
+        progress.note(f"note: --steps {steps} ends before the transport fades in (--transport-warmup {w}): this run "
+                      "trains plain slot attention; lower --transport-warmup to train the transport")
     result = train(task, loop, out, progress)
-    result["rank"] = int(os.environ.get("RANK", "0"))
+    if transport and not short and result["metrics"].get("transport_mix") == 0 and progress is not None and rank == 0:
+        progress.note(f"note: the run stopped at step {result['steps']}, before the transport faded in "
+                      f"(--transport-warmup {w}): so far it is plain slot attention; --resume it to go on")
+    result["rank"] = rank
     result["model"] = cfg.to_dict()
     return result
 
