@@ -34,7 +34,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
                     restart_check: int = 2000, compile: bool = False, progress=None) -> dict:
     """transport_warmup / key_fade None: the resumed run's own value, else its SCHEDULES default."""
     from slotctl.models.transport import TransportConfig
-    from slotctl.train.transport import TransportTask
+    from slotctl.train.transport import TransportTask, transport_mix
 
     meta = episodes.Dataset.open(data).meta
     if out.exists() and (out / "latest").exists() and not resume:
@@ -68,14 +68,15 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
     schedules = {k: SCHEDULES[k] if v is None else v for k, v in schedules.items()}
     task = TransportTask(data=data, model_cfg=cfg, batch=batch, seed=seed, max_gap=max_gap, **schedules)
     rank, w = int(os.environ.get("RANK", "0")), schedules["transport_warmup"]
-    short = transport and steps <= w
-    if short and progress is not None and rank == 0:
-        progress.note(f"note: --steps {steps} ends before the transport fades in (--transport-warmup {w}): this run "
-                      "trains plain slot attention; lower --transport-warmup to train the transport")
+    say = progress.note if transport and progress is not None and rank == 0 else None
+    short = transport_mix(steps - 1, w) == 0  # the last step (0-based) still trains without the transport
+    if say and short:
+        say(f"note: --steps {steps} ends before the transport fades in (--transport-warmup {w}): this run trains "
+            "plain slot attention; lower --transport-warmup to train the transport")
     result = train(task, loop, out, progress)
-    if transport and not short and result["metrics"].get("transport_mix") == 0 and progress is not None and rank == 0:
-        progress.note(f"note: the run stopped at step {result['steps']}, before the transport faded in "
-                      f"(--transport-warmup {w}): so far it is plain slot attention; --resume it to go on")
+    if say and not short and result["metrics"].get("transport_mix") == 0:
+        say(f"note: the run stopped at step {result['steps']}, before the transport faded in "
+            f"(--transport-warmup {w}): so far it is plain slot attention; --resume it to go on")
     result["rank"] = rank
     result["model"] = cfg.to_dict()
     return result
