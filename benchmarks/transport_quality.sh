@@ -6,6 +6,7 @@
 #   CAMERA=top OBJECTS=5 OUT=results/top5 bash benchmarks/transport_quality.sh   # the paper's discovery setting
 #   WARMUP=0 SEEDS=0 bash benchmarks/transport_quality.sh    # SlotTransport with the transport from step 0
 #   EXTRA=--key-position OUT=results/key-position SEEDS=1 bash benchmarks/transport_quality.sh  # keys see position
+#   CAMERA=top OBJECTS=5 EXTRA="--slots 9 --compile" SEEDS=0 OUT=results/top5-k9 bash benchmarks/transport_quality.sh
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 MINUTES=${MINUTES:-30}
