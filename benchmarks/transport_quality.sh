@@ -7,6 +7,7 @@
 #   WARMUP=0 SEEDS=0 bash benchmarks/transport_quality.sh    # SlotTransport with the transport from step 0
 #   EXTRA=--key-position OUT=results/key-position SEEDS=1 bash benchmarks/transport_quality.sh  # keys see position
 #   CAMERA=top OBJECTS=5 EXTRA="--slots 9 --compile" SEEDS=0 OUT=results/top5-k9 bash benchmarks/transport_quality.sh
+#   MINUTES=60 SEEDS=1 EXTRA=--compile OUT=results/60min bash benchmarks/transport_quality.sh  # twice the budget
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 MINUTES=${MINUTES:-30}
