@@ -69,6 +69,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--key-position", action="store_true", help="SlotTransport with position in its keys")
+    ap.add_argument("--dec-upsamples", type=int, default=TransportConfig.dec_upsamples,
+                    help="SlotTransport's f_dec upsampling stages (its broadcast grid is 64 / 2^N)")
     ap.add_argument("--mix", type=float, default=1.0,
                     help="transport weight of the timed step: 1 the transport, 0 the plain decode, between: the fade-in")
     ap.add_argument("--compile", action="store_true", help="torch.compile the SlotTransport forward, as train-transport does")
@@ -90,7 +92,8 @@ def main(argv=None) -> int:
     ref_s = _time(ref_step, args.steps)[0]
 
     dtype = autocast_dtype(LoopConfig(), torch.device("cpu"))
-    ours = SlotTransport(TransportConfig(key_position=args.key_position)).to(memory_format=torch.channels_last)
+    cfg = TransportConfig(key_position=args.key_position, dec_upsamples=args.dec_upsamples)
+    ours = SlotTransport(cfg).to(memory_format=torch.channels_last)
     opt2 = torch.optim.Adam(ours.parameters(), 4e-4)
     fwd = compiled(ours) if args.compile else ours
 

@@ -20,9 +20,11 @@ from slotctl.train.transport import colour_explained
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
 
 
-def test_shapes_and_masks_sum_to_one():
+@pytest.mark.parametrize("ups", [3, 2, 0])
+def test_shapes_and_masks_sum_to_one(ups):
     torch.manual_seed(0)
-    model = SlotTransport(TransportConfig(num_slots=4))
+    model = SlotTransport(TransportConfig(num_slots=4, dec_upsamples=ups))
+    assert model.f_dec.g == 64 // 2 ** ups  # the broadcast grid
     img = torch.rand(2, 3, 64, 64)
     out = model(img)
     assert out["slots"].shape == (2, 4, 64)
@@ -77,11 +79,14 @@ def test_keys_see_position_while_it_fades_out():
     assert float(fresh.f_enc.key_pos) == 0.0
 
 
-def test_checkpoints_without_key_position_load_as_trained():
-    """A run from before the field existed had position in its keys: it must load that way, not with today's default."""
+def test_checkpoints_without_new_fields_load_as_trained():
+    """A run from before a field existed must load as it was trained, not with today's default: position in its
+    keys, an 8 x 8 broadcast grid at 64 px (three upsampling stages)."""
     class Old:
-        meta = {"model": {k: v for k, v in TransportConfig().to_dict().items() if k != "key_position"}}
-    assert checkpoint.model_config(TransportConfig, Old()).key_position is True
+        meta = {"model": {k: v for k, v in TransportConfig(dec_upsamples=1).to_dict().items()
+                          if k not in ("key_position", "dec_upsamples")}}
+    cfg = checkpoint.model_config(TransportConfig, Old())
+    assert cfg.key_position is True and cfg.dec_upsamples == 3
 
 
 def test_transport_with_source_equal_target_is_the_plain_decode():
@@ -195,7 +200,7 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
     for changed in (["--transport-warmup", "5"], ["--key-fade", "5"], ["--lr", "0.01"], ["--batch", "2"],
-                    ["--max-gap", "1"]):
+                    ["--max-gap", "1"], ["--dec-upsamples", "1"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)
@@ -209,6 +214,15 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     for k in a.model:
         diff = float((a.model[k] - b.model[k]).abs().max())
         assert torch.allclose(a.model[k], b.model[k], rtol=1e-6, atol=1e-9), (k, diff)
+
+
+def test_resume_keeps_the_runs_decoder(small_dataset, tmp_path):
+    """Without --dec-upsamples a resumed run keeps its own decoder, whatever today's default is."""
+    run = tmp_path / "run"
+    slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "1", "--dec-upsamples", "1", *FAST)
+    slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "2", "--resume", *FAST)
+    ck = checkpoint.load(run)
+    assert ck.meta["step"] == 2 and ck.meta["model"]["dec_upsamples"] == 1
 
 
 def test_colour_explained_by_the_masks():
@@ -314,7 +328,7 @@ def test_runs_that_end_before_the_transport_fades_in_say_so(small_dataset, tmp_p
 def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
                  ["--transport-warmup", "-1"], ["--key-fade", "-1"], ["--decay", "1.5"], ["--restarts", "-1"],
-                 ["--restart-check", "0"]):
+                 ["--restart-check", "0"], ["--dec-upsamples", "4"]):
         proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)

@@ -119,6 +119,9 @@ def train_transport(
     no_transport: bool = typer.Option(False, "--no-transport", help="Plain Slot Attention baseline."),
     key_position: bool = typer.Option(False, "--key-position", help="Slot attention's keys see the position "
                                       "embedding too (the usual recipe; slots then bind by place, not by look)."),
+    dec_upsamples: Optional[int] = typer.Option(
+        None, help="2x upsampling stages in f_dec, 0-3: its broadcast grid is the image size / 2^N (default 2; "
+                   "with --resume, the run's own)."),
     transport_warmup: Optional[int] = typer.Option(
         None, help="Steps trained without the transport (plain slot attention), then as many to fade it in "
                    "(default 3000; with --resume, the run's own)."),
@@ -146,7 +149,7 @@ def train_transport(
         progress = TrainProgress("train-transport")
         result = run(data=data, out=out, slots=slots, steps=steps, time_limit=time_limit, batch=batch, lr=lr,
                      warmup=warmup, decay=decay, seed=seed, device=device, precision=precision, transport=not no_transport,
-                     key_position=key_position,
+                     key_position=key_position, dec_upsamples=dec_upsamples,
                      resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
                      workers=workers, transport_warmup=transport_warmup, key_fade=key_fade, restarts=restarts,
                      restart_check=restart_check, compile=compile, progress=progress)

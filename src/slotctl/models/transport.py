@@ -12,7 +12,7 @@ from slotctl.models.slot_attention import SlotAttention, SoftPositionEmbed
 
 @dataclass(frozen=True)
 class TransportConfig:
-    """Shapes of SlotTransport. image_size must be a multiple of 8 (the broadcast grid is image_size / 8)."""
+    """Shapes of SlotTransport. image_size must be a multiple of 2^dec_upsamples (f_dec's broadcast grid side)."""
 
     image_size: int = 64
     num_slots: int = 5
@@ -23,16 +23,20 @@ class TransportConfig:
     iters: int = 3
     transport: bool = True
     key_position: bool = False  # True: slot attention's keys see the position embedding too (the usual recipe)
+    dec_upsamples: int = 2  # f_dec's 2x upsampling stages (0-3): its broadcast grid is image_size / 2^dec_upsamples
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
-    LEGACY = {"key_position": True}
+    LEGACY = {"key_position": True, "dec_upsamples": 3}
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def validate(self) -> None:
-        if self.image_size % 8:
-            raise ValueError(f"image size {self.image_size} must be a multiple of 8 for the slot decoder")
+        if self.dec_upsamples not in (0, 1, 2, 3):
+            raise ValueError(f"--dec-upsamples must be 0, 1, 2 or 3, got {self.dec_upsamples}")
+        if self.image_size % max(2, 2 ** self.dec_upsamples):
+            raise ValueError(f"image size {self.image_size} must be a multiple of {max(2, 2 ** self.dec_upsamples)} "
+                             f"for --dec-upsamples {self.dec_upsamples}")
         if self.num_slots < 2:
             raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
 
@@ -72,19 +76,22 @@ def _key_pos_default(module, state_dict, prefix, *args) -> None:
 
 
 class Decoder(nn.Module):
-    """f_dec: z_i -> (Phi^i (m, H, W), alpha logit (1, H, W)), a spatial broadcast decoder shared by all slots."""
+    """f_dec: z_i -> (Phi^i (m, H, W), alpha logit (1, H, W)), a spatial broadcast decoder shared by all slots.
+
+    z_i is broadcast to a g x g grid (g = H / 2^n, n = cfg.dec_upsamples) with a position embedding, then three
+    layers of widths c, c, 16: the last n of them 4x4 transposed convs of stride 2, the ones before 3x3 convs."""
 
     def __init__(self, cfg: TransportConfig):
         super().__init__()
-        d, c, g = cfg.slot_dim, cfg.dec_channels, cfg.image_size // 8
-        self.g = g
+        d, c, ups = cfg.slot_dim, cfg.dec_channels, cfg.dec_upsamples
+        self.g = g = cfg.image_size // 2 ** ups
         self.pos = SoftPositionEmbed(d, g, g)
-        self.net = nn.Sequential(
-            nn.ConvTranspose2d(d, c, 4, stride=2, padding=1), nn.ReLU(inplace=True),
-            nn.ConvTranspose2d(c, c, 4, stride=2, padding=1), nn.ReLU(inplace=True),
-            nn.ConvTranspose2d(c, 16, 4, stride=2, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(16, cfg.feat_dim + 1, 3, padding=1),
-        )
+        widths, layers = [d, c, c, 16], []
+        for i in range(3):
+            up = i >= 3 - ups
+            layers += [nn.ConvTranspose2d(widths[i], widths[i + 1], 4, stride=2, padding=1) if up
+                       else nn.Conv2d(widths[i], widths[i + 1], 3, padding=1), nn.ReLU(inplace=True)]
+        self.net = nn.Sequential(*layers, nn.Conv2d(16, cfg.feat_dim + 1, 3, padding=1))
 
     def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """slots (B, K, d) -> Phi (B, K, m, H, W), logits (B, K, 1, H, W), contiguous: masks broadcast over

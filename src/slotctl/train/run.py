@@ -31,8 +31,9 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
                     lr: float, warmup: int, decay: float, seed: int, device: str, precision: str, transport: bool,
                     key_position: bool, resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
                     transport_warmup: int | None, key_fade: int | None = None, restarts: int = 1,
-                    restart_check: int = 2000, compile: bool = False, progress=None) -> dict:
-    """transport_warmup / key_fade None: the resumed run's own value, else its SCHEDULES default."""
+                    restart_check: int = 2000, compile: bool = False, dec_upsamples: int | None = None,
+                    progress=None) -> dict:
+    """transport_warmup / key_fade / dec_upsamples None: the resumed run's own value, else the default."""
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask, transport_mix
 
@@ -46,20 +47,25 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         if value is not None and value < 0:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 0 steps, got {value}")
     k = slots if slots is not None else meta["scene"]["objects"] + 2
-    cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position)
+    old = None
+    if resume and (out / "latest").exists():
+        from slotctl import checkpoint
+
+        old = checkpoint.load(out, kind="transport")
+        if dec_upsamples is None:
+            dec_upsamples = checkpoint.model_config(TransportConfig, old).dec_upsamples
+    cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position,
+                          **({} if dec_upsamples is None else {"dec_upsamples": dec_upsamples}))
     cfg.validate()
     loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
                       device=device, precision=precision, workers=workers, eval_every=eval_every,
                       ckpt_every=ckpt_every, resume=resume, restarts=restarts, restart_check=restart_check,
                       compile=compile)
     loop.validate()
-    if resume and (out / "latest").exists():
-        from slotctl import checkpoint
-
-        old = checkpoint.load(out, kind="transport")
+    if old is not None:
         if checkpoint.model_config(TransportConfig, old).to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
-                             "pass the same --slots/--no-transport/--key-position to resume")
+                             "pass the same --slots/--no-transport/--key-position/--dec-upsamples to resume")
         stored = {**old.meta["train"], **{k: old.meta.get(k, 0) for k in SCHEDULES},
                   "max_gap": old.meta.get("max_gap", max_gap)}
         schedules = {k: stored[k] if v is None else v for k, v in schedules.items()}
