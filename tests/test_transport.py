@@ -258,6 +258,12 @@ def test_stuck_slots_restart_from_a_fresh_initialisation(small_dataset, tmp_path
     assert "restarts" in slotctl("info", full).stderr and slotctl_json("info", full)["init"]["restarts"] == 1
     plain = slotctl_json("train-transport", data, "--out", tmp_path / "plain", *args, "--restarts", "0")
     assert plain["restarts"] == 0
+    # stuck past half of the run (step 2 of 3): the model is kept, not restarted, and the run says so
+    late = slotctl("train-transport", data, "--out", tmp_path / "late", *args[2:], "--steps", "3", "--json")
+    assert json.loads(late.stdout)["restarts"] == 0
+    assert "past half of the run, so no restart" in " ".join(late.stderr.split())
+    rows = [json.loads(x) for x in (tmp_path / "late" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if "stuck_kept" in r] == [2] and not any("restart" in r for r in rows)
     shutil.copytree(full, tmp_path / "half")  # killed after step 3: one step after the restart
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")

@@ -112,6 +112,13 @@ def autocast_dtype(cfg: LoopConfig, device: torch.device) -> torch.dtype | None:
     return torch.bfloat16 if fast else None
 
 
+def run_progress(step: int, cfg: LoopConfig, elapsed: float) -> float:
+    """How far the run is, in [0, 1]: the larger of step / --steps and, with --time-limit, this invocation's
+    training time over the limit."""
+    progress = step / cfg.steps
+    return max(progress, elapsed / (cfg.time_limit * 60)) if cfg.time_limit else progress
+
+
 def lr_factor(step: int, cfg: LoopConfig, elapsed: float, origin: int = 0) -> float:
     """lr / peak: linear warm-up, flat, then 0.5 (1 + cos(pi u)) over the last `decay` of the run, u in [0, 1].
 
@@ -120,9 +127,7 @@ def lr_factor(step: int, cfg: LoopConfig, elapsed: float, origin: int = 0) -> fl
     one ends at lr 0 whenever the limit stops it, however fast the machine. The warm-up counts from `origin`, the
     step at which the current initialisation began (0, or the step of a restart)."""
     warm = min(1.0, (step - origin + 1) / max(cfg.warmup, 1))
-    progress = step / cfg.steps
-    if cfg.time_limit:
-        progress = max(progress, elapsed / (cfg.time_limit * 60))
+    progress = run_progress(step, cfg, elapsed)
     if cfg.decay <= 0 or progress <= 1 - cfg.decay:
         return warm
     u = min((progress - 1 + cfg.decay) / cfg.decay, 1.0)
@@ -158,14 +163,19 @@ def _agreed_flag(flag: bool, dist: Dist) -> bool:
     return bool(t.item())
 
 
-def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict, done: int, dist: Dist) -> dict | None:
+def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict, done: int, dist: Dist,
+                      elapsed: float) -> dict | None:
     """At --restart-check steps after the current initialisation, with restarts left: if the task finds the model
-    stuck (on any rank), re-initialise it in place (seed + 1000 n) and return the new init record; else None."""
+    stuck (on any rank), re-initialise it in place (seed + 1000 n) and return the new init record; else None.
+    Past half of the run it keeps the model and returns {"kept": why}: a fresh start gets less of the budget than
+    the stuck one had, and the learning rate may already be decaying."""
     if init["restarts"] >= cfg.restarts or done - init["origin"] != cfg.restart_check or not hasattr(task, "stuck"):
         return None
     why = task.stuck(model, dist.device)
     if not _agreed_flag(why is not None, dist):
         return None
+    if run_progress(done, cfg, elapsed) > 0.5:
+        return {"kept": why or "stuck on another rank"}
     n = init["restarts"] + 1
     task.reinit(model, cfg.seed + 1000 * n)
     return {"restarts": n, "origin": done, "why": [*init["why"], why or "stuck on another rank"]}
@@ -269,8 +279,13 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
                     if progress:
                         progress.note(f"step {done}: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.items()
                                                                   if isinstance(v, float)))
-            fresh = None if stop else _restart_if_stuck(task, model, cfg, init, done, dist)
-            if fresh:
+            fresh = None if stop else _restart_if_stuck(task, model, cfg, init, done, dist, elapsed)
+            if fresh and "kept" in fresh:
+                log.write(step=done, stuck_kept=fresh["kept"])
+                if progress and dist.main:
+                    progress.note(f"step {done}: {fresh['kept']}; past half of the run, so no restart (a fresh "
+                                  "initialisation would get less of the budget than this one had)")
+            elif fresh:
                 init, opt = fresh, torch.optim.Adam(model.parameters(), lr=cfg.lr)
                 log.write(step=done, restart=init["restarts"], why=init["why"][-1])
                 if progress and dist.main:
