@@ -91,7 +91,7 @@ class TransportTask:
         explained = float(torch.cat(parts).mean())
         if explained >= STUCK_EXPLAINED:
             return None
-        return f"the slot masks explain {explained:.1%} of the images' colour variance (< {STUCK_EXPLAINED:.0%})"
+        return f"the slot masks explain {explained:.2%} of the images' colour variance (< {STUCK_EXPLAINED:.0%})"
 
     def reinit(self, model, seed: int) -> None:
         """Fresh weights in place, as a new run with this seed would start (the optimizer is the loop's)."""
