@@ -47,23 +47,24 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
         if value is not None and value < 0:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 0 steps, got {value}")
     k = slots if slots is not None else meta["scene"]["objects"] + 2
-    old = None
-    if resume and (out / "latest").exists():
-        from slotctl import checkpoint
-
-        old = checkpoint.load(out, kind="transport")
-        if dec_upsamples is None:
-            dec_upsamples = checkpoint.model_config(TransportConfig, old).dec_upsamples
-    cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position,
-                          **({} if dec_upsamples is None else {"dec_upsamples": dec_upsamples}))
-    cfg.validate()
     loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
                       device=device, precision=precision, workers=workers, eval_every=eval_every,
                       ckpt_every=ckpt_every, resume=resume, restarts=restarts, restart_check=restart_check,
                       compile=compile)
     loop.validate()
+    old = old_cfg = None
+    if resume and (out / "latest").exists():
+        from slotctl import checkpoint
+
+        old = checkpoint.load(out, kind="transport")
+        old_cfg = checkpoint.model_config(TransportConfig, old)
+        if dec_upsamples is None:
+            dec_upsamples = old_cfg.dec_upsamples
+    cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position,
+                          **({} if dec_upsamples is None else {"dec_upsamples": dec_upsamples}))
+    cfg.validate()
     if old is not None:
-        if checkpoint.model_config(TransportConfig, old).to_dict() != cfg.to_dict():
+        if old_cfg.to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --slots/--no-transport/--key-position/--dec-upsamples to resume")
         stored = {**old.meta["train"], **{k: old.meta.get(k, 0) for k in SCHEDULES},
