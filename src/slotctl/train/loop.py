@@ -164,21 +164,22 @@ def _agreed_flag(flag: bool, dist: Dist) -> bool:
 
 
 def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict, done: int, dist: Dist,
-                      elapsed: float) -> dict | None:
+                      elapsed: float) -> tuple[dict | None, str | None]:
     """At --restart-check steps after the current initialisation, with restarts left: if the task finds the model
-    stuck (on any rank), re-initialise it in place (seed + 1000 n) and return the new init record; else None.
-    Past half of the run it keeps the model and returns {"kept": why}: a fresh start gets less of the budget than
-    the stuck one had, and the learning rate may already be decaying."""
+    stuck (on any rank), re-initialise it in place (seed + 1000 n) and return (the new init record, None).
+    Past half of the run it keeps the model and returns (None, why): a fresh start gets less of the budget than
+    the stuck one had, and the learning rate may already be decaying. (None, None): not stuck, or no check due."""
     if init["restarts"] >= cfg.restarts or done - init["origin"] != cfg.restart_check or not hasattr(task, "stuck"):
-        return None
+        return None, None
     why = task.stuck(model, dist.device)
     if not _agreed_flag(why is not None, dist):
-        return None
+        return None, None
+    why = why or "stuck on another rank"
     if run_progress(done, cfg, elapsed) > 0.5:
-        return {"kept": why or "stuck on another rank"}
+        return None, why
     n = init["restarts"] + 1
     task.reinit(model, cfg.seed + 1000 * n)
-    return {"restarts": n, "origin": done, "why": [*init["why"], why or "stuck on another rank"]}
+    return {"restarts": n, "origin": done, "why": [*init["why"], why]}, None
 
 
 def _agreed_elapsed(elapsed: float, dist: Dist) -> float:
@@ -279,11 +280,11 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
                     if progress:
                         progress.note(f"step {done}: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.items()
                                                                   if isinstance(v, float)))
-            fresh = None if stop else _restart_if_stuck(task, model, cfg, init, done, dist, elapsed)
-            if fresh and "kept" in fresh:
-                log.write(step=done, stuck_kept=fresh["kept"])
+            fresh, kept = (None, None) if stop else _restart_if_stuck(task, model, cfg, init, done, dist, elapsed)
+            if kept:
+                log.write(step=done, stuck_kept=kept)
                 if progress and dist.main:
-                    progress.note(f"step {done}: {fresh['kept']}; past half of the run, so no restart (a fresh "
+                    progress.note(f"step {done}: {kept}; past half of the run, so no restart (a fresh "
                                   "initialisation would get less of the budget than this one had)")
             elif fresh:
                 init, opt = fresh, torch.optim.Adam(model.parameters(), lr=cfg.lr)
