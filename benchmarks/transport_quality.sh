@@ -8,6 +8,7 @@
 #   EXTRA=--key-position OUT=results/key-position SEEDS=1 bash benchmarks/transport_quality.sh  # keys see position
 #   CAMERA=top OBJECTS=5 EXTRA="--slots 9 --compile" SEEDS=0 OUT=results/top5-k9 bash benchmarks/transport_quality.sh
 #   MINUTES=60 SEEDS=1 EXTRA=--compile OUT=results/60min bash benchmarks/transport_quality.sh  # twice the budget
+#   CAMERA=top OBJECTS=5 COLLECT=--retract SEEDS=1 EXTRA=--compile OUT=results/top5-retract bash benchmarks/transport_quality.sh
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 MINUTES=${MINUTES:-30}
@@ -16,8 +17,9 @@ OBJECTS=${OBJECTS:-3}
 WARMUP=${WARMUP:-3000}
 SEEDS=${SEEDS:-0 1}
 EXTRA=${EXTRA:-}  # more train-transport flags for both models, e.g. --key-position
+COLLECT=${COLLECT:-}  # more collect flags, e.g. --retract (the arm out of view in every frame)
 BIN=${BIN:-.venv/bin}
-scene=(--camera "$CAMERA" --objects "$OBJECTS" --steps 20 --workers 2 --resume)
+scene=(--camera "$CAMERA" --objects "$OBJECTS" --steps 20 --workers 2 --resume $COLLECT)
 "$BIN/slotctl" collect --out "$OUT/train.h5" --episodes 100 --seed 0 "${scene[@]}"
 "$BIN/slotctl" collect --out "$OUT/test.h5" --episodes 10 --seed 1 "${scene[@]}"
 for seed in $SEEDS; do

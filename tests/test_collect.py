@@ -52,7 +52,7 @@ def test_info_json_and_check(small_dataset):
     path, _ = small_dataset
     info = slotctl_json("info", path, "--check")
     assert info["kind"] == "dataset" and info["format_version"] == 1
-    assert info["episodes"] == 2 and info["frames"] == 8 and info["check"]["ok"]
+    assert info["episodes"] == 2 and info["frames"] == 8 and info["check"]["ok"] and info["retract"] is False
     human = slotctl("info", path)
     assert "episodes" in human.stderr and "2 of 2" in human.stderr
 
@@ -155,6 +155,7 @@ def test_bad_input_exit_2_and_nothing_overwritten(small_dataset, tmp_path):
         ["--out", blocker / "x.h5"],
         ["--out", path],  # exists, no --resume / --overwrite
         ["--out", path, "--resume", "--seed", "5"],  # resume with other flags
+        ["--out", path, "--resume", "--retract"],  # a flag the dataset's scene attribute does not hold
         ["--out", tmp_path / "x.h5", "--episodes", "many"],
     ]
     for args in cases:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from slotctl.sim.collect import run_episode
-from slotctl.sim.push import Pusher, PushSampler
+from slotctl.sim.push import Pusher, PushParams, PushSampler
 from slotctl.sim.scene import Scene, SceneConfig
 from slotctl.sim.workspace import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y
 
@@ -110,4 +110,17 @@ def test_other_scenes_render(cfg):
     arrays = run_episode(scene, pusher, PushSampler(scene, pusher), seed=2, steps=1)
     ids = set(np.unique(arrays["masks"]).tolist())
     assert ids <= set(range(cfg.objects + 2)) and len(ids & set(range(2, cfg.objects + 2))) >= 1
+    scene.close()
+
+
+def test_retract_leaves_the_arm_out_of_view_after_each_push():
+    """--retract: the pushes still move objects, and every recorded frame shows them without the robot."""
+    scene = Scene(SceneConfig(objects=3, camera="top"))
+    pusher = Pusher(scene, PushParams(retract=True))
+    arrays = run_episode(scene, pusher, PushSampler(scene, pusher, directed=1.0), seed=4, steps=3)
+    assert not (arrays["masks"] == 1).any()
+    assert all(set(np.unique(m).tolist()) >= {0, 2, 3, 4} for m in arrays["masks"][:1])
+    moved = np.linalg.norm(arrays["object_pos"][1:, :, :2] - arrays["object_pos"][:-1, :, :2], axis=-1).max(1)
+    assert (moved > 0.01).sum() >= 2, moved
+    assert np.allclose(arrays["eef_pos"][1:], pusher.rest, atol=0.01)
     scene.close()

@@ -77,6 +77,8 @@ def collect(
     size: int = typer.Option(64, help="Image side in pixels (32 to 256)."),
     seed: int = typer.Option(0, help="Run seed; episode i uses a seed derived from (seed, i)."),
     directed: float = typer.Option(0.8, help="Share of pushes aimed through an object's centre."),
+    retract: bool = typer.Option(False, help="Return the arm to its rest pose (out of view) after each push, "
+                                 "so frames show the objects unoccluded and no robot."),
     workers: int = typer.Option(1, help="Parallel simulator processes."),
     shard: str = typer.Option("0/1", help="Write shard I of N (episodes i with i % N == I)."),
     resume: bool = typer.Option(False, help="Continue an interrupted or smaller dataset at --out."),
@@ -89,8 +91,8 @@ def collect(
         from slotctl.sim.collect import collect as run
 
         cfg = CollectConfig(out=out, episodes=episodes, steps=steps, objects=objects, object_set=object_set,
-                            camera=camera, size=size, seed=seed, directed=directed, workers=workers,
-                            shard=_shard(shard), resume=resume, overwrite=overwrite)
+                            camera=camera, size=size, seed=seed, directed=directed, retract=retract,
+                            workers=workers, shard=_shard(shard), resume=resume, overwrite=overwrite)
         progress = EpisodeProgress("collect")
         try:
             result = run(cfg, progress)

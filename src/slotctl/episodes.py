@@ -315,7 +315,8 @@ def summary(path: str | os.PathLike) -> dict:
         "splits": {s: len(ds.split(s)) for s in ("train", "valid")},
         "objects": ds.meta["legend"], "object_set": scene["object_set"], "camera": scene["camera"],
         "image_size": scene["size"], "seed": scene["seed"], "directed": scene["directed"],
-        "shard": ds.meta.get("shard"), "versions": ds.meta.get("versions"), "size_bytes": on_disk,
+        "retract": bool(scene.get("retract", False)), "shard": ds.meta.get("shard"),
+        "versions": ds.meta.get("versions"), "size_bytes": on_disk,
     }
     ds.close()
     return out

@@ -29,7 +29,7 @@ def print_dataset_summary(s: dict) -> None:
         ("splits", ", ".join(f"{k} {v}" for k, v in s["splits"].items())),
         ("objects", f"{s['object_set']}: " + ", ".join(f"{k}={v}" for k, v in s["objects"].items())),
         ("camera / size", f"{s['camera']}, {s['image_size']}x{s['image_size']}"),
-        ("seed / directed", f"{s['seed']} / {s['directed']}"),
+        ("seed / directed", f"{s['seed']} / {s['directed']}" + (", arm retracted" if s.get("retract") else "")),
         ("versions", ", ".join(f"{k} {v}" for k, v in (s.get("versions") or {}).items())),
         ("size on disk", _bytes(s["size_bytes"])),
     ]

@@ -109,7 +109,7 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     """Closed-loop trials for every checkpoint (the first is the main one) and random pushes; the --json summary."""
     from slotctl.plan.step import load_planner
     from slotctl.sim.collect import episode_seed
-    from slotctl.sim.push import Pusher, PushSampler
+    from slotctl.sim.push import Pusher, PushParams, PushSampler
     from slotctl.sim.scene import Scene, SceneConfig
 
     cfg.validate()
@@ -121,7 +121,7 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
             raise ValueError(f"{ck.path}: trained on another scene config than {planners[0][1].path}")
     scene = Scene(SceneConfig(scene_meta["objects"], scene_meta["object_set"], scene_meta["camera"],
                               scene_meta["size"]))
-    pusher = Pusher(scene)
+    pusher = Pusher(scene, PushParams(retract=scene_meta.get("retract", False)))
     goal_sampler = PushSampler(scene, pusher, directed=1.0)
     random_sampler = PushSampler(scene, pusher, directed=scene_meta.get("directed", 0.8))
     methods = [(Path(ck.path).parent.name or str(ck.path), p, ck) for p, ck in planners]

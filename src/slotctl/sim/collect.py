@@ -30,6 +30,7 @@ class CollectConfig:
     size: int = 64
     seed: int = 0
     directed: float = 0.8
+    retract: bool = False  # the arm back at rest before each frame: out of view, so frames show no robot
     workers: int = 1
     shard: tuple[int, int] = (0, 1)
     resume: bool = False
@@ -68,8 +69,10 @@ class CollectConfig:
             raise ValueError(f"cannot write to {parent}: permission denied")
 
     def scene_dict(self) -> dict:
+        """The dataset's `scene` attribute; `retract` only when set, so older datasets keep their fingerprint."""
         return {"objects": self.objects, "object_set": self.object_set, "camera": self.camera, "size": self.size,
-                "seed": self.seed, "directed": self.directed, "steps": self.steps}
+                "seed": self.seed, "directed": self.directed, "steps": self.steps,
+                **({"retract": True} if self.retract else {})}
 
     def shard_indices(self) -> list[int]:
         i, n = self.shard
@@ -86,11 +89,11 @@ _WORKER: dict = {}
 
 
 def _worker_init(cfg: CollectConfig) -> None:
-    from slotctl.sim.push import Pusher, PushSampler
+    from slotctl.sim.push import Pusher, PushParams, PushSampler
     from slotctl.sim.scene import Scene, SceneConfig
 
     scene = Scene(SceneConfig(cfg.objects, cfg.object_set, cfg.camera, cfg.size))
-    pusher = Pusher(scene)
+    pusher = Pusher(scene, PushParams(retract=cfg.retract))
     _WORKER.update(cfg=cfg, scene=scene, pusher=pusher, sampler=PushSampler(scene, pusher, cfg.directed))
 
 
@@ -194,7 +197,7 @@ def _existing(cfg: CollectConfig, meta: dict) -> dict[int, Path]:
         return {}
     old = episodes.read_meta(cfg.out) if cfg.out.exists() else None
     if old is not None:
-        diffs = [k for k in meta["scene"] if old["scene"].get(k) != meta["scene"][k]]
+        diffs = [k for k in {**old["scene"], **meta["scene"]} if old["scene"].get(k) != meta["scene"].get(k)]
         if old.get("shard") != meta["shard"]:
             diffs.append("shard")
         if diffs:

@@ -31,6 +31,7 @@ class PushParams:
     settle: float = 0.35  # hold still after lifting, so I_{t+1} shows a settled scene
     ctrl_every: int = 5  # physics steps between two servo-target updates
     waypoint_spacing: float = 0.02  # Cartesian spacing of IK waypoints on straight segments
+    retract: bool = False  # after the lift, travel back to the rest pose (the arm out of the top camera's view)
 
 
 class Pusher:
@@ -43,6 +44,7 @@ class Pusher:
         heights = [2 * abs(o.bottom_offset[2]) if abs(o.bottom_offset[2]) > 0 else 0.1 for o in scene.env.objects]
         self.transit_z = TABLE_TOP + max(heights) + params.clearance
         self.push_z = TABLE_TOP + params.push_height
+        self.rest = scene.data.site_xpos[scene.eef_site].copy()  # the tip of the initial pose, where --retract ends
         self.physics_steps = 0
         self.trace: list[np.ndarray] | None = None  # set to [] to record servo targets (benchmarks replay them)
 
@@ -93,7 +95,8 @@ class Pusher:
         return pts, max(np.linalg.norm(b - a) / speed, 0.05)
 
     def execute(self, action: np.ndarray) -> None:
-        """Rise, travel above the start, lower, push in a straight line to the end, lift above it, settle."""
+        """Rise, travel above the start, lower, push in a straight line to the end, lift above it (with
+        retract: travel back above the rest point and rise or lower to it), settle."""
         s, p = self.scene, self.p
         start, end = self.action_to_table(action)
         tip = s.data.site_xpos[s.eef_site].copy()
@@ -102,7 +105,9 @@ class Pusher:
                            ((start[0], start[1], self.transit_z), p.speed_transit),
                            ((start[0], start[1], self.push_z), p.speed_vertical),
                            ((end[0], end[1], self.push_z), p.speed_push),
-                           ((end[0], end[1], self.transit_z), p.speed_vertical)):
+                           ((end[0], end[1], self.transit_z), p.speed_vertical),
+                           *((((*self.rest[:2], self.transit_z), p.speed_transit), (self.rest, p.speed_vertical))
+                             if p.retract else ())):
             path.append((np.array(nxt, dtype=np.float64), speed))
         times, targets = [0.0], [s.data.qpos[s.arm_qpos_adr].copy()]
         here = tip
