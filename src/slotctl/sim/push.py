@@ -100,15 +100,14 @@ class Pusher:
         s, p = self.scene, self.p
         start, end = self.action_to_table(action)
         tip = s.data.site_xpos[s.eef_site].copy()
-        path = [tip]
-        for nxt, speed in (((tip[0], tip[1], self.transit_z), p.speed_vertical),
-                           ((start[0], start[1], self.transit_z), p.speed_transit),
-                           ((start[0], start[1], self.push_z), p.speed_vertical),
-                           ((end[0], end[1], self.push_z), p.speed_push),
-                           ((end[0], end[1], self.transit_z), p.speed_vertical),
-                           *((((*self.rest[:2], self.transit_z), p.speed_transit), (self.rest, p.speed_vertical))
-                             if p.retract else ())):
-            path.append((np.array(nxt, dtype=np.float64), speed))
+        legs = [((tip[0], tip[1], self.transit_z), p.speed_vertical),
+                ((start[0], start[1], self.transit_z), p.speed_transit),
+                ((start[0], start[1], self.push_z), p.speed_vertical),
+                ((end[0], end[1], self.push_z), p.speed_push),
+                ((end[0], end[1], self.transit_z), p.speed_vertical)]
+        if p.retract:
+            legs += [((self.rest[0], self.rest[1], self.transit_z), p.speed_transit), (self.rest, p.speed_vertical)]
+        path = [tip] + [(np.array(nxt, dtype=np.float64), speed) for nxt, speed in legs]
         times, targets = [0.0], [s.data.qpos[s.arm_qpos_adr].copy()]
         here = tip
         for goal, speed in path[1:]:
