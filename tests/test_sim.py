@@ -119,7 +119,7 @@ def test_retract_leaves_the_arm_out_of_view_after_each_push():
     pusher = Pusher(scene, PushParams(retract=True))
     arrays = run_episode(scene, pusher, PushSampler(scene, pusher, directed=1.0), seed=4, steps=3)
     assert not (arrays["masks"] == 1).any()
-    assert all(set(np.unique(m).tolist()) >= {0, 2, 3, 4} for m in arrays["masks"][:1])
+    assert set(np.unique(arrays["masks"][0]).tolist()) == {0, 2, 3, 4}  # the table and all three objects
     moved = np.linalg.norm(arrays["object_pos"][1:, :, :2] - arrays["object_pos"][:-1, :, :2], axis=-1).max(1)
     assert (moved > 0.01).sum() >= 2, moved
     assert np.allclose(arrays["eef_pos"][1:], pusher.rest, atol=0.01)
