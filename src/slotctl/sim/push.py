@@ -107,12 +107,12 @@ class Pusher:
                 ((end[0], end[1], self.transit_z), p.speed_vertical)]
         if p.retract:
             legs += [((self.rest[0], self.rest[1], self.transit_z), p.speed_transit), (self.rest, p.speed_vertical)]
-        path = [tip] + [(np.array(nxt, dtype=np.float64), speed) for nxt, speed in legs]
         times, targets = [0.0], [s.data.qpos[s.arm_qpos_adr].copy()]
         here = tip
-        for goal, speed in path[1:]:
+        for goal, speed in legs:
+            goal = np.array(goal, dtype=np.float64)
             pts, duration = self._segment(here, goal, speed)
-            for k, pt in enumerate(pts):
+            for pt in pts:
                 targets.append(self.ik(pt, targets[-1]))
                 times.append(times[-1] + duration / len(pts))
             here = goal
