@@ -39,7 +39,7 @@ def test_pushes_stay_inside_the_workspace_and_the_image():
 
 def _random_world(seed=0):
     torch.manual_seed(seed)
-    world = WorldModel(SlotTransport(TransportConfig(num_slots=4)), DynamicsConfig(num_slots=4, slot_dim=64))
+    world = WorldModel(SlotTransport(TransportConfig(num_slots=4)), DynamicsConfig(num_slots=4, slot_dim=68))
     with torch.no_grad():
         for p in world.dynamics.parameters():
             if not p.any():
@@ -50,7 +50,8 @@ def _random_world(seed=0):
 def test_the_chosen_push_moves_the_predicted_slots_toward_the_goal():
     """Goal = the model's own prediction for a hidden push: the planner's push gets most of the way there."""
     world = _random_world()
-    z = torch.randn(4, 64)
+    z = torch.randn(4, 68)  # slot_dim 64 and the slot's frame [p, s]
+    z[:, 66:] = z[:, 66:].abs()  # a spread is positive
     hidden = torch.tensor([[0.3, 0.6, 0.7, 0.4]])
     with torch.no_grad():
         z_goal = world.dynamics(z[None], hidden)[0]

@@ -27,7 +27,7 @@ def test_shapes_and_masks_sum_to_one(ups):
     assert model.f_dec.g == 64 // 2 ** ups  # the broadcast grid
     img = torch.rand(2, 3, 64, 64)
     out = model(img)
-    assert out["slots"].shape == (2, 4, 64)
+    assert out["slots"].shape == (2, 4, 68)  # slot_dim 64, then the slot's frame [p, s]
     assert out["masks"].shape == (2, 4, 1, 64, 64) and out["rgb"].shape == (2, 4, 3, 64, 64)
     assert out["recon"].shape == (2, 3, 64, 64)
     assert torch.allclose(out["masks"].sum(1), torch.ones(2, 1, 64, 64), atol=1e-5)
@@ -81,12 +81,48 @@ def test_keys_see_position_while_it_fades_out():
 
 def test_checkpoints_without_new_fields_load_as_trained():
     """A run from before a field existed must load as it was trained, not with today's default: position in its
-    keys, an 8 x 8 broadcast grid at 64 px (three upsampling stages)."""
+    keys, an 8 x 8 broadcast grid at 64 px (three upsampling stages), slots without frames."""
     class Old:
-        meta = {"model": {k: v for k, v in TransportConfig(dec_upsamples=1).to_dict().items()
-                          if k not in ("key_position", "dec_upsamples")}}
+        meta = {"model": {k: v for k, v in TransportConfig(dec_upsamples=1, slot_frames=True).to_dict().items()
+                          if k not in ("key_position", "dec_upsamples", "slot_frames")}}
     cfg = checkpoint.model_config(TransportConfig, Old())
-    assert cfg.key_position is True and cfg.dec_upsamples == 3
+    assert cfg.key_position is True and cfg.dec_upsamples == 3 and cfg.slot_frames is False
+
+
+def test_slot_frames_are_the_attention_centroid_and_spread():
+    """p = attention-weighted mean position, s = the spread: a slot attending to one 2 x 2 block sits at its centre
+    with a pixel-sized spread; one attending everywhere sits at the image centre with a uniform's spread."""
+    from slotctl.models.slot_attention import centres, frames
+
+    coords = centres(8, 8).flatten(0, 1)
+    attn = torch.full((1, 2, 64), 1e-8)
+    block = torch.zeros(8, 8)
+    block[2:4, 5:7] = 1
+    attn[0, 0] += block.flatten()
+    attn[0, 1] += 1.0
+    f = frames(attn, coords, min_scale=0.0)
+    cell = 2 / 8
+    assert torch.allclose(f[0, 0, :2], torch.tensor([-1 + 3 * cell, -1 + 6 * cell]), atol=1e-5)
+    assert torch.allclose(f[0, 0, 2:], torch.full((2,), cell / 2), atol=1e-4)
+    assert torch.allclose(f[0, 1], torch.tensor([0.0, 0.0, (63 / 192) ** 0.5 * 1.0, (63 / 192) ** 0.5]), atol=1e-4)
+    model = SlotTransport(TransportConfig(num_slots=3))
+    z = model.slots(torch.rand(2, 3, 64, 64))
+    assert z.shape == (2, 3, model.cfg.z_dim) == (2, 3, 68)
+    assert z[..., 64:66].abs().max() < 1 and (z[..., 66:] > 0).all()
+
+
+def test_slot_frames_decoder_moves_the_drawing_with_the_position():
+    """With slot_frames f_dec draws a slot in its own frame: moving p by two grid cells moves its alpha logit by as
+    many cells' pixels (away from the borders, where the convolutions' padding differs), the same slot vector."""
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(num_slots=2))  # 16 x 16 grid, 4 px a cell
+    z = torch.randn(1, 2, 64)
+    frame = torch.tensor([[[-0.25, -0.25, 0.2, 0.3], [0.1, 0.0, 0.5, 0.5]]])
+    moved = frame + torch.tensor([2 * 2 / 16, 1 * 2 / 16, 0, 0])  # 2 cells down, 1 right
+    a = model.f_dec(torch.cat([z, frame], -1))[1][0, 0, 0]
+    b = model.f_dec(torch.cat([z, moved], -1))[1][0, 0, 0]
+    assert torch.allclose(b[8 + 16:-16, 4 + 16:-16], a[16:-16 - 8, 16:-16 - 4], atol=1e-4)
+    assert not torch.allclose(a, b, atol=1e-2)
 
 
 def test_transport_with_source_equal_target_is_the_plain_decode():
@@ -200,11 +236,12 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
     for changed in (["--transport-warmup", "5"], ["--key-fade", "5"], ["--lr", "0.01"], ["--batch", "2"],
-                    ["--max-gap", "1"], ["--dec-upsamples", "1"]):
+                    ["--max-gap", "1"], ["--dec-upsamples", "1"], ["--no-slot-frames"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)
-        assert proc.returncode == 2 and changed[0] in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+        flag = changed[0].replace("--no-", "--")  # the error names --slot-frames for --no-slot-frames
+        assert proc.returncode == 2 and flag in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     # without --transport-warmup/--key-fade the resumed run keeps its own (2), not the default
     slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
@@ -217,12 +254,13 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
 
 
 def test_resume_keeps_the_runs_decoder(small_dataset, tmp_path):
-    """Without --dec-upsamples a resumed run keeps its own decoder, whatever today's default is."""
+    """Without --dec-upsamples / --slot-frames a resumed run keeps its own decoder, whatever today's default is."""
     run = tmp_path / "run"
-    slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "1", "--dec-upsamples", "1", *FAST)
+    slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "1", "--dec-upsamples", "1",
+            "--no-slot-frames", *FAST)
     slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "2", "--resume", *FAST)
     ck = checkpoint.load(run)
-    assert ck.meta["step"] == 2 and ck.meta["model"]["dec_upsamples"] == 1
+    assert ck.meta["step"] == 2 and ck.meta["model"]["dec_upsamples"] == 1 and ck.meta["model"]["slot_frames"] is False
 
 
 def test_colour_explained_by_the_masks():

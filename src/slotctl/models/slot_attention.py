@@ -14,6 +14,23 @@ def grid(h: int, w: int, device=None) -> torch.Tensor:
     return torch.stack([y, x, 1 - y, 1 - x], dim=-1)
 
 
+def centres(h: int, w: int, device=None) -> torch.Tensor:
+    """(h, w, 2) cell-centre coordinates [y, x] in (-1, 1): grids of any size share one frame (a slot's position)."""
+    ys = (torch.arange(h, device=device) + 0.5) / h * 2 - 1
+    xs = (torch.arange(w, device=device) + 0.5) / w * 2 - 1
+    y, x = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([y, x], dim=-1)
+
+
+def frames(attn: torch.Tensor, coords: torch.Tensor, min_scale: float = 0.02) -> torch.Tensor:
+    """Slot-centric frames from attention (B, K, N) over tokens at coords (N, 2): (B, K, 4) = [p, s], p = sum_n a_n x_n
+    the attention-weighted mean position and s = sqrt(sum_n a_n (x_n - p)^2) the spread, a normalised over tokens."""
+    a = (attn / attn.sum(dim=-1, keepdim=True)).float()[..., None]  # fp32 sums: a spread is a small difference
+    p = (a * coords).sum(dim=2)
+    s = (a * (coords - p[:, :, None]).square()).sum(dim=2).clamp(min=min_scale ** 2).sqrt()
+    return torch.cat([p, s], dim=-1)
+
+
 class SoftPositionEmbed(nn.Module):
     """x + Linear(grid): adds a learned projection of the 4 coordinate ramps to channels-last features (B, h, w, c)."""
 

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from slotctl.models.slot_attention import SlotAttention, SoftPositionEmbed
+from slotctl.models.slot_attention import SlotAttention, SoftPositionEmbed, centres, frames
 
 
 @dataclass(frozen=True)
@@ -24,12 +24,18 @@ class TransportConfig:
     transport: bool = True
     key_position: bool = False  # True: slot attention's keys see the position embedding too (the usual recipe)
     dec_upsamples: int = 2  # f_dec's 2x upsampling stages (0-3): its broadcast grid is image_size / 2^dec_upsamples
+    slot_frames: bool = True  # each slot carries its position and spread, and f_dec draws it in that frame
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
-    LEGACY = {"key_position": True, "dec_upsamples": 3}
+    LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False}
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @property
+    def z_dim(self) -> int:
+        """Length of a slot vector z_i: slot_dim, plus [p_y, p_x, s_y, s_x] with slot_frames."""
+        return self.slot_dim + 4 * self.slot_frames
 
     def validate(self) -> None:
         if self.dec_upsamples not in (0, 1, 2, 3):
@@ -79,13 +85,20 @@ class Decoder(nn.Module):
     """f_dec: z_i -> (Phi^i (m, H, W), alpha logit (1, H, W)), a spatial broadcast decoder shared by all slots.
 
     z_i is broadcast to a g x g grid (g = H / 2^n, n = cfg.dec_upsamples) with a position embedding, then three
-    layers of widths c, c, 16: the last n of them 4x4 transposed convs of stride 2, the ones before 3x3 convs."""
+    layers of widths c, c, 16: the last n of them 4x4 transposed convs of stride 2, the ones before 3x3 convs.
+    With cfg.slot_frames z_i = [z, p, s] and the embedding is Linear((x - p) / s): the slot drawn in its own frame,
+    so one shape is learned once, wherever the object is (Invariant Slot Attention, Biza et al. 2023)."""
 
     def __init__(self, cfg: TransportConfig):
         super().__init__()
         d, c, ups = cfg.slot_dim, cfg.dec_channels, cfg.dec_upsamples
         self.g = g = cfg.image_size // 2 ** ups
-        self.pos = SoftPositionEmbed(d, g, g)
+        self.d, self.slot_frames = d, cfg.slot_frames
+        if cfg.slot_frames:
+            self.rel = nn.Linear(2, d)
+            self.register_buffer("coords", centres(g, g), persistent=False)
+        else:
+            self.pos = SoftPositionEmbed(d, g, g)
         widths, layers = [d, c, c, 16], []
         for i in range(3):
             up = i >= 3 - ups
@@ -94,10 +107,15 @@ class Decoder(nn.Module):
         self.net = nn.Sequential(*layers, nn.Conv2d(16, cfg.feat_dim + 1, 3, padding=1))
 
     def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """slots (B, K, d) -> Phi (B, K, m, H, W), logits (B, K, 1, H, W), contiguous: masks broadcast over
+        """slots (B, K, cfg.z_dim) -> Phi (B, K, m, H, W), logits (B, K, 1, H, W), contiguous: masks broadcast over
         channels with unit inner stride, the fast path for the transport's elementwise products."""
-        b, k, d = slots.shape
-        x = self.pos(slots.reshape(b * k, 1, 1, d).expand(-1, self.g, self.g, -1))
+        b, k, d = slots.shape[0], slots.shape[1], self.d
+        if self.slot_frames:
+            p = slots[:, :, None, None, d:d + 2]
+            s = slots[:, :, None, None, d + 2:].clamp(min=MIN_SCALE)
+            x = (slots[:, :, None, None, :d] + self.rel((self.coords - p) / s)).flatten(0, 1)
+        else:
+            x = self.pos(slots.reshape(b * k, 1, 1, d).expand(-1, self.g, self.g, -1))
         out = self.net(x.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last)).contiguous()
         out = out.reshape(b, k, *out.shape[1:])
         return out[:, :, :-1], out[:, :, -1:]
@@ -115,6 +133,9 @@ class Reconstructor(nn.Module):
         """(B, K, m, H, W) -> (B, K, 3, H, W)."""
         b, k = phi.shape[:2]
         return self.net(phi.flatten(0, 1)).contiguous().reshape(b, k, 3, *phi.shape[-2:])
+
+
+MIN_SCALE = 0.02  # a slot's spread, in the (-1, 1) frame of the image: under a pixel is treated as a pixel
 
 
 def _glorot(m: nn.Module) -> None:
@@ -157,11 +178,18 @@ class SlotTransport(nn.Module):
         self.f_dec = Decoder(cfg)
         self.f_rec = Reconstructor(cfg)
         self.apply(_glorot)
+        if cfg.slot_frames:
+            h = cfg.image_size // 2
+            self.register_buffer("token_coords", centres(h, h).flatten(0, 1), persistent=False)
 
     def slots(self, img: torch.Tensor) -> torch.Tensor:
-        """z_{1:K} (B, K, d) of images (B, 3, H, W) in [0, 1]."""
+        """z_{1:K} (B, K, cfg.z_dim) of images (B, 3, H, W) in [0, 1]; with slot_frames [z, p, s], the frame from
+        the last iteration's attention over f_enc's tokens."""
         w, w_keys = self.f_enc(img)
-        return self.f_slot(w, keys=w_keys)[0]
+        z, attn = self.f_slot(w, keys=w_keys)
+        if not self.cfg.slot_frames:
+            return z
+        return torch.cat([z, frames(attn, self.token_coords, MIN_SCALE)], dim=-1)
 
     def decode(self, slots: torch.Tensor) -> dict[str, torch.Tensor]:
         """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W)."""

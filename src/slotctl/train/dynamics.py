@@ -38,7 +38,7 @@ class DynamicsTask:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but {self.parent.path} is for "
                              f"{tcfg.image_size}px")
         if self.model_cfg is None:
-            self.model_cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.slot_dim)
+            self.model_cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim)
         torch.manual_seed(self.seed)
         self.model = WorldModel(transport, self.model_cfg)
         self.fingerprint = self.ds.fingerprint()

@@ -32,8 +32,8 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
                     key_position: bool, resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
                     transport_warmup: int | None, key_fade: int | None = None, restarts: int = 1,
                     restart_check: int = 2000, compile: bool = False, dec_upsamples: int | None = None,
-                    progress=None) -> dict:
-    """transport_warmup / key_fade / dec_upsamples None: the resumed run's own value, else the default."""
+                    slot_frames: bool | None = None, progress=None) -> dict:
+    """transport_warmup / key_fade / dec_upsamples / slot_frames None: the resumed run's own value, else the default."""
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask, transport_mix
 
@@ -58,15 +58,16 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
 
         old = checkpoint.load(out, kind="transport")
         old_cfg = checkpoint.model_config(TransportConfig, old)
-        if dec_upsamples is None:
-            dec_upsamples = old_cfg.dec_upsamples
+        dec_upsamples = old_cfg.dec_upsamples if dec_upsamples is None else dec_upsamples
+        slot_frames = old_cfg.slot_frames if slot_frames is None else slot_frames
+    own = {k: v for k, v in {"dec_upsamples": dec_upsamples, "slot_frames": slot_frames}.items() if v is not None}
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position,
-                          **({} if dec_upsamples is None else {"dec_upsamples": dec_upsamples}))
+                          **own)
     cfg.validate()
     if old is not None:
         if old_cfg.to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
-                             "pass the same --slots/--no-transport/--key-position/--dec-upsamples to resume")
+                             "pass the same --slots/--no-transport/--key-position/--dec-upsamples/--slot-frames to resume")
         stored = {**old.meta["train"], **{k: old.meta.get(k, 0) for k in SCHEDULES},
                   "max_gap": old.meta.get("max_gap", max_gap)}
         schedules = {k: stored[k] if v is None else v for k, v in schedules.items()}
@@ -104,7 +105,10 @@ def train_gnn(data: Path, transport: Path, out: Path, model: str, rounds: int, h
     if image_weight < 0:
         raise ValueError(f"--image-weight must be >= 0, got {image_weight}")
     parent = checkpoint.load(transport, kind="transport")
-    cfg = DynamicsConfig(num_slots=parent.meta["model"]["num_slots"], slot_dim=parent.meta["model"]["slot_dim"],
+    from slotctl.models.transport import TransportConfig
+
+    tcfg = checkpoint.model_config(TransportConfig, parent)
+    cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim,
                          model=model, hidden=hidden, rounds=rounds)
     cfg.validate()
     loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
