@@ -22,7 +22,10 @@ def centres(h: int, w: int, device=None) -> torch.Tensor:
     return torch.stack([y, x], dim=-1)
 
 
-def frames(attn: torch.Tensor, coords: torch.Tensor, min_scale: float = 0.02) -> torch.Tensor:
+MIN_SCALE = 0.02  # a slot's spread, in the (-1, 1) frame of the image: under a pixel is treated as a pixel
+
+
+def frames(attn: torch.Tensor, coords: torch.Tensor, min_scale: float = MIN_SCALE) -> torch.Tensor:
     """Slot-centric frames from attention (B, K, N) over tokens at coords (N, 2): (B, K, 4) = [p, s], p = sum_n a_n x_n
     the attention-weighted mean position and s = sqrt(sum_n a_n (x_n - p)^2) the spread, a normalised over tokens."""
     a = (attn / attn.sum(dim=-1, keepdim=True)).float()[..., None]  # fp32 sums: a spread is a small difference

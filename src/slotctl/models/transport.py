@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from slotctl.models.slot_attention import SlotAttention, SoftPositionEmbed, centres, frames
+from slotctl.models.slot_attention import MIN_SCALE, SlotAttention, SoftPositionEmbed, centres, frames
 
 
 @dataclass(frozen=True)
@@ -135,9 +135,6 @@ class Reconstructor(nn.Module):
         return self.net(phi.flatten(0, 1)).contiguous().reshape(b, k, 3, *phi.shape[-2:])
 
 
-MIN_SCALE = 0.02  # a slot's spread, in the (-1, 1) frame of the image: under a pixel is treated as a pixel
-
-
 def _glorot(m: nn.Module) -> None:
     """Glorot-uniform weights and zero biases (the reference implementation's defaults): torch's default init
     shrinks activations ~3x per layer, so a 4-layer decoder starts with near-identical slots and flat masks."""
@@ -189,7 +186,7 @@ class SlotTransport(nn.Module):
         z, attn = self.f_slot(w, keys=w_keys)
         if not self.cfg.slot_frames:
             return z
-        return torch.cat([z, frames(attn, self.token_coords, MIN_SCALE)], dim=-1)
+        return torch.cat([z, frames(attn, self.token_coords)], dim=-1)
 
     def decode(self, slots: torch.Tensor) -> dict[str, torch.Tensor]:
         """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W)."""

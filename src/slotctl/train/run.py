@@ -58,11 +58,11 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
 
         old = checkpoint.load(out, kind="transport")
         old_cfg = checkpoint.model_config(TransportConfig, old)
-        dec_upsamples = old_cfg.dec_upsamples if dec_upsamples is None else dec_upsamples
-        slot_frames = old_cfg.slot_frames if slot_frames is None else slot_frames
-    own = {k: v for k, v in {"dec_upsamples": dec_upsamples, "slot_frames": slot_frames}.items() if v is not None}
+    own = {"dec_upsamples": dec_upsamples, "slot_frames": slot_frames}  # None: the resumed run's, else the default
+    if old_cfg is not None:
+        own = {name: getattr(old_cfg, name) if v is None else v for name, v in own.items()}
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position,
-                          **own)
+                          **{name: v for name, v in own.items() if v is not None})
     cfg.validate()
     if old is not None:
         if old_cfg.to_dict() != cfg.to_dict():
