@@ -109,8 +109,7 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     """Closed-loop trials for every checkpoint (the first is the main one) and random pushes; the --json summary."""
     from slotctl.plan.step import load_planner
     from slotctl.sim.collect import episode_seed
-    from slotctl.sim.push import Pusher, PushParams, PushSampler
-    from slotctl.sim.scene import Scene, SceneConfig
+    from slotctl.sim.push import PushSampler, rig
 
     cfg.validate()
     tcfg.validate()
@@ -119,9 +118,7 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     for _, ck in planners[1:]:
         if ck.meta["dataset"]["scene"] != scene_meta:
             raise ValueError(f"{ck.path}: trained on another scene config than {planners[0][1].path}")
-    scene = Scene(SceneConfig(scene_meta["objects"], scene_meta["object_set"], scene_meta["camera"],
-                              scene_meta["size"]))
-    pusher = Pusher(scene, PushParams(retract=scene_meta.get("retract", False)))
+    scene, pusher = rig(scene_meta)
     goal_sampler = PushSampler(scene, pusher, directed=1.0)
     random_sampler = PushSampler(scene, pusher, directed=scene_meta.get("directed", 0.8))
     methods = [(Path(ck.path).parent.name or str(ck.path), p, ck) for p, ck in planners]

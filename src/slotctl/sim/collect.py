@@ -89,11 +89,9 @@ _WORKER: dict = {}
 
 
 def _worker_init(cfg: CollectConfig) -> None:
-    from slotctl.sim.push import Pusher, PushParams, PushSampler
-    from slotctl.sim.scene import Scene, SceneConfig
+    from slotctl.sim.push import PushSampler, rig
 
-    scene = Scene(SceneConfig(cfg.objects, cfg.object_set, cfg.camera, cfg.size))
-    pusher = Pusher(scene, PushParams(retract=cfg.retract))
+    scene, pusher = rig(cfg.scene_dict())
     _WORKER.update(cfg=cfg, scene=scene, pusher=pusher, sampler=PushSampler(scene, pusher, cfg.directed))
 
 

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 
 from slotctl.sim.camera import Camera
-from slotctl.sim.scene import Scene
+from slotctl.sim.scene import Scene, SceneConfig
 from slotctl.sim.workspace import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y
 
 PUSHER_RADIUS = 0.015
@@ -164,3 +164,9 @@ class PushSampler:
                 action = self.pusher.table_to_action(start, end)
                 if np.all((action >= 0) & (action <= 1)):
                     return action
+
+
+def rig(scene_meta: dict) -> tuple[Scene, Pusher]:
+    """The scene and pusher a dataset's `scene` attribute describes: collect's workers and `plan --sim` push alike."""
+    scene = Scene(SceneConfig(scene_meta["objects"], scene_meta["object_set"], scene_meta["camera"], scene_meta["size"]))
+    return scene, Pusher(scene, PushParams(retract=scene_meta.get("retract", False)))
