@@ -73,6 +73,8 @@ def main(argv=None) -> int:
                     help="SlotTransport's f_dec upsampling stages (its broadcast grid is 64 / 2^N)")
     ap.add_argument("--slot-frames", action=argparse.BooleanOptionalAction, default=TransportConfig.slot_frames,
                     help="SlotTransport's slots in their own frames (f_dec draws each at its position and spread)")
+    ap.add_argument("--bilevel", action=argparse.BooleanOptionalAction, default=TransportConfig.bilevel,
+                    help="SlotTransport's gradients through slot attention's last iteration only (BO-QSA)")
     ap.add_argument("--mix", type=float, default=1.0,
                     help="transport weight of the timed step: 1 the transport, 0 the plain decode, between: the fade-in")
     ap.add_argument("--compile", action="store_true", help="torch.compile the SlotTransport forward, as train-transport does")
@@ -94,7 +96,8 @@ def main(argv=None) -> int:
     ref_s = _time(ref_step, args.steps)[0]
 
     dtype = autocast_dtype(LoopConfig(), torch.device("cpu"))
-    cfg = TransportConfig(key_position=args.key_position, dec_upsamples=args.dec_upsamples, slot_frames=args.slot_frames)
+    cfg = TransportConfig(key_position=args.key_position, dec_upsamples=args.dec_upsamples, slot_frames=args.slot_frames,
+                          bilevel=args.bilevel)
     ours = SlotTransport(cfg).to(memory_format=torch.channels_last)
     opt2 = torch.optim.Adam(ours.parameters(), 4e-4)
     fwd = compiled(ours) if args.compile else ours
@@ -111,7 +114,7 @@ def main(argv=None) -> int:
     our_s, warm_s = _time(our_step, args.steps)
     res = {"reference_fp32_img_per_s": round(32 / ref_s, 1), "slottransport_img_per_s": round(32 / our_s, 1),
            "speedup": round(ref_s / our_s, 2), "mix": args.mix, "compiled": args.compile, "slot_frames": args.slot_frames,
-           "warmup_steps_s": round(warm_s, 1), "precision": "bf16" if dtype else "fp32",
+           "bilevel": args.bilevel, "warmup_steps_s": round(warm_s, 1), "precision": "bf16" if dtype else "fp32",
            "threads": torch.get_num_threads(), "target_speedup": ">= 3"}
     emit(res, args.json)
     return 0

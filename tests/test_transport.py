@@ -81,12 +81,12 @@ def test_keys_see_position_while_it_fades_out():
 
 def test_checkpoints_without_new_fields_load_as_trained():
     """A run from before a field existed must load as it was trained, not with today's default: position in its
-    keys, an 8 x 8 broadcast grid at 64 px (three upsampling stages), slots without frames."""
+    keys, an 8 x 8 broadcast grid at 64 px (three upsampling stages), slots without frames, all iterations trained."""
     class Old:
-        meta = {"model": {k: v for k, v in TransportConfig(dec_upsamples=1, slot_frames=True).to_dict().items()
-                          if k not in ("key_position", "dec_upsamples", "slot_frames")}}
+        meta = {"model": {k: v for k, v in TransportConfig(dec_upsamples=1, slot_frames=True, bilevel=True).to_dict().items()
+                          if k not in ("key_position", "dec_upsamples", "slot_frames", "bilevel")}}
     cfg = checkpoint.model_config(TransportConfig, Old())
-    assert cfg.key_position is True and cfg.dec_upsamples == 3 and cfg.slot_frames is False
+    assert cfg.key_position is True and cfg.dec_upsamples == 3 and cfg.slot_frames is False and cfg.bilevel is False
 
 
 def test_slot_frames_are_the_attention_centroid_and_spread():
@@ -123,6 +123,28 @@ def test_slot_frames_decoder_moves_the_drawing_with_the_position():
     b = model.f_dec(torch.cat([z, moved], -1))[1][0, 0, 0]
     assert torch.allclose(b[8 + 16:-16, 4 + 16:-16], a[16:-16 - 8, 16:-16 - 4], atol=1e-4)
     assert not torch.allclose(a, b, atol=1e-2)
+
+
+def test_bilevel_slot_attention_trains_only_its_last_iteration():
+    """BO-QSA: the same slots as the plain loop; the gradient is that of one iteration started from the (constant)
+    slots of the first iters - 1, and what reaches that starting point goes straight to the learned init."""
+    from slotctl.models.slot_attention import SlotAttention
+
+    torch.manual_seed(0)
+    x = torch.randn(1, 20, 8)
+    plain = SlotAttention(3, 16, 8, iters=3)
+    bilevel = SlotAttention(3, 16, 8, iters=3, bilevel=True)
+    bilevel.load_state_dict(plain.state_dict())
+    assert torch.allclose(plain(x)[0], bilevel(x)[0])
+    with torch.no_grad():
+        plain.iters = 2
+        start = plain(x)[0]  # the slots the last iteration starts from
+    last = SlotAttention(3, 16, 8, iters=1)
+    last.load_state_dict({**plain.state_dict(), "init": start})
+    for m in (bilevel, last):
+        m(x)[0].square().sum().backward()
+    for (name, a), b in zip(bilevel.named_parameters(), last.parameters()):
+        assert torch.allclose(a.grad, b.grad, atol=1e-6), name
 
 
 def test_transport_with_source_equal_target_is_the_plain_decode():
@@ -236,7 +258,7 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
     for changed in (["--transport-warmup", "5"], ["--key-fade", "5"], ["--lr", "0.01"], ["--batch", "2"],
-                    ["--max-gap", "1"], ["--dec-upsamples", "1"], ["--no-slot-frames"]):
+                    ["--max-gap", "1"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--bilevel"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)

@@ -128,6 +128,9 @@ def train_transport(
         None, "--slot-frames/--no-slot-frames", help="Each slot carries its position and spread (from its attention) "
         "and f_dec draws it in that frame, so a shape is learned once wherever the object is (default on; with "
         "--resume, the run's own)."),
+    bilevel: Optional[bool] = typer.Option(
+        None, "--bilevel/--no-bilevel", help="Train only slot attention's last iteration, whose gradient goes "
+        "straight to the learned slot init (BO-QSA; default off; with --resume, the run's own)."),
     transport_warmup: Optional[int] = typer.Option(
         None, help="Steps trained without the transport (plain slot attention), then as many to fade it in "
                    "(default 3000; with --resume, the run's own)."),
@@ -156,7 +159,7 @@ def train_transport(
         result = run(data=data, out=out, slots=slots, steps=steps, time_limit=time_limit, batch=batch, lr=lr,
                      warmup=warmup, decay=decay, seed=seed, device=device, precision=precision, transport=not no_transport,
                      key_position=key_position, dec_upsamples=dec_upsamples, slot_frames=slot_frames,
-                     resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
+                     bilevel=bilevel, resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
                      workers=workers, transport_warmup=transport_warmup, key_fade=key_fade, restarts=restarts,
                      restart_check=restart_check, compile=compile, progress=progress)
         _trained(result, out, "", "img/s", json_out)

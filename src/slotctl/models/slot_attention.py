@@ -57,9 +57,10 @@ class SlotAttention(nn.Module):
     the same slots in the same order and slot i tends to bind the same entity in every frame.
     """
 
-    def __init__(self, num_slots: int, dim: int, in_dim: int, iters: int = 3, hidden: int = 128, eps: float = 1e-8):
+    def __init__(self, num_slots: int, dim: int, in_dim: int, iters: int = 3, hidden: int = 128, eps: float = 1e-8,
+                 bilevel: bool = False):
         super().__init__()
-        self.num_slots, self.dim, self.iters, self.eps = num_slots, dim, iters, eps
+        self.num_slots, self.dim, self.iters, self.eps, self.bilevel = num_slots, dim, iters, eps, bilevel
         self.init = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, num_slots, dim)))
         self.norm_in = nn.LayerNorm(in_dim)
         self.norm_slots = nn.LayerNorm(dim)
@@ -76,8 +77,11 @@ class SlotAttention(nn.Module):
         b = x.shape[0]
         x = self.norm_in(x)
         k, v = self.to_k(x if keys is None else self.norm_in(keys)), self.to_v(x)
-        slots = self.init.expand(b, -1, -1)
-        for _ in range(self.iters):
+        init = self.init.expand(b, -1, -1)
+        slots = init
+        for i in range(self.iters):
+            if self.bilevel and i == self.iters - 1:  # z <- sg(z) + init - sg(init): BO-QSA's straight-through step
+                slots = slots.detach() + init - init.detach()
             prev = slots
             q = self.to_q(self.norm_slots(slots)) * self.dim ** -0.5
             attn = torch.softmax(torch.einsum("bkd,bnd->bkn", q, k), dim=1) + self.eps

@@ -32,8 +32,8 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
                     key_position: bool, resume: bool, max_gap: int | None, eval_every: int, ckpt_every: int, workers: int,
                     transport_warmup: int | None, key_fade: int | None = None, restarts: int = 1,
                     restart_check: int = 2000, compile: bool = False, dec_upsamples: int | None = None,
-                    slot_frames: bool | None = None, progress=None) -> dict:
-    """transport_warmup / key_fade / dec_upsamples / slot_frames None: the resumed run's own value, else the default."""
+                    slot_frames: bool | None = None, bilevel: bool | None = None, progress=None) -> dict:
+    """transport_warmup / key_fade / dec_upsamples / slot_frames / bilevel None: the resumed run's own value, else the default."""
     from slotctl.models.transport import TransportConfig
     from slotctl.train.transport import TransportTask, transport_mix
 
@@ -58,7 +58,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
 
         old = checkpoint.load(out, kind="transport")
         old_cfg = checkpoint.model_config(TransportConfig, old)
-    own = {"dec_upsamples": dec_upsamples, "slot_frames": slot_frames}  # None: the resumed run's, else the default
+    own = {"dec_upsamples": dec_upsamples, "slot_frames": slot_frames, "bilevel": bilevel}  # None: the resumed run's, else the default
     if old_cfg is not None:
         own = {name: getattr(old_cfg, name) if v is None else v for name, v in own.items()}
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=transport, key_position=key_position,
@@ -67,7 +67,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
     if old is not None:
         if old_cfg.to_dict() != cfg.to_dict():
             raise ValueError(f"{out}: its model config differs from these flags ({old.meta['model']}); "
-                             "pass the same --slots/--no-transport/--key-position/--dec-upsamples/--slot-frames to resume")
+                             "pass the same --slots/--no-transport/--key-position/--dec-upsamples/--slot-frames/--bilevel to resume")
         stored = {**old.meta["train"], **{k: old.meta.get(k, 0) for k in SCHEDULES},
                   "max_gap": old.meta.get("max_gap", max_gap)}
         schedules = {k: stored[k] if v is None else v for k, v in schedules.items()}
