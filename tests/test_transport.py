@@ -258,11 +258,11 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
     for changed in (["--transport-warmup", "5"], ["--key-fade", "5"], ["--lr", "0.01"], ["--batch", "2"],
-                    ["--max-gap", "1"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--bilevel"]):
+                    ["--max-gap", "1"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)
-        flag = changed[0].replace("--no-", "--")  # the error names --slot-frames for --no-slot-frames
+        flag = changed[0].replace("--no-", "--")  # the error names --slot-frames for --no-slot-frames (and --bilevel)
         assert proc.returncode == 2 and flag in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     # without --transport-warmup/--key-fade the resumed run keeps its own (2), not the default
     slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
@@ -276,13 +276,15 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
 
 
 def test_resume_keeps_the_runs_decoder(small_dataset, tmp_path):
-    """Without --dec-upsamples / --slot-frames a resumed run keeps its own decoder, whatever today's default is."""
+    """Without --dec-upsamples / --slot-frames / --bilevel a resumed run keeps its own model, whatever today's
+    default is."""
     run = tmp_path / "run"
     slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "1", "--dec-upsamples", "1",
-            "--no-slot-frames", *FAST)
+            "--no-slot-frames", "--no-bilevel", *FAST)
     slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "2", "--resume", *FAST)
     ck = checkpoint.load(run)
     assert ck.meta["step"] == 2 and ck.meta["model"]["dec_upsamples"] == 1 and ck.meta["model"]["slot_frames"] is False
+    assert ck.meta["model"]["bilevel"] is False
 
 
 def test_colour_explained_by_the_masks():

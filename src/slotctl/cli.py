@@ -130,7 +130,7 @@ def train_transport(
         "--resume, the run's own)."),
     bilevel: Optional[bool] = typer.Option(
         None, "--bilevel/--no-bilevel", help="Train only slot attention's last iteration, whose gradient goes "
-        "straight to the learned slot init (BO-QSA; default off; with --resume, the run's own)."),
+        "straight to the learned slot init (BO-QSA; default on; with --resume, the run's own)."),
     transport_warmup: Optional[int] = typer.Option(
         None, help="Steps trained without the transport (plain slot attention), then as many to fade it in "
                    "(default 3000; with --resume, the run's own)."),

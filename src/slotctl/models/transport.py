@@ -25,7 +25,7 @@ class TransportConfig:
     key_position: bool = False  # True: slot attention's keys see the position embedding too (the usual recipe)
     dec_upsamples: int = 2  # f_dec's 2x upsampling stages (0-3): its broadcast grid is image_size / 2^dec_upsamples
     slot_frames: bool = True  # each slot carries its position and spread, and f_dec draws it in that frame
-    bilevel: bool = False  # gradients skip all but slot attention's last iteration, which passes them to the init
+    bilevel: bool = True  # gradients skip all but slot attention's last iteration, which passes them to the init
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False}
