@@ -18,7 +18,7 @@ from slotctl.sim.workspace import workspace_uv
 class DynamicsTask:
     data: Path
     transport_ckpt: Path
-    model_cfg: DynamicsConfig | None
+    model_cfg: DynamicsConfig  # train_gnn builds it from the transport checkpoint and the flags
     batch: int
     seed: int
     rollout_steps: int = 1
@@ -37,8 +37,6 @@ class DynamicsTask:
         if self.ds.size != tcfg.image_size:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but {self.parent.path} is for "
                              f"{tcfg.image_size}px")
-        if self.model_cfg is None:
-            self.model_cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim)
         torch.manual_seed(self.seed)
         self.model = WorldModel(transport, self.model_cfg)
         self.fingerprint = self.ds.fingerprint()
