@@ -40,11 +40,12 @@ def small_dataset(tmp_path_factory) -> tuple[Path, dict]:
 @pytest.fixture(scope="session")
 def trained(small_dataset, tmp_path_factory):
     """A SlotTransport run: 60 real training steps on the small dataset through the CLI (20 without the transport,
-    20 fading it in, 20 with it; position in slot attention's keys for 20 steps, fading out over 20)."""
+    20 fading it in, 20 with it; position in slot attention's keys for 20 steps, fading out over 20: schedules are
+    fractions of the run)."""
     run = tmp_path_factory.mktemp("runs") / "transport"
     result = slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "60", "--lr", "1e-3",
-                          "--warmup", "10", "--batch", "8", "--eval-every", "30", "--transport-warmup", "20",
-                          "--key-fade", "20")
+                          "--warmup", "0.17", "--batch", "8", "--eval-every", "30", "--transport-warmup",
+                          "0.333", "--key-fade", "0.333")
     return run, result
 
 
@@ -53,7 +54,7 @@ def dyn(trained, small_dataset, tmp_path_factory):
     """SlotGNN and SlotMLP trained briefly on the small dataset's cached slots, with their own slot cache."""
     root = tmp_path_factory.mktemp("dyn")
     cache = root / "cache"
-    common = ["--transport", trained[0], "--steps", "80", "--batch", "8", "--warmup", "5", "--lr", "2e-3",
+    common = ["--transport", trained[0], "--steps", "80", "--batch", "8", "--warmup", "0.06", "--lr", "2e-3",
               "--cache-dir", cache]
     gnn = slotctl_json("train-gnn", small_dataset[0], "--out", root / "gnn", "--eval-every", "40", *common)
     mlp = slotctl_json("train-gnn", small_dataset[0], "--out", root / "mlp", "--model", "mlp", *common)

@@ -20,10 +20,14 @@ from slotctl.train.transport import colour_explained
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
 
 
-@pytest.mark.parametrize("ups", [3, 2, 0])
-def test_shapes_and_masks_sum_to_one(ups):
+@pytest.mark.parametrize("ups, refine", [(3, False), (2, False), (0, False), (2, True), (0, True)])
+def test_shapes_and_masks_sum_to_one(ups, refine):
     torch.manual_seed(0)
-    model = SlotTransport(TransportConfig(num_slots=4, dec_upsamples=ups))
+    model = SlotTransport(TransportConfig(num_slots=4, dec_upsamples=ups, dec_refine=refine,
+                                          rec_kernel=3 if refine else 1))
+    # the last layer emits Phi and the logit (no ReLU after it); with dec_refine a 3x3 conv at full size does
+    assert isinstance(model.f_dec.net[-1], torch.nn.Conv2d if refine or ups == 0 else torch.nn.ConvTranspose2d)
+    assert model.f_rec.net[0].kernel_size == ((3, 3) if refine else (1, 1))
     assert model.f_dec.g == 64 // 2 ** ups  # the broadcast grid
     img = torch.rand(2, 3, 64, 64)
     out = model(img)
@@ -81,12 +85,15 @@ def test_keys_see_position_while_it_fades_out():
 
 def test_checkpoints_without_new_fields_load_as_trained():
     """A run from before a field existed must load as it was trained, not with today's default: position in its
-    keys, an 8 x 8 broadcast grid at 64 px (three upsampling stages), slots without frames, all iterations trained."""
+    keys, an 8 x 8 broadcast grid at 64 px (three upsampling stages), slots without frames, all iterations trained,
+    f_dec's full-resolution refinement and f_rec's 3x3 kernel."""
     class Old:
         meta = {"model": {k: v for k, v in TransportConfig(dec_upsamples=1, slot_frames=True, bilevel=True).to_dict().items()
-                          if k not in ("key_position", "dec_upsamples", "slot_frames", "bilevel")}}
+                          if k not in ("key_position", "dec_upsamples", "slot_frames", "bilevel", "dec_refine",
+                                       "rec_kernel")}}
     cfg = checkpoint.model_config(TransportConfig, Old())
     assert cfg.key_position is True and cfg.dec_upsamples == 3 and cfg.slot_frames is False and cfg.bilevel is False
+    assert cfg.dec_refine is True and cfg.rec_kernel == 3  # f_dec's full-resolution stage and f_rec's 3x3 kernel
 
 
 def test_slot_frames_are_the_attention_centroid_and_spread():
@@ -231,6 +238,9 @@ def test_checkpoint_metadata_and_info(trained, small_dataset):
     assert ck.meta["dataset"]["path"] == str(small_dataset[0]) and len(ck.meta["dataset"]["fingerprint"]) == 16
     info = slotctl_json("info", run)
     assert info["kind"] == "transport" and info["step"] == 60
+    # the plan and the schedules in steps: 60 steps, warm-up and key fade at a third of them (the fixture's 0.333)
+    assert info["planned_steps"] == 60 and info["schedule_steps"] == {"transport_warmup": 20, "key_fade": 20}
+    assert info["precision"] in ("bf16", "fp32") and "planned steps" in slotctl("info", run).stderr
     model = SlotTransport(TransportConfig(**ck.meta["model"]))
     model.load_state_dict(ck.model)  # round trip into a fresh model
 
@@ -251,23 +261,24 @@ def test_evaluate_reports_every_metric(trained, small_dataset, tmp_path):
 def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     data = small_dataset[0]
     # transport off for steps 0-1, fading in across the resume (2-3), then on; position in the keys fading out
-    fade = ["--transport-warmup", "2", "--key-fade", "2"]
+    fade = ["--transport-warmup", "0.333", "--key-fade", "0.333"]  # 2 of the 6 steps
     slotctl("train-transport", data, "--out", tmp_path / "full", "--steps", "6", *fade, *FAST, "--ckpt-every", "3")
     # a kill after step 3's checkpoint: the same run directory with `latest` still at step 3
     shutil.copytree(tmp_path / "full", tmp_path / "half")
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
-    for changed in (["--transport-warmup", "5"], ["--key-fade", "5"], ["--lr", "0.01"], ["--batch", "2"],
+    for changed in (["--transport-warmup", "0.1"], ["--key-fade", "0.1"], ["--lr", "0.01"], ["--batch", "2"],
                     ["--max-gap", "1"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)
         flag = changed[0].replace("--no-", "--")  # the error names --slot-frames for --no-slot-frames (and --bilevel)
         assert proc.returncode == 2 and flag in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
-    # without --transport-warmup/--key-fade the resumed run keeps its own (2), not the default
+    # without --transport-warmup/--key-fade the resumed run keeps its own (2 steps), not the default
     slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
-    assert a.meta["step"] == b.meta["step"] == 6 and a.meta["transport_warmup"] == b.meta["key_fade"] == 2
+    assert a.meta["step"] == b.meta["step"] == 6 and a.meta["planned_steps"] == b.meta["planned_steps"] == 6
+    assert a.meta["schedule_steps"] == b.meta["schedule_steps"] == {"transport_warmup": 2, "key_fade": 2}
     # Equal up to float rounding: oneDNN may pick another summation order in a fresh process (buffer alignment),
     # which shows as ~1e-9 differences; a wrong batch, lost optimizer state or a skipped step shows as >= 1e-6.
     for k in a.model:
@@ -307,7 +318,8 @@ def test_stuck_slots_restart_from_a_fresh_initialisation(small_dataset, tmp_path
     new seed's weights and the warm-ups counted again from there; a resume across the restart stays exact."""
     data = small_dataset[0]
     full = tmp_path / "full"
-    args = ["--steps", "6", "--transport-warmup", "3", "--restart-check", "2", *FAST, "--ckpt-every", "3"]
+    args = ["--steps", "6", "--transport-warmup", "0.5", "--restart-check", "0.333", "--restart-after", "1", *FAST,
+            "--ckpt-every", "3"]
     result = slotctl_json("train-transport", data, "--out", full, *args)
     assert result["restarts"] == 1
     rows = [json.loads(x) for x in (full / "metrics.jsonl").read_text().splitlines()]
@@ -321,7 +333,8 @@ def test_stuck_slots_restart_from_a_fresh_initialisation(small_dataset, tmp_path
     plain = slotctl_json("train-transport", data, "--out", tmp_path / "plain", *args, "--restarts", "0")
     assert plain["restarts"] == 0
     # stuck past half of the run (step 2 of 3): the model is kept, not restarted, and the run says so
-    late = slotctl("train-transport", data, "--out", tmp_path / "late", *args[2:], "--steps", "3", "--json")
+    late = slotctl("train-transport", data, "--out", tmp_path / "late", *args[2:], "--restart-check", "0.5",
+                   "--steps", "3", "--json")
     assert json.loads(late.stdout)["restarts"] == 0
     assert "past half of the run, so no restart" in " ".join(late.stderr.split())
     rows = [json.loads(x) for x in (tmp_path / "late" / "metrics.jsonl").read_text().splitlines()]
@@ -384,19 +397,17 @@ def test_ddp_two_cpu_processes(small_dataset, tmp_path):
 def test_runs_that_end_before_the_transport_fades_in_say_so(small_dataset, tmp_path):
     data = small_dataset[0]
     said = lambda proc: " ".join(proc.stderr.split())  # rich wraps long lines on a non-terminal
-    short = slotctl("train-transport", data, "--out", tmp_path / "short", "--steps", "2", *FAST)
-    assert "--steps 2 ends before the transport fades in (--transport-warmup 3000)" in said(short)
     timed = slotctl("train-transport", data, "--out", tmp_path / "timed", "--time-limit", "0.001", *FAST)
-    assert "before the transport faded in (--transport-warmup 3000)" in said(timed)
-    for args in (["--no-transport"], ["--transport-warmup", "1"]):
+    assert "before the transport faded in (--transport-warmup 0.2 of its planned steps)" in said(timed)
+    for args in (["--no-transport"], ["--transport-warmup", "0.1"]):
         proc = slotctl("train-transport", data, "--out", tmp_path / args[0][2:], "--steps", "3", *args, *FAST)
         assert "note:" not in proc.stderr, (args, proc.stderr)
 
 
 def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
-                 ["--transport-warmup", "-1"], ["--key-fade", "-1"], ["--decay", "1.5"], ["--restarts", "-1"],
-                 ["--restart-check", "0"], ["--dec-upsamples", "4"]):
+                 ["--transport-warmup", "-1"], ["--key-fade", "0.6"], ["--decay", "1.5"], ["--restarts", "-1"],
+                 ["--restart-check", "0"], ["--restart-after", "0"], ["--warmup", "300"], ["--dec-upsamples", "4"], ["--precision", "fp16"]):
         proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)

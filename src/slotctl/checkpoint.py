@@ -127,6 +127,8 @@ def summary(path: str | os.PathLike) -> dict:
             "slotctl_version": m["slotctl_version"], "step": m["step"], "fingerprint": m["fingerprint"],
             "model": m.get("model"), "train": m.get("train"), "dataset": m.get("dataset"),
             "metrics": m.get("metrics"), "parent": m.get("parent"), "init": m.get("init"),
+            "precision": m.get("precision"), "planned_steps": m.get("planned_steps"),
+            "schedule_steps": m.get("schedule_steps"),
             "parameters": int(sum(v.numel() for v in ck.model.values())),
             "size_bytes": ck.path.stat().st_size}
 

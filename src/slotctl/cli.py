@@ -10,6 +10,7 @@ import typer
 
 from slotctl import __version__
 from slotctl.console import EXIT_USAGE, EpisodeProgress, TrainProgress, emit_json, err, fail, guarded
+from slotctl.train.config import SCHEDULES, TRANSPORT_BATCH, LoopConfig
 
 # click's UsageError, wherever this typer keeps its click (some releases vendor it).
 UsageError = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
@@ -41,12 +42,15 @@ def _shard(text: str) -> tuple[int, int]:
 # Flags shared by several commands (the same meaning everywhere).
 _STEPS = typer.Option(100_000, help="Training steps (a time limit may stop it first).")
 _TIME_LIMIT = typer.Option(None, "--time-limit", help="Stop after this many minutes, checkpoint, exit 0.")
-_LR = typer.Option(1e-3, help="Peak learning rate (Adam).")
-_DECAY = typer.Option(0.2, help="Learning rate flat after warm-up, then a cosine to 0 over this last fraction "
-                                  "of --steps (or of --time-limit, whichever ends the run first).")
+_LR = typer.Option(LoopConfig.lr, help="Peak learning rate (Adam).")
+_WARMUP = typer.Option(LoopConfig.warmup, help="Linear learning-rate warm-up over this first fraction of the run "
+                                                "(of --steps, or of --time-limit's minutes).")
+_DECAY = typer.Option(LoopConfig.decay, help="Learning rate flat after warm-up, then a cosine to 0 over this last "
+                                             "fraction of --steps (or of --time-limit, whichever ends the run first).")
 _SEED = typer.Option(0, help="Seed for initialisation and batches.")
 _TRAIN_DEVICE = typer.Option("auto", help="auto, cpu or cuda.")
-_PRECISION = typer.Option("auto", help="auto (bf16 where fast), bf16 or fp32.")
+_PRECISION = typer.Option("auto", help="auto (bf16 where the hardware runs it fast: AVX512-BF16/AMX CPUs, "
+                                       "bf16 GPUs; fp32 elsewhere), bf16 or fp32.")
 _RESUME = typer.Option(False, help="Continue the run in --out from its latest checkpoint.")
 _CKPT_EVERY = typer.Option(500, help="Checkpoint every N steps.")
 _JSON = typer.Option(False, "--json", help="Print one JSON summary on stdout.")
@@ -111,9 +115,9 @@ def train_transport(
     slots: Optional[int] = typer.Option(None, help="Slots K (default: objects + 2, for table and robot)."),
     steps: int = _STEPS,
     time_limit: Optional[float] = _TIME_LIMIT,
-    batch: int = typer.Option(32, help="Pairs per step (each pair is two images)."),
+    batch: int = typer.Option(TRANSPORT_BATCH, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
-    warmup: int = typer.Option(300, help="Linear learning-rate warm-up steps."),
+    warmup: float = _WARMUP,
     decay: float = _DECAY,
     seed: int = _SEED,
     device: str = _TRAIN_DEVICE,
@@ -131,12 +135,13 @@ def train_transport(
     bilevel: Optional[bool] = typer.Option(
         None, "--bilevel/--no-bilevel", help="Train only slot attention's last iteration, whose gradient goes "
         "straight to the learned slot init (BO-QSA; default on; with --resume, the run's own)."),
-    transport_warmup: Optional[int] = typer.Option(
-        None, help="Steps trained without the transport (plain slot attention), then as many to fade it in "
-                   "(default 3000; with --resume, the run's own)."),
-    key_fade: Optional[int] = typer.Option(
-        None, help="Steps whose slot-attention keys see the position (it breaks the slots' symmetry), then as many "
-                   "to fade it out (default 500; 0: never; with --resume, the run's own)."),
+    transport_warmup: Optional[float] = typer.Option(
+        None, help="Fraction of the run trained without the transport (plain slot attention), then as much to fade "
+                   f"it in (default {SCHEDULES['transport_warmup']}; with --resume, the run's own)."),
+    key_fade: Optional[float] = typer.Option(
+        None, help="Fraction of the run whose slot-attention keys see the position (it breaks the slots' symmetry), "
+                   f"then as much to fade it out (default {SCHEDULES['key_fade']}; 0: never; with --resume, the "
+                   "run's own)."),
     resume: bool = _RESUME,
     max_gap: Optional[int] = typer.Option(None, help="Most frames between source and target (default: any)."),
     eval_every: int = typer.Option(0, help="Held-out MSE and mIoU every N steps (0: never)."),
@@ -145,13 +150,20 @@ def train_transport(
     restarts: int = typer.Option(1, help="Fresh initialisations (new seed) allowed when the slot masks are still "
                                          "stuck (explain under 8% of the images' colour variance) at "
                                          "--restart-check (0: never)."),
-    restart_check: int = typer.Option(2000, help="Steps after an initialisation at which the stuck check runs."),
+    restart_check: float = typer.Option(LoopConfig.restart_check, help="Fraction of the run after an "
+                                        "initialisation at which the stuck check runs ..."),
+    restart_after: int = typer.Option(LoopConfig.restart_after, help="... but never before this many steps after "
+                                      "it (slots leave their early state after ~1,000-1,500 steps)."),
     compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the training step's forward: "
                                  "4-8 % more steps per minute on a 2-core CPU after 20-50 s of compiling (eager "
                                  "where it cannot compile)."),
     json_out: bool = _JSON,
 ):
-    """Train SlotTransport (or, with --no-transport, plain Slot Attention) on a dataset, no labels used."""
+    """Train SlotTransport (or, with --no-transport, plain Slot Attention) on a dataset, no labels used.
+
+    Schedules are fractions of the run, so a run has the same shape on any CPU: with --steps, of the steps; with
+    --time-limit, of the steps the measured rate fits into the minutes (timed from step 5 to 15, then fixed and
+    stored, so --resume keeps them). The learning-rate warm-up and decay follow the clock."""
     with guarded():
         from slotctl.train.run import train_transport as run
 
@@ -161,7 +173,7 @@ def train_transport(
                      key_position=key_position, dec_upsamples=dec_upsamples, slot_frames=slot_frames,
                      bilevel=bilevel, resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
                      workers=workers, transport_warmup=transport_warmup, key_fade=key_fade, restarts=restarts,
-                     restart_check=restart_check, compile=compile, progress=progress)
+                     restart_check=restart_check, restart_after=restart_after, compile=compile, progress=progress)
         _trained(result, out, "", "img/s", json_out)
 
 
@@ -177,7 +189,7 @@ def train_gnn(
     time_limit: Optional[float] = _TIME_LIMIT,
     batch: int = typer.Option(32, help="Windows per step."),
     lr: float = _LR,
-    warmup: int = typer.Option(200, help="Linear learning-rate warm-up steps."),
+    warmup: float = _WARMUP,
     decay: float = _DECAY,
     seed: int = _SEED,
     device: str = _TRAIN_DEVICE,
@@ -219,6 +231,7 @@ def evaluate(
     compare: Optional[list[Path]] = typer.Option(None, "--compare", help="More dynamics checkpoints for one table and plot."),
     horizon: int = typer.Option(10, help="Rollout horizon H for dynamics (capped by episode length)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Where to write the picture (default: next to CKPT)."),
+    precision: str = _PRECISION,
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Evaluate a checkpoint: slots (MSE, LPIPS, mIoU, consistent mIoU) or dynamics (1-step and rollout errors)."""
@@ -235,14 +248,15 @@ def evaluate(
             if horizon < 1:
                 raise ValueError(f"--horizon must be at least 1, got {horizon}")
             result = run([ckpt, *(compare or [])], data, split=split, device=device, horizon=horizon,
-                         plot=out or base / f"rollout_error_{split}.png")
+                         plot=out or base / f"rollout_error_{split}.png", precision_choice=precision)
             print_dynamics_eval(result)
         else:
             from slotctl.eval.transport import evaluate as run
 
             if compare:
                 raise ValueError("--compare is for dynamics checkpoints; evaluate transport checkpoints one by one")
-            result = run(ckpt, data, split=split, device=device, picture=out or base / f"eval_{split}.png")
+            result = run(ckpt, data, split=split, device=device, picture=out or base / f"eval_{split}.png",
+                         precision_choice=precision)
             print_eval(result)
         if json_out:
             emit_json(result)
@@ -258,6 +272,7 @@ def rollout(
     actions: Optional[Path] = typer.Option(None, "--actions", help="JSON list of pushes [u0, v0, u1, v1] in [0, 1]."),
     horizon: Optional[int] = typer.Option(None, help="Use only the first N pushes."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
+    precision: str = _PRECISION,
     json_out: bool = _JSON,
 ):
     """Predict future frames from one image and a push sequence by rolling the dynamics forward."""
@@ -268,7 +283,7 @@ def rollout(
         if horizon is not None and horizon < 1:
             raise ValueError(f"--horizon must be at least 1, got {horizon}")
         result = run(ckpt, out, data=data, episode=episode, image=image, actions=actions, horizon=horizon,
-                     device=device)
+                     device=device, precision_choice=precision)
         mse = f", mean MSE {sum(result['mse']) / len(result['mse']):.5f}" if result.get("mse") else ""
         err.print(f"[green]rolled out[/] {result['horizon']} pushes{mse} -> {result['strip']}, {result['gif']}")
         if json_out:
@@ -295,6 +310,7 @@ def plan(
     arm_slot: str = typer.Option("auto", "--arm-slot", help="Slot left out of the cost: auto (the one a push moves "
                                  "most: the robot's, which no goal image can place), none, or a slot index."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
+    precision: str = _PRECISION,
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for pictures (plan strip, per-trial strips)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
@@ -315,7 +331,8 @@ def plan(
                                seed=seed, random_baseline=not no_random)
             progress = EpisodeProgress("plan --sim", unit="trials x methods")
             try:
-                result = simulate([ckpt, *(compare or [])], cfg, tcfg, out=out, device=device, progress=progress)
+                result = simulate([ckpt, *(compare or [])], cfg, tcfg, out=out, device=device, progress=progress,
+                                  precision_choice=precision)
             finally:
                 progress.stop()
             print_sim(result)
@@ -328,7 +345,7 @@ def plan(
                 raise ValueError("--compare is for --sim")
             result = plan_images(ckpt, image, goal, cfg, device=device,
                                  out=(out / "plan.png") if out else None,
-                                 warn=lambda m: err.print(f"[yellow]warning:[/] {m}"))
+                                 warn=lambda m: err.print(f"[yellow]warning:[/] {m}"), precision_choice=precision)
             print_plan(result)
         if json_out:
             emit_json(result)

@@ -73,11 +73,6 @@ class PairBatches(torch.utils.data.Dataset):
         return self.frames.get(ep, s), self.frames.get(ep, t)
 
 
-def inference_autocast(device: torch.device):
-    """The autocast every inference path uses: bf16 on CPU, off on other devices."""
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cpu")
-
-
 def to_float(images: torch.Tensor, device, channels_last: bool = True) -> torch.Tensor:
     """uint8 (B, H, W, 3) -> float (B, 3, H, W) in [0, 1] on device (a channels_last view: no copy)."""
     x = images.to(device, non_blocking=True).permute(0, 3, 1, 2).float().div_(255.0)

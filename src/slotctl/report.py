@@ -63,6 +63,14 @@ def print_eval(r: dict) -> None:
         err.print(f"slot masks beside ground truth: {r['picture']}")
 
 
+def _plan(s: dict) -> str:
+    """The run's planned steps and where its schedules sit in them."""
+    if not s.get("planned_steps"):
+        return "not recorded (schedules counted steps)"
+    where = ", ".join(f"{k} {v:,}" for k, v in (s.get("schedule_steps") or {}).items() if v is not None)
+    return f"{s['planned_steps']:,}" + (f" ({where})" if where else "")
+
+
 def print_checkpoint(s: dict) -> None:
     t = Table(title=f"checkpoint {s['path']}", show_header=False, title_justify="left")
     t.add_column(style="bold")
@@ -70,6 +78,8 @@ def print_checkpoint(s: dict) -> None:
     ds = s.get("dataset") or {}
     rows = [("kind", f"{s['kind']} (schema v{s['schema_version']}, slotctl {s['slotctl_version']})"),
             ("step", str(s["step"])), ("parameters", f"{s['parameters']:,}"), ("fingerprint", s["fingerprint"]),
+            ("precision", s.get("precision") or "not recorded"),
+            ("planned steps", _plan(s)),
             ("model", ", ".join(f"{k}={v}" for k, v in (s.get("model") or {}).items())),
             ("dataset", f"{ds.get('path')} (fingerprint {ds.get('fingerprint')})"),
             ("metrics", ", ".join(f"{k}={v}" for k, v in (s.get("metrics") or {}).items())),

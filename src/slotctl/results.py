@@ -114,11 +114,13 @@ def _pictures(folder: Path, g: dict) -> list[str]:
 
 
 def write_markdown(g: dict, path: Path) -> Path:
+    from slotctl.precision import cpu_summary
+
     folder = Path(g["folder"])
     s, t = g["stages"], g["times"]
     lines = ["# slotctl demo report", "",
              f"Generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} on {platform.node()} "
-             f"({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}).", ""]
+             f"({os.cpu_count()} CPUs, {cpu_summary()}).", ""]
     tr = s.get("train-transport") or {}
     col = s.get("collect-train") or {}
     if col:
@@ -127,6 +129,11 @@ def write_markdown(g: dict, path: Path) -> Path:
     if tr:
         lines += [f"SlotTransport: {tr.get('steps')} steps in {tr.get('seconds', 0):.0f} s "
                   f"({tr.get('img_per_s')} img/s, {tr.get('device')}, {tr.get('precision')}).", ""]
+    sa = s.get("train-slot-attention") or {}
+    if sa:
+        lines += [f"Slot Attention baseline: {sa.get('steps')} steps in {sa.get('seconds', 0):.0f} s (a smaller "
+                  "budget than SlotTransport's: the demo shows the baseline, Table I's comparison at equal budgets "
+                  "is benchmarks/transport_quality.sh).", ""]
     lines += ["## Measured beside the paper", "",
               "The paper trains at larger scale (about 750 episodes, long GPU training); this run is the demo's "
               "budget on the machine above, so the gap is expected. Numbers are measured, none are copied.", "",

@@ -8,8 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slotctl import episodes
-from slotctl.data import inference_autocast
+from slotctl import episodes, precision
 from slotctl.eval.dynamics import decode_images, load_world
 from slotctl.slotcache import encode_frames
 
@@ -38,10 +37,12 @@ def read_actions(path: Path) -> np.ndarray:
 
 
 def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, image: Path | None = None,
-            actions: Path | None = None, horizon: int | None = None, device: str = "cpu") -> dict:
+            actions: Path | None = None, horizon: int | None = None, device: str = "cpu",
+            precision_choice: str = "auto") -> dict:
     """Predict, write frames, masks, a strip, a GIF and rollout.json; returns the summary."""
     from slotctl.viz import colour, draw_push, grid, load_image, save_gif, save_png, to_uint8
 
+    precision.use(precision_choice)
     world, ck = load_world(ckpt)
     size = world.transport.cfg.image_size
     truth = None
@@ -73,7 +74,7 @@ def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, i
     dev = torch.device(device)
     world.to(dev)
     z0 = encode_frames(world.transport, torch.from_numpy(first[None].copy()), dev)
-    with torch.no_grad(), inference_autocast(dev):
+    with torch.no_grad(), precision.autocast(dev):
         zs = world(z0.to(dev), torch.from_numpy(acts)[None].to(dev)).float().cpu()[0]  # (h, K, d)
     pred, labels = decode_images(world, torch.cat([z0, zs]), dev)
     pred = to_uint8(pred.permute(0, 2, 3, 1).numpy())
@@ -91,7 +92,7 @@ def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, i
     save_gif(out / "rollout.gif", frames_gif)
     summary = {"checkpoint": str(ck.path), "model": ck.meta["model"]["model"], "horizon": int(len(acts)),
                "actions": acts.round(5).tolist(), "out": str(out), "strip": str(out / "strip.png"),
-               "gif": str(out / "rollout.gif"),
+               "gif": str(out / "rollout.gif"), "precision": precision.active(dev),
                "source": {"data": str(data), "episode": episode} if data is not None else {"image": str(image)}}
     if truth is not None:
         err = ((pred[1:].astype(np.float32) - truth.astype(np.float32)) / 255.0) ** 2

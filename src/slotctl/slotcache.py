@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slotctl import episodes
-from slotctl.data import inference_autocast, to_float
+from slotctl import episodes, precision
+from slotctl.data import to_float
 
 
 def default_dir() -> Path:
@@ -36,11 +36,11 @@ class SlotTable:
 
 @torch.no_grad()
 def encode_frames(model, images: torch.Tensor, device, batch: int = 128) -> torch.Tensor:
-    """uint8 (N, H, W, 3) -> slots (N, K, d) float32, in batches, bf16 autocast on CPU."""
+    """uint8 (N, H, W, 3) -> slots (N, K, d) float32, in batches, under the process's precision."""
     out = []
     for i in range(0, len(images), batch):
         x = to_float(images[i:i + batch], device)
-        with inference_autocast(device):
+        with precision.autocast(device):
             out.append(model.slots(x).float().cpu())
     return torch.cat(out) if out else torch.zeros(0)
 
@@ -51,7 +51,7 @@ def slot_table(ds: episodes.Dataset, transport, transport_fp: str, device, cache
     when the caller already has ds.fingerprint() (it reads every episode)."""
     cache_dir = Path(cache_dir) if cache_dir else default_dir()
     eps = ds.split("all")
-    path = cache_dir / f"slots-{transport_fp}-{data_fp or ds.fingerprint()}.npz"
+    path = cache_dir / f"slots-{transport_fp}-{data_fp or ds.fingerprint()}-{precision.active(device)}.npz"
     lengths = np.array([ds.length(e) + 1 for e in eps])
     offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     keys = [e.key for e in eps]

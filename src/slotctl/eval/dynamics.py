@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slotctl import checkpoint, episodes
-from slotctl.data import Frames, inference_autocast, to_float
+from slotctl import checkpoint, episodes, precision
+from slotctl.data import Frames, to_float
 from slotctl.eval import metrics
 from slotctl.models.dynamics import DynamicsConfig, WorldModel
 from slotctl.models.transport import SlotTransport, TransportConfig
@@ -38,7 +38,7 @@ def decode_images(world: WorldModel, z: torch.Tensor, device, batch: int = 128) 
     """Slots (N, K, d) -> images (N, 3, H, W) float in [0, 1] and slot label maps (N, H, W), on the CPU."""
     imgs, labels = [], []
     for i in range(0, len(z), batch):
-        with inference_autocast(device):
+        with precision.autocast(device):
             out = world.decode(z[i:i + batch].to(device))
         imgs.append(out["recon"].float().clamp(0, 1).cpu())
         labels.append(out["masks"][:, :, 0].float().argmax(1).cpu())
@@ -54,7 +54,7 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
     n, off = frames.lengths, frames.offsets
     t_idx = np.concatenate([o + np.arange(k - 1) for o, k in zip(off, n)])  # every frame that has a next frame
     acts = torch.from_numpy(np.concatenate(actions)).float()
-    with inference_autocast(dev):
+    with precision.autocast(dev):
         z1 = torch.cat([world.dynamics(z[t_idx[i:i + 512]].to(dev), acts[i:i + 512].to(dev)).float().cpu()
                         for i in range(0, len(t_idx), 512)])
     img1, lab1 = decode_images(world, z1, dev)
@@ -67,7 +67,7 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
     miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities)
     h = int(min(horizon, (n - 1).min()))
     a0 = torch.from_numpy(np.stack([a[:h] for a in actions])).float()
-    with inference_autocast(dev):
+    with precision.autocast(dev):
         zh = world(z[torch.from_numpy(off)].to(dev), a0.to(dev)).float().cpu()  # (E, h, K, d)
     imgh, _ = decode_images(world, zh.flatten(0, 1), dev)
     truth_h = to_float(frames.images[torch.from_numpy(off[:, None] + np.arange(1, h + 1)).flatten()], "cpu",
@@ -82,8 +82,9 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
 
 
 def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", device: str = "cpu",
-             horizon: int = 10, plot: Path | None = None) -> dict:
+             horizon: int = 10, plot: Path | None = None, precision_choice: str = "auto") -> dict:
     """The first checkpoint's metrics at the top level; with several, every one under `compare` and one plot."""
+    precision.use(precision_choice)
     ds = episodes.Dataset.open(data)
     frames = Frames(ds, split, "memory", with_masks=True)
     actions = [ds.read(e, "actions") for e in frames.episodes]
@@ -95,7 +96,8 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
                              f"{world.transport.cfg.image_size}px")
         world.to(device)
         results.append(evaluate_one(world, ck, frames, actions, len(ds.legend), device, horizon))
-    out = {**results[0], "data": str(data), "split": split, "plot": str(plot) if plot else None}
+    out = {**results[0], "data": str(data), "split": split, "plot": str(plot) if plot else None,
+           "precision": precision.active(device)}
     if len(results) > 1:
         out["compare"] = results
     if plot is not None:
@@ -114,7 +116,7 @@ def step_picture(world, z: torch.Tensor, a: torch.Tensor, nxt: torch.Tensor, dev
     world.eval()
     dev = torch.device(device)
     z = z.to(dev)
-    with inference_autocast(dev):
+    with precision.autocast(dev):
         now = world.decode(z)["recon"].float().clamp(0, 1)
         out = world.decode(world.dynamics(z, a.to(dev)))
     pred = out["recon"].float().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()

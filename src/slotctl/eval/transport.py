@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slotctl import checkpoint, episodes
-from slotctl.data import Frames, inference_autocast, to_float
+from slotctl import checkpoint, episodes, precision
+from slotctl.data import Frames, to_float
 from slotctl.eval import metrics
 from slotctl.models.transport import SlotTransport, TransportConfig
 
@@ -45,7 +45,7 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
     errs, lp, preds = [], [], []
     for i in range(0, len(images), batch):
         x = to_float(images[i:i + batch], device)
-        with inference_autocast(device):
+        with precision.autocast(device):
             out = model(x)
         recon = out["recon"].float().clamp(0, 1)
         errs.append(metrics.mse(recon, x).cpu())
@@ -60,7 +60,8 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
 
 
 def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: str = "cpu",
-             picture: Path | None = None) -> dict:
+             picture: Path | None = None, precision_choice: str = "auto") -> dict:
+    precision.use(precision_choice)
     ck = checkpoint.load(ckpt, kind="transport")
     ds = episodes.Dataset.open(data)
     model = load_model(ck).to(device)
@@ -74,6 +75,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     if picture is not None:
         _picture(model, frames, dev, picture)
     return {"kind": "transport", "checkpoint": str(ck.path), "data": str(data), "split": split,
+            "precision": precision.active(dev),
             "transport": model.cfg.transport, "step": ck.meta["step"], "mse": round(m["mse"], 6),
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
             "miou": round(m["miou"], 4), "miou_consistent": round(m["miou_consistent"], 4),
@@ -93,7 +95,7 @@ def slot_picture(model, images: torch.Tensor, device, path: Path, gt_masks: torc
 
     model.eval()
     x = to_float(images, device)
-    with inference_autocast(device):
+    with precision.autocast(device):
         out = model(x)
     f = lambda t: t.float().cpu().numpy()  # noqa: E731
     save_png(path, slot_panel(f(x.permute(0, 2, 3, 1)), f(out["recon"].permute(0, 2, 3, 1)),

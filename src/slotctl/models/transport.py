@@ -26,9 +26,12 @@ class TransportConfig:
     dec_upsamples: int = 2  # f_dec's 2x upsampling stages (0-3): its broadcast grid is image_size / 2^dec_upsamples
     slot_frames: bool = True  # each slot carries its position and spread, and f_dec draws it in that frame
     bilevel: bool = True  # gradients skip all but slot attention's last iteration, which passes them to the init
+    dec_refine: bool = False  # f_dec ends in a 16-channel layer and a 3x3 conv at full resolution (2.7x its cost)
+    rec_kernel: int = 1  # f_rec's first kernel: 1 per pixel, 3 with a 3x3 context
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
-    LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False}
+    LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
+              "rec_kernel": 3}
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -44,6 +47,8 @@ class TransportConfig:
         if self.image_size % max(2, 2 ** self.dec_upsamples):
             raise ValueError(f"image size {self.image_size} must be a multiple of {max(2, 2 ** self.dec_upsamples)} "
                              f"for --dec-upsamples {self.dec_upsamples}")
+        if self.rec_kernel not in (1, 3):
+            raise ValueError(f"f_rec's kernel must be 1 or 3, got {self.rec_kernel}")
         if self.num_slots < 2:
             raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
 
@@ -86,7 +91,8 @@ class Decoder(nn.Module):
     """f_dec: z_i -> (Phi^i (m, H, W), alpha logit (1, H, W)), a spatial broadcast decoder shared by all slots.
 
     z_i is broadcast to a g x g grid (g = H / 2^n, n = cfg.dec_upsamples) with a position embedding, then three
-    layers of widths c, c, 16: the last n of them 4x4 transposed convs of stride 2, the ones before 3x3 convs.
+    layers of widths c, c, m + 1: the last n of them 4x4 transposed convs of stride 2, the ones before 3x3 convs.
+    cfg.dec_refine: widths c, c, 16, then a 3x3 conv to m + 1 at full resolution.
     With cfg.slot_frames z_i = [z, p, s] and the embedding is Linear((x - p) / s): the slot drawn in its own frame,
     so one shape is learned once, wherever the object is (Invariant Slot Attention, Biza et al. 2023)."""
 
@@ -100,12 +106,17 @@ class Decoder(nn.Module):
             self.register_buffer("coords", centres(g, g), persistent=False)
         else:
             self.pos = SoftPositionEmbed(d, g, g)
-        widths, layers = [d, c, c, 16], []
+        out = cfg.feat_dim + 1
+        widths, layers = [d, c, c, 16 if cfg.dec_refine else out], []
         for i in range(3):
             up = i >= 3 - ups
             layers += [nn.ConvTranspose2d(widths[i], widths[i + 1], 4, stride=2, padding=1) if up
                        else nn.Conv2d(widths[i], widths[i + 1], 3, padding=1), nn.ReLU(inplace=True)]
-        self.net = nn.Sequential(*layers, nn.Conv2d(16, cfg.feat_dim + 1, 3, padding=1))
+        if cfg.dec_refine:
+            layers.append(nn.Conv2d(16, out, 3, padding=1))
+        else:
+            layers.pop()  # the last layer's outputs are Phi and the logit: no ReLU
+        self.net = nn.Sequential(*layers)
 
     def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """slots (B, K, cfg.z_dim) -> Phi (B, K, m, H, W), logits (B, K, 1, H, W), contiguous: masks broadcast over
@@ -123,12 +134,13 @@ class Decoder(nn.Module):
 
 
 class Reconstructor(nn.Module):
-    """f_rec: a slot's (transported) feature map Phi^i -> its RGB R^i, per pixel with a 3x3 context."""
+    """f_rec: a slot's (transported) feature map Phi^i -> its RGB R^i, per pixel (cfg.rec_kernel 1) or with a 3x3
+    context (3)."""
 
     def __init__(self, cfg: TransportConfig):
         super().__init__()
-        m = cfg.feat_dim
-        self.net = nn.Sequential(nn.Conv2d(m, m, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(m, 3, 1))
+        m, k = cfg.feat_dim, cfg.rec_kernel
+        self.net = nn.Sequential(nn.Conv2d(m, m, k, padding=k // 2), nn.ReLU(inplace=True), nn.Conv2d(m, 3, 1))
 
     def forward(self, phi: torch.Tensor) -> torch.Tensor:
         """(B, K, m, H, W) -> (B, K, 3, H, W)."""

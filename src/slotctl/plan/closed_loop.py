@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from slotctl import precision
 from slotctl.plan.mpc import PlanConfig, SlotPlanner
 
 
@@ -105,7 +106,7 @@ def _strip(path: Path, goal: np.ndarray, run: dict) -> None:
 
 
 def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: Path | None = None, device="cpu",
-             progress=None) -> dict:
+             progress=None, precision_choice: str = "auto") -> dict:
     """Closed-loop trials for every checkpoint (the first is the main one) and random pushes; the --json summary."""
     from slotctl.plan.step import load_planner
     from slotctl.sim.collect import episode_seed
@@ -113,7 +114,7 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
 
     cfg.validate()
     tcfg.validate()
-    planners = [load_planner(c, cfg, device) for c in ckpts]
+    planners = [load_planner(c, cfg, device, precision_choice) for c in ckpts]
     scene_meta = planners[0][1].meta["dataset"]["scene"]
     for _, ck in planners[1:]:
         if ck.meta["dataset"]["scene"] != scene_meta:
@@ -167,7 +168,8 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
                "replan_ms_mean": round(float(np.mean(ms)), 1) if ms else None,
                "baseline_random": _summary(clean["random"]) if tcfg.random_baseline else None,
                "trials": main, "random_trials": clean["random"], "plan": cfg.to_dict(),
-               "trial_config": tcfg.__dict__, "out": str(out) if out else None}
+               "trial_config": tcfg.__dict__, "out": str(out) if out else None,
+               "precision": precision.active(device)}
     summary["compare"] = [{"checkpoint": str(ck.path), "name": name, "model": ck.meta["model"]["model"],
                            **_summary(clean[name])} for name, _, ck in methods]
     return summary

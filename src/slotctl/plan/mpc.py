@@ -11,6 +11,8 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from slotctl import precision
+
 
 @dataclass(frozen=True)
 class PlanConfig:
@@ -149,9 +151,7 @@ class SlotPlanner:
     @torch.no_grad()
     def predict(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """z_hat^{t+h} (N, K, d) from slots z (K, d) after each push sequence (N, h, 4): one batched rollout."""
-        from slotctl.data import inference_autocast
-
-        with inference_autocast(self.device):
+        with precision.autocast(self.device):
             return self.world(z.to(self.device).expand(len(actions), *z.shape), actions.to(self.device))[:, -1].float()
 
     @torch.no_grad()

@@ -7,12 +7,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from slotctl import precision
 from slotctl.plan.mpc import PlanConfig, SlotPlanner
 
 
-def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu"):
+def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", precision_choice: str = "auto"):
+    """The planner of a dynamics checkpoint on `device`, its models run at `precision_choice` (auto | bf16 | fp32)."""
     from slotctl.eval.dynamics import load_world
 
+    precision.use(precision_choice)
     world, ck = load_world(ckpt)
     return SlotPlanner(world.to(device), cfg, ck.meta.get("workspace_uv"), device), ck
 
@@ -35,8 +38,8 @@ def px(actions: np.ndarray, size: int) -> list:
 
 
 def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: str = "cpu", out: Path | None = None,
-                warn=None) -> dict:
-    planner, ck = load_planner(ckpt, cfg, device)
+                warn=None, precision_choice: str = "auto") -> dict:
+    planner, ck = load_planner(ckpt, cfg, device, precision_choice)
     size = planner.world.transport.cfg.image_size
     cur, tgt = read_image(image, size, warn), read_image(goal, size, warn)
     z, zg = planner.encode(torch.from_numpy(cur.copy())), planner.encode(torch.from_numpy(tgt.copy()))
@@ -46,7 +49,7 @@ def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: st
               "plan": seq.tolist(), "plan_px": px(seq, size), "predicted_cost": round(res["cost"], 6),
               "current_cost": round(res["start_cost"], 6), "arm_slot": res["arm_slot"], "replan_ms": res["replan_ms"],
               "optimizer": cfg.optimizer, "horizon": cfg.horizon, "samples": cfg.samples, "iters": cfg.iters,
-              "image_size": size}
+              "image_size": size, "precision": precision.active(device)}
     if out is not None:
         result["picture"] = str(plan_picture(planner, cur, tgt, z, res["actions"], out))
     return result

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slotctl import checkpoint, episodes, slotcache
-from slotctl.data import WindowBatches, inference_autocast, to_float
+from slotctl import checkpoint, episodes, precision, slotcache
+from slotctl.data import WindowBatches, to_float
 from slotctl.models.dynamics import DynamicsConfig, WorldModel
 from slotctl.sim.workspace import workspace_uv
 
@@ -88,7 +88,7 @@ class DynamicsTask:
             self._valid.batch = 256
         model.eval()
         z, a, img = self._valid[0]
-        with inference_autocast(device):
+        with precision.autocast(device):
             recon = model.decode(model(z[:, 0].to(device), a.to(device))[:, 0])["recon"].float().clamp(0, 1)
         return {"mse_1step": float(((recon - to_float(img[:, 0], device)) ** 2).mean())}
 

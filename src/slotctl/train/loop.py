@@ -14,50 +14,8 @@ from typing import Protocol
 import torch
 from torch import nn
 
-from slotctl import checkpoint
-
-
-@dataclass(frozen=True)
-class LoopConfig:
-    steps: int = 100_000
-    time_limit: float | None = None  # minutes of training; then checkpoint and exit 0
-    batch: int = 32
-    lr: float = 4e-4
-    warmup: int = 300  # linear learning-rate warm-up steps
-    decay: float = 0.2  # then flat, then a cosine to 0 over this last fraction of the run (steps or time limit)
-    clip: float = 1.0  # gradient-norm clipping
-    seed: int = 0
-    device: str = "auto"
-    precision: str = "auto"  # auto | bf16 | fp32
-    workers: int = 0  # DataLoader worker processes
-    eval_every: int = 0
-    ckpt_every: int = 500
-    image_every: int = 500
-    log_every: int = 25
-    resume: bool = False
-    restarts: int = 0  # fresh initialisations allowed when the task's stuck check fails
-    restart_check: int = 2000  # steps after an initialisation at which that check runs
-    compile: bool = False  # torch.compile the training forward (eager where it cannot compile)
-
-    def validate(self) -> None:
-        for name in ("steps", "batch"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
-        if self.lr <= 0:
-            raise ValueError(f"--lr must be positive, got {self.lr}")
-        if self.restarts < 0 or self.restart_check < 1:
-            raise ValueError(f"--restarts must be >= 0 and --restart-check >= 1 step, "
-                             f"got {self.restarts} and {self.restart_check}")
-        if not 0 <= self.decay <= 1:
-            raise ValueError(f"--decay must be a fraction of the run in [0, 1], got {self.decay}")
-        if self.time_limit is not None and self.time_limit <= 0:
-            raise ValueError(f"--time-limit must be positive minutes, got {self.time_limit}")
-        if self.device not in ("auto", "cpu", "cuda"):
-            raise ValueError(f"--device must be auto, cpu or cuda, got {self.device!r}")
-        if self.device == "cuda" and not torch.cuda.is_available():
-            raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
-        if self.precision not in ("auto", "bf16", "fp32"):
-            raise ValueError(f"--precision must be auto, bf16 or fp32, got {self.precision!r}")
+from slotctl import checkpoint, precision
+from slotctl.train.config import LoopConfig
 
 
 class Task(Protocol):
@@ -72,7 +30,8 @@ class Task(Protocol):
     def evaluate(self, model: nn.Module, device) -> dict: ...
     def picture(self, model: nn.Module, batch, device, path: Path) -> None: ...
     def meta(self) -> dict: ...
-    # optional: stuck(model, device) -> str | None (why the model is stuck) and reinit(model, seed)
+    # optional: plan(steps) (place the task's schedules, fractions of the run, on its planned steps),
+    # stuck(model, device) -> str | None (why the model is stuck) and reinit(model, seed)
 
 
 @dataclass
@@ -99,19 +58,6 @@ def setup(cfg: LoopConfig) -> Dist:
     return Dist(rank, world, torch.device("cpu"))
 
 
-def autocast_dtype(cfg: LoopConfig, device: torch.device) -> torch.dtype | None:
-    """bf16 where the hardware runs it fast (AVX512-BF16/AMX CPUs, bf16-capable GPUs), else fp32 (None)."""
-    if cfg.precision == "fp32":
-        return None
-    if cfg.precision == "bf16":
-        return torch.bfloat16
-    if device.type == "cuda":
-        return torch.bfloat16 if torch.cuda.is_bf16_supported() else None
-    fast = getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)() or \
-        getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
-    return torch.bfloat16 if fast else None
-
-
 def run_progress(step: int, cfg: LoopConfig, elapsed: float) -> float:
     """How far the run is, in [0, 1]: the larger of step / --steps and, with --time-limit, this invocation's
     training time over the limit."""
@@ -119,14 +65,16 @@ def run_progress(step: int, cfg: LoopConfig, elapsed: float) -> float:
     return max(progress, elapsed / (cfg.time_limit * 60)) if cfg.time_limit else progress
 
 
-def lr_factor(step: int, cfg: LoopConfig, elapsed: float, origin: int = 0) -> float:
-    """lr / peak: linear warm-up, flat, then 0.5 (1 + cos(pi u)) over the last `decay` of the run, u in [0, 1].
+def lr_factor(step: int, cfg: LoopConfig, elapsed: float, origin: tuple[int, float] = (0, 0.0)) -> float:
+    """lr / peak: linear warm-up over the first `warmup` of the run, flat, then 0.5 (1 + cos(pi u)) over the last
+    `decay` of it, u in [0, 1].
 
     The run's progress is the larger of step / --steps and, with --time-limit, this invocation's training time
     over the limit: a step-limited run's schedule depends on the step alone (resume stays exact); a time-limited
-    one ends at lr 0 whenever the limit stops it, however fast the machine. The warm-up counts from `origin`, the
-    step at which the current initialisation began (0, or the step of a restart)."""
-    warm = min(1.0, (step - origin + 1) / max(cfg.warmup, 1))
+    one warms up over the same share of its minutes and ends at lr 0 whenever the limit stops it, however fast the
+    machine. The warm-up counts from `origin`, the (step, seconds) at which the current initialisation began."""
+    since = run_progress(step + 1, cfg, elapsed) - run_progress(origin[0], cfg, origin[1])
+    warm = min(1.0, since / cfg.warmup) if cfg.warmup > 0 else 1.0
     progress = run_progress(step, cfg, elapsed)
     if cfg.decay <= 0 or progress <= 1 - cfg.decay:
         return warm
@@ -163,13 +111,25 @@ def _agreed_flag(flag: bool, dist: Dist) -> bool:
     return bool(t.item())
 
 
+def planned_steps(cfg: LoopConfig, done: int, elapsed: float, rate: float) -> int:
+    """The steps this run will reach: --steps, or with --time-limit what the measured rate (steps/s) fits into the
+    minutes left, whichever is fewer. Fractions of the run (warm-ups, fades, the stuck check) are placed on it."""
+    if not cfg.time_limit:
+        return cfg.steps
+    return max(done + 1, min(cfg.steps, done + int(rate * max(cfg.time_limit * 60 - elapsed, 0.0))))
+
+
+CALIBRATE = (5, 15)  # a time-limited run's step rate is timed from its 5th step to its 15th (after compilation)
+
+
 def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict, done: int, dist: Dist,
-                      elapsed: float) -> tuple[dict | None, str | None]:
-    """At --restart-check steps after the current initialisation, with restarts left: if the task finds the model
+                      elapsed: float, planned: int | None) -> tuple[dict | None, str | None]:
+    """At --restart-check of the planned steps after the current initialisation, with restarts left: if the task finds the model
     stuck (on any rank), re-initialise it in place (seed + 1000 n) and return (the new init record, None).
     Past half of the run it keeps the model and returns (None, why): a fresh start gets less of the budget than
     the stuck one had, and the learning rate may already be decaying. (None, None): not stuck, or no check due."""
-    if init["restarts"] >= cfg.restarts or done - init["origin"] != cfg.restart_check or not hasattr(task, "stuck"):
+    if planned is None or init["restarts"] >= cfg.restarts or not hasattr(task, "stuck") or \
+            done - init["origin"] != max(cfg.restart_after, round(cfg.restart_check * planned)):
         return None, None
     why = task.stuck(model, dist.device)
     if not _agreed_flag(why is not None, dist):
@@ -210,10 +170,12 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     """Run the loop; returns the --json summary. Ctrl-C checkpoints the current step before it propagates."""
     cfg.validate()
     dist = setup(cfg)
+    precision.use(cfg.precision)  # the task's checks and pictures run under it too
     torch.manual_seed(cfg.seed)
     model = task.model.to(dist.device, memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start, init = 0, {"restarts": 0, "origin": 0, "why": []}  # origin: the step the current initialisation began
+    planned = None if cfg.time_limit else cfg.steps  # a time-limited run plans its steps from its measured rate
     if cfg.resume and (out / "latest").exists():
         ck = checkpoint.load(out, kind=task.kind)
         model.load_state_dict(ck.model)
@@ -221,12 +183,15 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
         torch.set_rng_state(ck.state["rng"])
         start = ck.meta["step"]
         init = ck.meta.get("init", init)
+        planned = ck.meta.get("planned_steps") or planned  # the run's own plan: its schedules stay where they were
+    if planned is not None and hasattr(task, "plan"):
+        task.plan(planned)
     out.mkdir(parents=True, exist_ok=True)
     (out / "images").mkdir(exist_ok=True)
     log = Log(out / "metrics.jsonl", dist.main)
     net = torch.nn.parallel.DistributedDataParallel(model) if dist.world > 1 else model
     net = compiled(net) if cfg.compile else net
-    dtype = autocast_dtype(cfg, dist.device)
+    dtype = precision.dtype(cfg.precision, dist.device)
     loader = torch.utils.data.DataLoader(
         task.batches(dist.rank), batch_size=None, sampler=range(start, cfg.steps), num_workers=cfg.workers,
         persistent_workers=cfg.workers > 0, prefetch_factor=4 if cfg.workers else None)
@@ -234,7 +199,8 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     def save(step: int, metrics: dict) -> Path | None:
         if not dist.main:
             return None
-        meta = {**task.meta(), "train": {**asdict(cfg), "world_size": dist.world}, "metrics": metrics, "init": init}
+        meta = {**task.meta(), "train": {**asdict(cfg), "world_size": dist.world}, "metrics": metrics, "init": init,
+                "planned_steps": planned, "precision": precision.active(dist.device)}
         state = {"optimizer": opt.state_dict(), "rng": torch.get_rng_state()}
         return checkpoint.save(out, task.kind, step, meta, model.state_dict(), state)
 
@@ -245,10 +211,11 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
             progress.note("compiling the training step (torch.compile: up to a minute on a CPU)")
     t0 = time.perf_counter()
     warm_t, warm_step, done, last, batch, elapsed = None, None, start, {}, None, 0.0
+    origin_s, calib_s = 0.0, None  # seconds at which the current initialisation began; at CALIBRATE[0]
     try:
         for step, batch in enumerate(loader, start=start):
             model.train()
-            lr = cfg.lr * lr_factor(step, cfg, elapsed, init["origin"])
+            lr = cfg.lr * lr_factor(step, cfg, elapsed, (init["origin"], origin_s))
             for group in opt.param_groups:
                 group["lr"] = lr
             with torch.autocast(dist.device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
@@ -261,6 +228,15 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
             elapsed = _agreed_elapsed(time.perf_counter() - t0, dist)
             if done - start == 5:  # throughput is measured after warm-up
                 warm_t, warm_step = time.perf_counter(), done
+            if planned is None and done - start == CALIBRATE[0]:
+                calib_s = elapsed
+            elif planned is None and done - start == CALIBRATE[1]:
+                planned = planned_steps(cfg, done, elapsed, (CALIBRATE[1] - CALIBRATE[0]) / max(elapsed - calib_s, 1e-6))
+                if hasattr(task, "plan"):
+                    task.plan(planned)
+                if progress and dist.main:
+                    progress.note(f"planned {planned:,} steps in {cfg.time_limit:g} min at the measured rate; "
+                                  "schedules placed as fractions of them")
             stop = limit is not None and elapsed >= limit
             if done % cfg.log_every == 0 or done == cfg.steps or stop:
                 rate = _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item)
@@ -280,14 +256,15 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
                     if progress:
                         progress.note(f"step {done}: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.items()
                                                                   if isinstance(v, float)))
-            fresh, kept = (None, None) if stop else _restart_if_stuck(task, model, cfg, init, done, dist, elapsed)
+            fresh, kept = (None, None) if stop else _restart_if_stuck(task, model, cfg, init, done, dist, elapsed,
+                                                                      planned)
             if kept:
                 log.write(step=done, stuck_kept=kept)
                 if progress and dist.main:
                     progress.note(f"step {done}: {kept}; past half of the run, so no restart (a fresh "
                                   "initialisation would get less of the budget than this one had)")
             elif fresh:
-                init, opt = fresh, torch.optim.Adam(model.parameters(), lr=cfg.lr)
+                init, opt, origin_s = fresh, torch.optim.Adam(model.parameters(), lr=cfg.lr), elapsed
                 log.write(step=done, restart=init["restarts"], why=init["why"][-1])
                 if progress and dist.main:
                     progress.note(f"step {done}: {init['why'][-1]}; restart {init['restarts']} from a fresh "
@@ -313,7 +290,7 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2), "img_per_s": rate,
             "final_loss": last.get("loss"), "checkpoint": str(path) if path else None, "run_dir": str(out),
             "device": str(dist.device), "precision": "bf16" if dtype else "fp32", "world_size": dist.world,
-            "restarts": init["restarts"], "compiled_graphs": compiled_graphs() if cfg.compile else 0, "metrics": last}
+            "planned_steps": planned, "restarts": init["restarts"], "compiled_graphs": compiled_graphs() if cfg.compile else 0, "metrics": last}
 
 
 def _rate(warm_t, warm_step, done, per_step) -> float | None:

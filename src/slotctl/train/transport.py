@@ -7,19 +7,27 @@ from pathlib import Path
 
 import torch
 
-from slotctl import episodes
+from slotctl import episodes, precision
 from slotctl.data import Frames, PairBatches, to_float
 from slotctl.models.transport import SlotTransport, TransportConfig
 
 
-def transport_mix(step: int, warmup: int) -> float:
-    """Weight of the transport at a step: 0 for the first N = warmup steps, then linear to 1 at step 2N."""
+def transport_mix(step: int, warmup: int | None) -> float:
+    """Weight of the transport at a step: 0 for the first N = warmup steps, then linear to 1 at step 2N; 0 while the
+    run's steps are not yet planned (None)."""
+    if warmup is None:
+        return 0.0
     return 1.0 if warmup <= 0 else min(max(step / warmup - 1.0, 0.0), 1.0)
 
 
-def key_pos(step: int, fade: int) -> float:
+def key_pos(step: int, fade: int | None) -> float:
     """Weight of the position embedding in slot attention's keys: 1 for the first N = fade steps, 0 from step 2N."""
     return 1.0 - transport_mix(step, fade)
+
+
+def schedule_steps(fraction: float, planned: int) -> int:
+    """A schedule's N in steps: its fraction of the run's planned steps (0 stays 0: the schedule is off)."""
+    return max(1, round(fraction * planned)) if fraction > 0 else 0
 
 
 STUCK_EXPLAINED = 0.08  # slots explaining less of the colour variance are stuck (docs/architecture.md, Restarts)
@@ -43,8 +51,8 @@ class TransportTask:
     seed: int
     max_gap: int | None = None
     cache: str = "auto"
-    transport_warmup: int = 0  # steps without transport, then as many to fade it in
-    key_fade: int = 0  # steps with position in the keys, then as many to fade it out
+    transport_warmup: float = 0.0  # fraction of the run without transport, then as much to fade it in
+    key_fade: float = 0.0  # fraction of the run with position in the keys, then as much to fade it out
     kind: str = "transport"
     images_per_item: int = 2  # each pair is two images, both encoded and reconstructed
 
@@ -57,6 +65,11 @@ class TransportTask:
         self.frames = Frames(self.ds, "train", self.cache)
         self._valid = None
         self.fingerprint = self.ds.fingerprint()
+        self.steps = {"transport_warmup": None, "key_fade": None}  # N of each schedule, once the run is planned
+
+    def plan(self, planned: int) -> None:
+        """Place the transport warm-up and the key fade on the run's planned steps."""
+        self.steps = {name: schedule_steps(getattr(self, name), planned) for name in self.steps}
 
     def batches(self, rank: int) -> PairBatches:
         return PairBatches(self.frames, self.batch, self.seed, rank, self.max_gap)
@@ -64,8 +77,8 @@ class TransportTask:
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
         src, tgt = (to_float(b, device) for b in batch)
-        mix = transport_mix(step, self.transport_warmup)  # the model ignores it under --no-transport
-        kp = key_pos(step, self.key_fade)
+        mix = transport_mix(step, self.steps["transport_warmup"])  # the model ignores it under --no-transport
+        kp = key_pos(step, self.steps["key_fade"])
         self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
         out = model(src, tgt, mix=mix)  # through DDP's forward when distributed, so gradients are all-reduced
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
@@ -77,15 +90,13 @@ class TransportTask:
         """Why the slots are stuck, or None: stuck when the masks explain under STUCK_EXPLAINED of the images'
         colour variance (one slot owns everything, or each slot a fixed region whatever the image shows). The same
         256 training frames at every check; no labels."""
-        from slotctl.data import inference_autocast
-
         f = self.frames
         idx, ep = f.spread(256)
         model.eval()
         parts = []
         for i in range(0, len(idx), 64):
             img = to_float(f.get(ep[i:i + 64], idx[i:i + 64] - f.offsets[ep[i:i + 64]]), device)
-            with inference_autocast(device):
+            with precision.autocast(device):
                 masks = model(img)["masks"]
             parts.append(colour_explained(img.float(), masks.float()))
         explained = float(torch.cat(parts).mean())
@@ -122,7 +133,8 @@ class TransportTask:
         slot_picture(model, batch[1][:4], device, path)
 
     def meta(self) -> dict:
-        return {"model": self.model_cfg.to_dict(), "transport_warmup": self.transport_warmup, "key_fade": self.key_fade,
-                "max_gap": self.max_gap,
+        return {"model": self.model_cfg.to_dict(), "schedules": {"transport_warmup": self.transport_warmup,
+                                                                  "key_fade": self.key_fade},
+                "schedule_steps": self.steps, "max_gap": self.max_gap,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
                             "legend": self.ds.meta["legend"]}}
