@@ -19,7 +19,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m slotctl.sim.glcheck
 	@touch $(STAMP)
 
-# The demo: the paper's pipeline end to end on the default scene: about 24 minutes from a fresh clone on 2 CPU cores (22 of stages).
+# The demo: the paper's pipeline end to end on the default scene, under 30 minutes from a fresh clone on 2 CPU cores.
+# Training budgets are steps capped by minutes: a fast CPU stops at the steps, a slow one at the minutes, and the
+# schedules are fractions of whichever ends the run. Most of the time goes to SlotTransport; the Slot Attention
+# baseline, SlotGNN and SlotMLP get what shows them.
 # Every stage is a file in $(R); a stage whose file exists is reused (like make), `make demo-clean` starts over.
 R       := results/demo
 TRAIN   := datasets/demo-train.h5
@@ -27,9 +30,10 @@ TEST    := datasets/demo-test.h5
 SC      := $(BIN)/slotctl
 STAGE   := scripts/stage
 EPISODES ?= 60
-T_MIN   ?= 8
-# 8 minutes are ~2,100 steps: the default 3,000-step transport warm-up would never start the transport.
-T_WARM  ?= 1500
+T_STEPS ?= 6000
+T_MIN   ?= 12
+B_STEPS ?= 3000
+B_MIN   ?= 4
 D_MIN   ?= 2
 TRIALS  ?= 4
 CACHE   := --cache-dir checkpoints/slot-cache
@@ -45,13 +49,13 @@ $(R)/collect-test.json: | $(STAMP)
 	@$(STAGE) "collect 8 held-out episodes (seed 1)" $@ -- \
 	  $(SC) collect --out $(TEST) --episodes 8 --steps 20 --seed 1 --workers 2 --resume --json
 $(R)/train-transport.json: $(R)/collect-train.json
-	@$(STAGE) "train SlotTransport for $(T_MIN) minutes" $@ -- \
-	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-transport --time-limit $(T_MIN) --batch 16 \
-	  --transport-warmup $(T_WARM) --eval-every 500 --resume --json
+	@$(STAGE) "train SlotTransport: $(T_STEPS) steps or $(T_MIN) minutes, whichever comes first" $@ -- \
+	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-transport --steps $(T_STEPS) --time-limit $(T_MIN) \
+	  --eval-every 1000 --resume --json
 $(R)/train-slot-attention.json: $(R)/collect-train.json
-	@$(STAGE) "train the Slot Attention baseline (--no-transport) for $(T_MIN) minutes" $@ -- \
-	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-slot-attention --no-transport --time-limit $(T_MIN) \
-	  --batch 16 --eval-every 500 --resume --json
+	@$(STAGE) "train the Slot Attention baseline (--no-transport): $(B_STEPS) steps or $(B_MIN) minutes" $@ -- \
+	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-slot-attention --no-transport --steps $(B_STEPS) \
+	  --time-limit $(B_MIN) --eval-every 1000 --resume --json
 $(R)/eval-%.json: $(R)/train-%.json $(R)/collect-test.json
 	@$(STAGE) "evaluate $* on held-out scenes" $@ -- \
 	  $(SC) evaluate checkpoints/demo-$* $(TEST) --split all --out $(R)/eval-$*.png --json

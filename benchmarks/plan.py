@@ -1,6 +1,6 @@
 """Speed of one replanning step: S samples x horizon h x I iterations of CEM through SlotGNN, and where time goes.
 
-    python benchmarks/plan.py [--samples 512] [--horizon 3] [--iters 4] [--repeats 10] [--json]
+    python benchmarks/plan.py [--samples 512] [--horizon 3] [--iters 4] [--repeats 10] [--precision auto] [--json] [--save]
 
 Uses a SlotGNN of train-gnn's default shapes (K = 5, d = 64, hidden 128) with random weights: speed does not depend
 on the weights. `dynamics_ms` is the time spent in the batched dynamics rollouts (only feasible samples are rolled:
@@ -16,6 +16,7 @@ import time
 import torch
 from report import emit
 
+from slotctl import precision
 from slotctl.models.dynamics import DynamicsConfig, WorldModel
 from slotctl.models.transport import SlotTransport, TransportConfig
 from slotctl.plan.mpc import PlanConfig, SlotPlanner
@@ -28,8 +29,11 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=4)
     ap.add_argument("--model", default="gnn")
     ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--precision", default="auto", help="auto, bf16 or fp32, as plan --precision")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--save", action="store_true", help="write results/bench/plan-PRECISION.json")
     args = ap.parse_args()
+    precision.use(args.precision)
     torch.manual_seed(0)
     world = WorldModel(SlotTransport(TransportConfig()), DynamicsConfig(num_slots=5, slot_dim=64, model=args.model))
     world.eval()
@@ -58,7 +62,9 @@ def main() -> None:
           "threads": torch.get_num_threads(), "replan_ms": round(statistics.median(total), 1),
           "dynamics_ms": round(statistics.median(dyn), 1),
           "feasible_per_iter": round(statistics.mean(n), 1),
-          "other_ms": round(statistics.median(total) - statistics.median(dyn), 1)}, args.json)
+          "other_ms": round(statistics.median(total) - statistics.median(dyn), 1),
+          "precision": precision.active("cpu"), "target_replan_ms": "<= 100"}, args.json,
+         f"plan-{args.precision}" if args.save else None)
 
 
 if __name__ == "__main__":
