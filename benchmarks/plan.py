@@ -1,6 +1,7 @@
 """Speed of one replanning step: S samples x horizon h x I iterations of CEM through SlotGNN, and where time goes.
 
-    python benchmarks/plan.py [--samples 512] [--horizon 3] [--iters 4] [--repeats 10] [--precision auto] [--json] [--save]
+    python benchmarks/plan.py [--samples 512] [--horizon 3] [--iters 4] [--repeats 10] [--precision auto] [--json]
+                              [--save]
 
 Uses a SlotGNN of train-gnn's default shapes (K = 5, d = 64, hidden 128) with random weights: speed does not depend
 on the weights. `dynamics_ms` is the time spent in the batched dynamics rollouts (only feasible samples are rolled:

@@ -4,8 +4,9 @@ autoencoder recipe, all in one run, and which of the two `--precision auto` pick
 Reference (Locatello et al. 2020 style): 4 conv 5x5 layers of 32 channels at full resolution, 3 slot-attention
 iterations, a spatial broadcast decoder from 8x8 (5x5 transposed convs, 32 channels), fp32, batch 32 images.
 SlotTransport: slotctl's model and loss as `train-transport` runs them (channels_last, denormals flushed), batch
-`--batch` pairs (default 16 pairs = 32 images, the reference's batch; train-transport's default is 8). Random images: this measures compute, not data. On a CPU without fast
-bf16 the bf16 row is emulated and slow (skip it with --precisions fp32).
+`--batch` pairs (default 16 pairs = 32 images, the reference's batch; train-transport's default is 8). Random
+images: this measures compute, not data. On a CPU without fast bf16 the bf16 rows are emulated and slow (skip
+them with --precisions fp32).
 
     python benchmarks/transport.py [--steps 10] [--batch 16] [--precisions fp32,bf16] [--compile] [--json] [--save]
 
@@ -72,7 +73,8 @@ def _time(step, n: int) -> tuple[float, float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=10)
-    ap.add_argument("--batch", type=int, default=16, help="SlotTransport pairs per step (16: 32 images, as the reference)")
+    ap.add_argument("--batch", type=int, default=16, help="SlotTransport pairs per step (16: 32 images, as the "
+                    "reference)")
     ap.add_argument("--precisions", default="fp32,bf16", help="comma-separated: fp32, bf16")
     ap.add_argument("--key-position", action="store_true", help="SlotTransport with position in its keys")
     ap.add_argument("--dec-upsamples", type=int, default=TransportConfig.dec_upsamples,

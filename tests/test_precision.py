@@ -116,3 +116,16 @@ def test_a_time_limited_run_plans_its_steps_and_resumes_on_the_same_plan(small_d
     steps = ck.meta["schedule_steps"]
     assert steps == {k: schedule_steps(f, res["planned_steps"]) for k, f in SCHEDULES.items()}
     assert "planned" in " ".join(proc.stderr.split())
+
+
+def test_runs_whose_schedules_counted_steps_load_but_are_not_resumed(trained, small_dataset, tmp_path):
+    """A checkpoint from before the plan (no planned_steps) still evaluates; --resume refuses it in one line."""
+    ck = checkpoint.load(trained[0], kind="transport")
+    meta = {k: v for k, v in ck.meta.items() if k not in ("planned_steps", "schedule_steps", "schema_version", "kind",
+                                                           "slotctl_version", "step", "fingerprint")}
+    meta.update(transport_warmup=20, key_fade=20)  # the old layout: schedules in steps
+    old = tmp_path / "old"
+    checkpoint.save(old, "transport", ck.meta["step"], meta, ck.model, ck.state)
+    assert _cli_json("evaluate", old, small_dataset[0], "--out", tmp_path / "e.png", bf16="0")["miou"] >= 0
+    proc = slotctl("train-transport", small_dataset[0], "--out", old, "--resume", "--steps", "80", check=False)
+    assert proc.returncode == 2 and "older slotctl" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -124,8 +124,8 @@ CALIBRATE = (5, 15)  # a time-limited run's step rate is timed from its 5th step
 
 def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict, done: int, dist: Dist,
                       elapsed: float, planned: int | None) -> tuple[dict | None, str | None]:
-    """At --restart-check of the planned steps after the current initialisation, with restarts left: if the task finds the model
-    stuck (on any rank), re-initialise it in place (seed + 1000 n) and return (the new init record, None).
+    """At --restart-check of the planned steps (not before --restart-after steps) after the current initialisation,
+    with restarts left: if the task finds the model stuck (on any rank), re-initialise it in place (seed + 1000 n) and return (the new init record, None).
     Past half of the run it keeps the model and returns (None, why): a fresh start gets less of the budget than
     the stuck one had, and the learning rate may already be decaying. (None, None): not stuck, or no check due."""
     if planned is None or init["restarts"] >= cfg.restarts or not hasattr(task, "stuck") or \
@@ -234,9 +234,9 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
                 planned = planned_steps(cfg, done, elapsed, (CALIBRATE[1] - CALIBRATE[0]) / max(elapsed - calib_s, 1e-6))
                 if hasattr(task, "plan"):
                     task.plan(planned)
-                if progress and dist.main:
-                    progress.note(f"planned {planned:,} steps in {cfg.time_limit:g} min at the measured rate; "
-                                  "schedules placed as fractions of them")
+                    if progress and dist.main:
+                        progress.note(f"planned {planned:,} steps in {cfg.time_limit:g} min at the measured rate; "
+                                      "schedules placed as fractions of them")
             stop = limit is not None and elapsed >= limit
             if done % cfg.log_every == 0 or done == cfg.steps or stop:
                 rate = _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item)

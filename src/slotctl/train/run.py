@@ -57,8 +57,7 @@ def train_transport(data: Path, out: Path, slots: int | None, steps: int, time_l
     loop = LoopConfig(steps=steps, time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed,
                       device=device, precision=precision, workers=workers, eval_every=eval_every,
                       ckpt_every=ckpt_every, resume=resume, restarts=restarts, restart_check=restart_check,
-                      restart_after=restart_after,
-                      compile=compile)
+                      restart_after=restart_after, compile=compile)
     loop.validate()
     old = old_cfg = None
     if resume and (out / "latest").exists():
