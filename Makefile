@@ -31,9 +31,9 @@ SC      := $(BIN)/slotctl
 STAGE   := scripts/stage
 EPISODES ?= 60
 T_STEPS ?= 6000
-T_MIN   ?= 12
+T_MIN   ?= 15
 B_STEPS ?= 3000
-B_MIN   ?= 4
+B_MIN   ?= 3
 D_MIN   ?= 2
 TRIALS  ?= 4
 CACHE   := --cache-dir checkpoints/slot-cache
@@ -79,9 +79,9 @@ test: install
 
 bench: install
 	$(BIN)/python benchmarks/collect.py
-	$(BIN)/python benchmarks/transport.py
+	$(BIN)/python benchmarks/transport.py --save
 	$(BIN)/python benchmarks/dynamics.py
-	$(BIN)/python benchmarks/plan.py
+	$(BIN)/python benchmarks/plan.py --save
 
 demo-clean:
 	rm -rf $(TRAIN) $(TRAIN).parts $(TEST) $(TEST).parts checkpoints/demo-transport checkpoints/demo-slot-attention \

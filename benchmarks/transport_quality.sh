@@ -5,6 +5,7 @@
 #   bash benchmarks/transport_quality.sh                      # default scene, 30 minutes per run, seeds 0 and 1
 #   CAMERA=top OBJECTS=5 OUT=results/top5 bash benchmarks/transport_quality.sh   # the paper's discovery setting
 #   WARMUP=0 SEEDS=0 bash benchmarks/transport_quality.sh    # SlotTransport with the transport from step 0
+#   PRECISION=fp32 SEEDS=0 bash benchmarks/transport_quality.sh   # as a CPU without fast bf16 runs it
 #   EXTRA=--key-position OUT=results/key-position SEEDS=1 bash benchmarks/transport_quality.sh  # keys see position
 #   CAMERA=top OBJECTS=5 EXTRA="--slots 9 --compile" SEEDS=0 OUT=results/top5-k9 bash benchmarks/transport_quality.sh
 #   MINUTES=60 SEEDS=1 EXTRA=--compile OUT=results/60min bash benchmarks/transport_quality.sh  # twice the budget
@@ -14,7 +15,8 @@ OUT=${OUT:-results/transport-quality}
 MINUTES=${MINUTES:-30}
 CAMERA=${CAMERA:-angled}
 OBJECTS=${OBJECTS:-3}
-WARMUP=${WARMUP:-3000}
+WARMUP=${WARMUP:-0.2}  # --transport-warmup: a fraction of the run
+PRECISION=${PRECISION:-auto}
 SEEDS=${SEEDS:-0 1}
 EXTRA=${EXTRA:-}  # more train-transport flags for both models, e.g. --key-position
 COLLECT=${COLLECT:-}  # more collect flags, e.g. --retract (the arm out of view in every frame)
@@ -24,11 +26,13 @@ scene=(--camera "$CAMERA" --objects "$OBJECTS" --steps 20 --workers 2 --resume $
 "$BIN/slotctl" collect --out "$OUT/test.h5" --episodes 10 --seed 1 "${scene[@]}"
 for seed in $SEEDS; do
   "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/transport-s$seed" --seed "$seed" --time-limit "$MINUTES" \
-    --batch 16 --transport-warmup "$WARMUP" --eval-every 500 $EXTRA --json > "$OUT/train_transport-s$seed.json"
+    --transport-warmup "$WARMUP" --precision "$PRECISION" --eval-every 1000 $EXTRA --json \
+    > "$OUT/train_transport-s$seed.json"
   "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/slot-attention-s$seed" --no-transport --seed "$seed" \
-    --time-limit "$MINUTES" --batch 16 --eval-every 500 $EXTRA --json > "$OUT/train_slot-attention-s$seed.json"
+    --time-limit "$MINUTES" --precision "$PRECISION" --eval-every 1000 $EXTRA --json \
+    > "$OUT/train_slot-attention-s$seed.json"
   for run in transport-s$seed slot-attention-s$seed; do
-    "$BIN/slotctl" evaluate "$OUT/$run" "$OUT/test.h5" --split all --out "$OUT/eval_$run.png" --json \
+    "$BIN/slotctl" evaluate "$OUT/$run" "$OUT/test.h5" --split all --precision "$PRECISION" --out "$OUT/eval_$run.png" --json \
       > "$OUT/eval_$run.json"
   done
 done

@@ -43,8 +43,11 @@ def cpu_model() -> str:
 
 
 def cpu_summary() -> str:
-    """'MODEL, bf16 fast' or 'MODEL, no fast bf16': the CPU a figure was measured on."""
-    return f"{cpu_model()}, {'bf16 fast (AVX512-BF16/AMX)' if cpu_bf16_fast() else 'no fast bf16'}"
+    """'MODEL, bf16 fast' or 'MODEL, no fast bf16': the CPU a figure was measured on (and whether
+    SLOTCTL_CPU_BF16 overrode what it reports)."""
+    forced = os.environ.get("SLOTCTL_CPU_BF16") in ("0", "1")
+    return (f"{cpu_model()}, {'bf16 fast (AVX512-BF16/AMX)' if cpu_bf16_fast() else 'no fast bf16'}"
+            + (f" (SLOTCTL_CPU_BF16={os.environ['SLOTCTL_CPU_BF16']} overrides the CPU's flags)" if forced else ""))
 
 
 def validate(precision: str) -> None:
