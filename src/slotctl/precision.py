@@ -14,7 +14,7 @@ import os
 
 import torch
 
-from slotctl.train.config import PRECISIONS
+from slotctl.train.config import validate_precision as validate
 
 _choice = "auto"
 
@@ -48,11 +48,6 @@ def cpu_summary() -> str:
     forced = os.environ.get("SLOTCTL_CPU_BF16") in ("0", "1")
     return (f"{cpu_model()}, {'bf16 fast (AVX512-BF16/AMX)' if cpu_bf16_fast() else 'no fast bf16'}"
             + (f" (SLOTCTL_CPU_BF16={os.environ['SLOTCTL_CPU_BF16']} overrides the CPU's flags)" if forced else ""))
-
-
-def validate(precision: str) -> None:
-    if precision not in PRECISIONS:
-        raise ValueError(f"--precision must be auto, bf16 or fp32, got {precision!r}")
 
 
 def resolve(precision: str, device: torch.device | str) -> str:

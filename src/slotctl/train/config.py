@@ -7,6 +7,12 @@ from dataclasses import dataclass
 
 PRECISIONS = ("auto", "bf16", "fp32")  # slotctl.precision holds what each runs as
 
+
+def validate_precision(precision: str) -> None:
+    """The one check of a --precision value (here, torch-free, so LoopConfig and slotctl.precision share it)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"--precision must be auto, bf16 or fp32, got {precision!r}")
+
 # SlotTransport's schedules as fractions of the run's planned steps, and their defaults (docs/architecture.md):
 # plain slot attention before the transport fades in; position in slot attention's keys before it fades out.
 SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04}
@@ -58,5 +64,4 @@ class LoopConfig:
 
             if not torch.cuda.is_available():
                 raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"--precision must be auto, bf16 or fp32, got {self.precision!r}")
+        validate_precision(self.precision)
