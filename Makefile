@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test bench clean demo-clean
+.PHONY: install demo test bench results clean demo-clean
 
 install: $(STAMP)
 
@@ -78,10 +78,15 @@ test: install
 	$(BIN)/python -m pytest -q
 
 bench: install
-	$(BIN)/python benchmarks/collect.py
+	$(BIN)/python benchmarks/collect.py --save
 	$(BIN)/python benchmarks/transport.py --save
-	$(BIN)/python benchmarks/dynamics.py
+	$(BIN)/python benchmarks/dynamics.py --save
+	$(BIN)/python benchmarks/plan.py --precision fp32 --save
 	$(BIN)/python benchmarks/plan.py --save
+	$(BIN)/python benchmarks/results.py
+
+results: install  # docs/results.md from results/bench/*.json
+	$(BIN)/python benchmarks/results.py
 
 demo-clean:
 	rm -rf $(TRAIN) $(TRAIN).parts $(TEST) $(TEST).parts checkpoints/demo-transport checkpoints/demo-slot-attention \

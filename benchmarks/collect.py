@@ -3,7 +3,9 @@
 Bare = the same MuJoCo model stepped through the same servo targets (recorded from real pushes) with the same
 number of RGB + segmentation renders, and nothing else: no IK, sampling, HDF5 or processes.
 
-    python benchmarks/collect.py [--episodes 16] [--steps 20] [--json]
+    python benchmarks/collect.py [--episodes 16] [--steps 20] [--json] [--save]
+
+--save writes results/bench/collect.json (with the CPU and the command).
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=16)
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--save", action="store_true", help="write results/bench/collect.json")
     args = ap.parse_args(argv)
     bare, parts = bare_rate(args.episodes, args.steps)
     one = collect_rate(1, args.episodes, args.steps)
@@ -92,7 +95,7 @@ def main(argv=None) -> int:
            "pushes_per_s_1_worker": round(one, 2), "pushes_per_s_2_workers": round(two, 2),
            "ratio_1_worker_to_bare": round(one / bare, 3), "speedup_2_workers": round(two / one, 3),
            "targets": {"ratio_1_worker_to_bare": ">= 0.8", "speedup_2_workers": ">= 1.7"}, "bare_breakdown": parts}
-    emit(out, args.json)
+    emit(out, args.json, "collect" if args.save else None)
     return 0
 
 

@@ -1,9 +1,9 @@
 """Speed of one batched dynamics step on the planner's load: N slot sets (K slots of d) and N pushes at once.
 
-    python benchmarks/dynamics.py [--n 1000] [--slots 5] [--dim 64] [--repeats 50] [--json]
+    python benchmarks/dynamics.py [--n 1000] [--slots 5] [--dim 64] [--repeats 50] [--json] [--save]
 
 Reports the median wall time per call for SlotGNN and SlotMLP in fp32 and under CPU bf16 autocast, inference only
-(torch.inference_mode), with the model shapes train-gnn uses by default.
+(torch.inference_mode), with the model shapes train-gnn uses by default. --save writes results/bench/dynamics.json.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ def main() -> None:
     ap.add_argument("--dim", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--save", action="store_true", help="write results/bench/dynamics.json")
     args = ap.parse_args()
     torch.manual_seed(0)
     z, a = torch.randn(args.n, args.slots, args.dim), torch.rand(args.n, 4)
@@ -47,7 +48,8 @@ def main() -> None:
                 with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=prec == "bf16"):
                     net(z, a)
             result[f"{model}_{prec}_ms"] = median_ms(step, args.repeats)
-    emit(result, args.json)
+    result["target_gnn_bf16_ms"] = "<= 15"
+    emit(result, args.json, "dynamics" if args.save else None)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 # SlotGNN / SlotMLP quality (issue 4): MINUTES of training each on the slots of a trained SlotTransport, evaluated
 # on held-out episodes (1-step MSE / mIoU, rollout MSE at 1..10), then closed-loop planning trials (issue 5).
 #   TRANSPORT=results/transport-quality/transport bash benchmarks/dynamics_quality.sh
+# SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 TRANSPORT=${TRANSPORT:-$OUT/transport-s1}  # seed 0 stayed in the one-slot state here; take the run with the lower final_loss
@@ -16,3 +17,8 @@ done
   --json > "$OUT/eval_dynamics.json"
 "$BIN/slotctl" plan "$OUT/gnn" --sim --trials "$TRIALS" --compare "$OUT/mlp" --out "$OUT/plan" --json > "$OUT/plan.json"
 cat "$OUT/eval_dynamics.json"
+if [ -n "${SAVE:-}" ]; then
+  "$BIN/python" benchmarks/record.py "$OUT" --name "$SAVE" \
+    --what "SlotGNN and SlotMLP, $MINUTES minutes each on $TRANSPORT; held out: 10 episodes of seed 1; $TRIALS planning trials" \
+    --command "OUT=$OUT TRANSPORT=$TRANSPORT MINUTES=$MINUTES TRIALS=$TRIALS bash benchmarks/dynamics_quality.sh"
+fi

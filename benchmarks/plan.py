@@ -65,7 +65,7 @@ def main() -> None:
           "feasible_per_iter": round(statistics.mean(n), 1),
           "other_ms": round(statistics.median(total) - statistics.median(dyn), 1),
           "precision": precision.active("cpu"), "target_replan_ms": "<= 100"}, args.json,
-         f"plan-{args.precision}" if args.save else None)
+         f"plan-{precision.active('cpu')}" if args.save else None)
 
 
 if __name__ == "__main__":

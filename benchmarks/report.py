@@ -1,21 +1,25 @@
 """Shared output of the benchmark scripts: one JSON line, or aligned `key: value` lines on stderr; with --save, the
-same object (with the machine and the command that measured it) under results/bench/."""
+same object (with the machine, the date and the command that measured it) under results/bench/, which
+benchmarks/results.py renders as docs/results.md."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from datetime import datetime, timezone
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def machine() -> dict:
-    """What a figure was measured on: the CPU model, whether it runs bf16 fast, cores torch uses, the commit."""
+    """What a figure was measured on: the CPU model, its vector extensions, whether it runs bf16 fast (and whether
+    SLOTCTL_CPU_BF16 overrode that), the threads torch uses, the commit and the date."""
     import torch
 
-    from slotctl.precision import cpu_bf16_fast, cpu_model
+    from slotctl.precision import cpu_bf16_fast, cpu_isa, cpu_model
 
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
@@ -24,17 +28,26 @@ def machine() -> dict:
                                     capture_output=True, text=True).stdout.strip())
     except (OSError, subprocess.CalledProcessError):
         commit, dirty = None, None
-    return {"cpu": cpu_model(), "cpu_bf16_fast": cpu_bf16_fast(), "threads": torch.get_num_threads(),
-            "torch": torch.__version__, "commit": commit, "dirty": dirty}
+    return {"cpu": cpu_model(), "cpu_isa": cpu_isa(), "cpu_bf16_fast": cpu_bf16_fast(),
+            "cpu_bf16_env": os.environ.get("SLOTCTL_CPU_BF16"), "threads": torch.get_num_threads(),
+            "torch": torch.__version__, "commit": commit, "dirty": dirty,
+            "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}
+
+
+def write_record(name: str, record: dict, command: str | None = None) -> Path:
+    """Write results/bench/NAME.json: the record, the machine and the command that measured it."""
+    out = ROOT / "results" / "bench" / f"{name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    full = {**record, "machine": machine(), "command": command or " ".join(["python", *sys.argv])}
+    out.write_text(json.dumps(full, indent=2) + "\n")
+    return out
 
 
 def emit(result: dict, as_json: bool, save: str | None = None) -> None:
     """Print the result; with save (a name), also write results/bench/NAME.json with the machine and command."""
     if save:
-        out = ROOT / "results" / "bench" / f"{save}.json"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        record = {**result, "machine": machine(), "command": " ".join(["python", *sys.argv])}
-        out.write_text(json.dumps(record, indent=2) + "\n")
+        save_path = write_record(save, result)
+        print(f"saved {save_path.relative_to(ROOT)}", file=sys.stderr)
     if as_json:
         print(json.dumps(result))
     else:

@@ -10,6 +10,7 @@
 #   CAMERA=top OBJECTS=5 EXTRA="--slots 9 --compile" SEEDS=0 OUT=results/top5-k9 bash benchmarks/transport_quality.sh
 #   MINUTES=60 SEEDS=1 EXTRA=--compile OUT=results/60min bash benchmarks/transport_quality.sh  # twice the budget
 #   CAMERA=top OBJECTS=5 COLLECT=--retract SEEDS=1 EXTRA=--compile OUT=results/top5-retract bash benchmarks/transport_quality.sh
+# SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 MINUTES=${MINUTES:-30}
@@ -37,3 +38,8 @@ for seed in $SEEDS; do
   done
 done
 cat "$OUT"/eval_*.json
+if [ -n "${SAVE:-}" ]; then
+  "$BIN/python" benchmarks/record.py "$OUT" --name "$SAVE" \
+    --what "SlotTransport and Slot Attention, $MINUTES minutes each, camera $CAMERA, $OBJECTS objects, seeds $SEEDS; held out: 10 episodes of seed 1" \
+    --command "OUT=$OUT MINUTES=$MINUTES CAMERA=$CAMERA OBJECTS=$OBJECTS WARMUP=$WARMUP PRECISION=$PRECISION SEEDS='$SEEDS' EXTRA='$EXTRA' COLLECT='$COLLECT' bash benchmarks/transport_quality.sh"
+fi

@@ -42,11 +42,19 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine() or "unknown"
 
 
+def cpu_isa() -> list[str]:
+    """The vector extensions that decide CPU speed here, as torch detects them: amx, avx512_bf16, avx512, avx2."""
+    checks = {"amx": "_is_amx_tile_supported", "avx512_bf16": "_is_avx512_bf16_supported",
+              "avx512": "_is_avx512_supported", "avx2": "_is_avx2_supported"}
+    return [name for name, fn in checks.items() if getattr(torch.cpu, fn, lambda: False)()]
+
+
 def cpu_summary() -> str:
     """'MODEL, bf16 fast' or 'MODEL, no fast bf16': the CPU a figure was measured on (and whether
     SLOTCTL_CPU_BF16 overrode what it reports)."""
     forced = os.environ.get("SLOTCTL_CPU_BF16") in ("0", "1")
-    return (f"{cpu_model()}, {'bf16 fast (AVX512-BF16/AMX)' if cpu_bf16_fast() else 'no fast bf16'}"
+    isa = "/".join(cpu_isa()) or "no AVX2"
+    return (f"{cpu_model()} ({isa}), {'bf16 fast' if cpu_bf16_fast() else 'no fast bf16'}"
             + (f" (SLOTCTL_CPU_BF16={os.environ['SLOTCTL_CPU_BF16']} overrides the CPU's flags)" if forced else ""))
 
 

@@ -1,0 +1,85 @@
+"""Save a quality run's figures as one record under results/bench/: the --json outputs a run folder holds.
+
+    python benchmarks/record.py FOLDER --name NAME --what "one line" --command "the command that made FOLDER"
+
+FOLDER is what benchmarks/transport_quality.sh, benchmarks/dynamics_quality.sh or `make demo` (results/demo) wrote:
+one JSON object per stage (`train_*.json`, `eval_*.json`, `plan.json`, or make demo's `<stage>.json`) and, for
+make demo, `times/<stage>.s`. Each stage's headline figures are kept (steps, speed, precision, the metrics, the
+planning success), and the record gets the machine, the date and the command (benchmarks/report.py);
+benchmarks/results.py then shows it in docs/results.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from report import write_record
+
+KEEP = ("steps", "seconds", "img_per_s", "precision", "restarts", "planned_steps", "mse", "miou", "miou_consistent",
+        "n_images", "mse_1step", "miou_1step", "miou_1step_consistent", "success_rate", "mean_final_error_cm",
+        "mean_start_error_cm", "replan_ms_mean", "episodes", "pushes_per_s")
+
+
+def stage_row(name: str, out: dict) -> dict:
+    """The headline figures of one stage's --json object."""
+    row = {"stage": name, **{k: out[k] for k in KEEP if isinstance(out.get(k), (int, float, str, bool))}}
+    if isinstance(out.get("rollout_mse"), list) and out["rollout_mse"]:
+        row["rollout_mse_1"], row["rollout_mse_last"] = out["rollout_mse"][0], out["rollout_mse"][-1]
+    base = out.get("baseline_random")
+    if isinstance(base, dict):
+        row["random_success_rate"] = base.get("success_rate")
+        row["random_final_error_cm"] = base.get("mean_final_error_cm")
+    return row
+
+
+def gather(folder: Path) -> dict:
+    """Every stage's headline row, per-entity IoUs of each evaluation, and the stage times if any."""
+    runs, entities = [], []
+    for path in sorted(folder.glob("*.json")):
+        try:
+            out = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e}); rerun the stage that wrote it")
+        if not isinstance(out, dict):
+            continue
+        runs.append(stage_row(path.stem, out))
+        for c in out.get("compare") or []:
+            runs.append(stage_row(f"{path.stem} / {c.get('model', 'compare')}", c))
+        for e in out.get("entities") or []:
+            entities.append({"stage": path.stem, "entity": e.get("name"), "iou": e.get("iou"),
+                             "edge_share": e.get("edge_share")})
+    if not runs:
+        raise ValueError(f"{folder}: no stage JSON files to record")
+    record = {"runs": runs}
+    if entities:
+        record["entities"] = entities
+    times = {p.stem: float(p.read_text().strip()) for p in sorted((folder / "times").glob("*.s"))}
+    if times:
+        record["stage_seconds"] = {**times, "total": round(sum(times.values()), 1)}
+    return record
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("folder", type=Path)
+    ap.add_argument("--name", required=True, help="results/bench/NAME.json")
+    ap.add_argument("--what", default="", help="one line: what was measured, on which data")
+    ap.add_argument("--command", required=True, help="the command that produced the folder")
+    args = ap.parse_args(argv)
+    try:
+        if not args.folder.is_dir():
+            raise ValueError(f"{args.folder}: no such folder")
+        record = {"what": args.what, **gather(args.folder)} if args.what else gather(args.folder)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = write_record(args.name, record, args.command)
+    print(f"saved {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
