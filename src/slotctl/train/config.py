@@ -16,7 +16,7 @@ def validate_precision(precision: str) -> None:
 # SlotTransport's schedules as fractions of the run's planned steps, and their defaults (docs/architecture.md):
 # plain slot attention before the transport fades in; position in slot attention's keys before it fades out.
 SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04}
-TRANSPORT_BATCH = 8  # train-transport's pairs per step: on 2 CPU cores, more steps beat bigger ones (architecture.md)
+TRANSPORT_BATCH = 8  # train-transport's pairs per step: on 2 CPU cores, more steps beat bigger ones (docs/experiments.md)
 
 
 @dataclass(frozen=True)
