@@ -19,9 +19,11 @@ from pathlib import Path
 import numpy as np
 from report import emit
 
-from slotctl.sim.collect import CollectConfig, collect, episode_seed, run_episode
+from slotctl.sim.collect import collect, episode_seed, run_episode
+from slotctl.sim.config import CollectConfig, SceneConfig
 from slotctl.sim.push import Pusher, PushSampler
-from slotctl.sim.scene import Scene, SceneConfig, make_renderer
+from slotctl.sim.render import make_renderer
+from slotctl.sim.scene import Scene
 
 import mujoco  # noqa: E402  (after slotctl.sim, which selects the headless GL backend)
 

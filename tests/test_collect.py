@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -10,6 +11,7 @@ import time
 
 import h5py
 import numpy as np
+import pytest
 
 from conftest import SMALL, slotctl, slotctl_json
 from slotctl.episodes import Dataset
@@ -96,19 +98,42 @@ def test_kill_leaves_valid_file_and_resume_matches(tmp_path):
             assert np.array_equal(a.read(ea, name), b.read(eb, name)), (ea.key, name)
 
 
-def test_ctrl_c_keeps_completed_episodes(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_keeps_completed_episodes(tmp_path, workers):
+    """Ctrl-C in a terminal reaches the whole process group, spawned simulators included: the driver stops
+    cleanly (no worker prints a traceback) and what was finished is kept."""
     out = tmp_path / "interrupted.h5"
     proc = subprocess.Popen([sys.executable, "-m", "slotctl", "collect", "--out", str(out), "--episodes", "12",
-                             "--steps", "3"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                             "--steps", "3", "--workers", str(workers)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     parts = tmp_path / "interrupted.h5.parts"
     deadline = time.time() + 120
     while time.time() < deadline and len(list(parts.glob("demo_*.h5")) if parts.exists() else []) < 1:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "--resume" in stderr and "Traceback" not in stderr
     info = slotctl_json("info", out, "--check")
     assert info["check"]["ok"] and info["episodes"] >= 1
+
+
+def test_ctrl_c_while_the_simulators_start(tmp_path):
+    """Ctrl-C while the spawned simulators are still starting (creating their GL contexts): one clean line, exit
+    130, and --resume then collects everything."""
+    out = tmp_path / "early.h5"
+    args = ["--episodes", "6", "--steps", "2", "--workers", "2"]
+    proc = subprocess.Popen([sys.executable, "-m", "slotctl", "collect", "--out", str(out), *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    parts = tmp_path / "early.h5.parts"
+    deadline = time.time() + 120
+    while time.time() < deadline and not parts.exists():  # the driver has validated and begun: workers spawn now
+        time.sleep(0.02)
+    time.sleep(0.3)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode in (0, 130) and "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+    slotctl("collect", "--out", out, *args, "--resume")
+    assert slotctl_json("info", out, "--check")["episodes"] == 6
 
 
 def test_resume_grows_a_finished_dataset(tmp_path):

@@ -7,7 +7,8 @@ import pytest
 
 from slotctl.sim.collect import run_episode
 from slotctl.sim.push import Pusher, PushParams, PushSampler
-from slotctl.sim.scene import Scene, SceneConfig
+from slotctl.sim.config import SceneConfig
+from slotctl.sim.scene import Scene
 from slotctl.sim.workspace import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y
 
 

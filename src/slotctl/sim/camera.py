@@ -11,6 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slotctl.sim.workspace import TABLE_TOP
+
+CAMERAS = {  # name: (eye, target, fovy degrees), metres in the world frame
+    "angled": ((0.5, 0.0, 1.3), (0.0, 0.0, TABLE_TOP), 42.0),
+    "top": ((0.02, 0.0, 1.5), (0.02, 0.0, TABLE_TOP), 36.0),
+}
+
 
 def look_at_quat(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """wxyz quaternion of a MuJoCo camera at eye looking at target (camera -z toward target, +y toward up)."""

@@ -8,75 +8,16 @@ import signal
 import threading
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from queue import Queue
 
 import numpy as np
 
 from slotctl import __version__, episodes
+from slotctl.sim.config import CollectConfig
 
 # The simulator (robosuite, EGL) loads only inside worker functions: importing this module stays cheap.
-
-
-@dataclass(frozen=True)
-class CollectConfig:
-    out: Path
-    episodes: int = 750
-    steps: int = 20
-    objects: int = 3
-    object_set: str = "primitives"
-    camera: str = "angled"
-    size: int = 64
-    seed: int = 0
-    directed: float = 0.8
-    retract: bool = False  # the arm back at rest before each frame: out of view, so frames show no robot
-    workers: int = 1
-    shard: tuple[int, int] = (0, 1)
-    resume: bool = False
-    overwrite: bool = False
-
-    def validate(self) -> None:
-        from slotctl.sim.scene import SceneConfig  # cheap: the checks do not touch the simulator
-
-        if self.episodes < 1:
-            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
-        if self.steps < 1:
-            raise ValueError(f"--steps must be at least 1, got {self.steps}")
-        if self.workers < 1:
-            raise ValueError(f"--workers must be at least 1, got {self.workers}")
-        if not 0.0 <= self.directed <= 1.0:
-            raise ValueError(f"--directed must be in [0, 1], got {self.directed}")
-        i, n = self.shard
-        if not (n >= 1 and 0 <= i < n):
-            raise ValueError(f"--shard must be I/N with 0 <= I < N, got {i}/{n}")
-        if self.out.suffix != ".h5":
-            raise ValueError(f"--out must name a .h5 file, got {self.out}")
-        if self.out.is_dir():
-            raise ValueError(f"--out {self.out} is a folder; name a .h5 file inside it")
-        if self.resume and self.overwrite:
-            raise ValueError("--resume and --overwrite exclude each other; choose one")
-        if self.out.exists() and not (self.resume or self.overwrite):
-            raise ValueError(f"{self.out} exists; pass --resume to continue it or --overwrite to replace it")
-        SceneConfig(self.objects, self.object_set, self.camera, self.size).validate()
-        parent = self.out.parent if str(self.out.parent) else Path(".")
-        probe = parent
-        while not probe.exists():
-            probe = probe.parent
-        if not probe.is_dir():
-            raise ValueError(f"cannot write to {parent}: {probe} is a file, not a folder")
-        if not os.access(probe, os.W_OK):
-            raise ValueError(f"cannot write to {parent}: permission denied")
-
-    def scene_dict(self) -> dict:
-        """The dataset's `scene` attribute; `retract` only when set, so older datasets keep their fingerprint."""
-        return {"objects": self.objects, "object_set": self.object_set, "camera": self.camera, "size": self.size,
-                "seed": self.seed, "directed": self.directed, "steps": self.steps,
-                **({"retract": True} if self.retract else {})}
-
-    def shard_indices(self) -> list[int]:
-        i, n = self.shard
-        return [k for k in range(self.episodes) if k % n == i]
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -130,6 +71,19 @@ def _worker_episode(index: int) -> int:
 
 # --- driver side ---------------------------------------------------------------------------------------
 
+def _spawned_ignoring_ctrl_c(helpers: int, cfg: CollectConfig):
+    """A pool of spawned simulators that ignore SIGINT: Ctrl-C reaches the whole process group, and the driver
+    alone decides what stops (a worker interrupted mid-render only printed a traceback). An ignored signal stays
+    ignored across exec, and Python keeps it so, so the workers are spawned while the driver ignores it too."""
+    on_main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if on_main else None
+    try:
+        return mp.get_context("spawn").Pool(helpers, initializer=_worker_init, initargs=(cfg,))
+    finally:
+        if on_main:
+            signal.signal(signal.SIGINT, old)
+
+
 def _run_all(cfg: CollectConfig, todo: list[int]):
     """Yield episode indices as they finish.
 
@@ -155,7 +109,7 @@ def _run_all(cfg: CollectConfig, todo: list[int]):
             pool.apply_async(_worker_episode, (index,), callback=dispatch, error_callback=dispatch)
 
     total, helpers = len(queue), min(cfg.workers - 1, len(queue) - 1)
-    with mp.get_context("spawn").Pool(helpers, initializer=_worker_init, initargs=(cfg,)) as pool:
+    with _spawned_ignoring_ctrl_c(helpers, cfg) as pool:
         for _ in range(helpers):
             dispatch()
         for _ in range(total):
@@ -172,7 +126,7 @@ def dataset_meta(cfg: CollectConfig, camera: dict, legend: dict, versions: dict)
         "versions": {"slotctl": __version__, **versions}, "slotctl_version": __version__,
         "robosuite_version": versions["robosuite"], "mujoco_version": versions["mujoco"],
         "episodes_total": cfg.episodes, "shard": f"{cfg.shard[0]}/{cfg.shard[1]}",
-        "env_args": {"env_name": "slotctl.sim.scene.PushEnv", "type": "robosuite",
+        "env_args": {"env_name": "slotctl.sim.env.PushEnv", "type": "robosuite",
                      "env_kwargs": {"robots": "UR5e", "gripper_types": "PusherGripper", **cfg.scene_dict()}},
     }
 

@@ -12,7 +12,8 @@ import mujoco
 import numpy as np
 
 from slotctl.sim.camera import Camera
-from slotctl.sim.scene import Scene, SceneConfig
+from slotctl.sim.config import SceneConfig
+from slotctl.sim.scene import Scene
 from slotctl.sim.workspace import TABLE_TOP, WORKSPACE_X, WORKSPACE_Y
 
 PUSHER_RADIUS = 0.015
