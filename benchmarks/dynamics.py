@@ -15,7 +15,8 @@ import time
 import torch
 from report import emit
 
-from slotctl.models.dynamics import DynamicsConfig, build
+from slotctl.models.config import DynamicsConfig
+from slotctl.models.dynamics import build
 
 
 def median_ms(fn, repeats: int) -> float:

@@ -18,9 +18,11 @@ import torch
 from report import emit
 
 from slotctl import precision
-from slotctl.models.dynamics import DynamicsConfig, WorldModel
-from slotctl.models.transport import SlotTransport, TransportConfig
-from slotctl.plan.mpc import PlanConfig, SlotPlanner
+from slotctl.models.config import DynamicsConfig, TransportConfig
+from slotctl.models.dynamics import WorldModel
+from slotctl.models.transport import SlotTransport
+from slotctl.plan.config import PlanConfig
+from slotctl.plan.mpc import SlotPlanner
 
 
 def main() -> None:

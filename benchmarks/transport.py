@@ -28,7 +28,8 @@ from torch import nn
 from slotctl import precision
 from slotctl.data import to_float
 from slotctl.models.slot_attention import SlotAttention, SoftPositionEmbed
-from slotctl.models.transport import SlotTransport, TransportConfig
+from slotctl.models.config import TransportConfig
+from slotctl.models.transport import SlotTransport
 from slotctl.train.loop import compiled
 
 

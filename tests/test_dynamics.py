@@ -11,7 +11,8 @@ from PIL import Image
 
 from conftest import SMALL, slotctl, slotctl_json
 from slotctl import checkpoint
-from slotctl.models.dynamics import DynamicsConfig, SlotGNN, SlotMLP, build
+from slotctl.models.config import DynamicsConfig
+from slotctl.models.dynamics import SlotGNN, SlotMLP, build
 
 
 def _inputs(b=3, k=5, d=16, seed=0):
@@ -103,7 +104,7 @@ def test_trained_model_beats_no_change_on_its_training_tuples(dyn, small_dataset
     """The objective L_slot + L_rec over every training tuple, trained model against z^{t+1} = z^t (its start)."""
     from slotctl import episodes
     from slotctl.data import to_float
-    from slotctl.eval.dynamics import load_world
+    from slotctl.loaders import load_world
 
     world, _ = load_world(dyn[0] / "gnn")
     ds = episodes.Dataset.open(small_dataset[0])

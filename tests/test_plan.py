@@ -8,9 +8,11 @@ import torch
 from PIL import Image
 
 from conftest import slotctl, slotctl_json
-from slotctl.models.dynamics import DynamicsConfig, WorldModel
-from slotctl.models.transport import SlotTransport, TransportConfig
-from slotctl.plan.mpc import PlanConfig, SlotPlanner, feasible, inside, optimise
+from slotctl.models.config import DynamicsConfig, TransportConfig
+from slotctl.models.dynamics import WorldModel
+from slotctl.models.transport import SlotTransport
+from slotctl.plan.config import PlanConfig
+from slotctl.plan.mpc import SlotPlanner, feasible, inside, optimise
 
 TARGET = torch.tensor([[0.2, 0.7, 0.6, 0.3], [0.8, 0.4, 0.3, 0.5]])
 

@@ -14,7 +14,8 @@ import torch
 
 from conftest import slotctl, slotctl_json
 from slotctl import checkpoint
-from slotctl.models.transport import SlotTransport, TransportConfig, transport
+from slotctl.models.config import TransportConfig
+from slotctl.models.transport import SlotTransport, transport
 from slotctl.train.transport import colour_explained
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]

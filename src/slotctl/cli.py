@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Optional
 
@@ -10,7 +11,10 @@ import typer
 
 from slotctl import __version__
 from slotctl.console import EXIT_USAGE, EpisodeProgress, TrainProgress, emit_json, err, fail, guarded
-from slotctl.train.config import SCHEDULES, TRANSPORT_BATCH, LoopConfig
+from slotctl.models.config import TransportConfig
+from slotctl.plan.config import PlanConfig, TrialConfig
+from slotctl.sim.config import CollectConfig
+from slotctl.train.config import DYNAMICS_LOOP, SCHEDULES, TRANSPORT_LOOP, DynamicsRun, LoopConfig, TransportRun
 
 # click's UsageError, wherever this typer keeps its click (some releases vendor it).
 UsageError = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
@@ -31,6 +35,13 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     pass
 
 
+def from_flags(base, flags: dict):
+    """A library config from a command's flags: `base` (a dataclass, or an instance whose values are the command's
+    defaults) with every field that a flag of the same name sets."""
+    given = {k: v for k, v in flags.items() if k in {f.name for f in fields(base)}}
+    return base(**given) if isinstance(base, type) else replace(base, **given)
+
+
 def _shard(text: str) -> tuple[int, int]:
     try:
         i, n = (int(x) for x in text.split("/"))
@@ -40,19 +51,19 @@ def _shard(text: str) -> tuple[int, int]:
 
 
 # Flags shared by several commands (the same meaning everywhere).
-_STEPS = typer.Option(100_000, help="Training steps (a time limit may stop it first).")
+_STEPS = typer.Option(LoopConfig.steps, help="Training steps (a time limit may stop it first).")
 _TIME_LIMIT = typer.Option(None, "--time-limit", help="Stop after this many minutes, checkpoint, exit 0.")
 _LR = typer.Option(LoopConfig.lr, help="Peak learning rate (Adam).")
 _WARMUP = typer.Option(LoopConfig.warmup, help="Linear learning-rate warm-up over this first fraction of the run "
                                                 "(of --steps, or of --time-limit's minutes).")
 _DECAY = typer.Option(LoopConfig.decay, help="Learning rate flat after warm-up, then a cosine to 0 over this last "
                                              "fraction of --steps (or of --time-limit, whichever ends the run first).")
-_SEED = typer.Option(0, help="Seed for initialisation and batches.")
-_TRAIN_DEVICE = typer.Option("auto", help="auto, cpu or cuda.")
-_PRECISION = typer.Option("auto", help="auto (bf16 where the hardware runs it fast: AVX512-BF16/AMX CPUs, "
+_SEED = typer.Option(LoopConfig.seed, help="Seed for initialisation and batches.")
+_TRAIN_DEVICE = typer.Option(LoopConfig.device, help="auto, cpu or cuda.")
+_PRECISION = typer.Option(LoopConfig.precision, help="auto (bf16 where the hardware runs it fast: AVX512-BF16/AMX CPUs, "
                                        "bf16 GPUs; fp32 elsewhere), bf16 or fp32.")
 _RESUME = typer.Option(False, help="Continue the run in --out from its latest checkpoint.")
-_CKPT_EVERY = typer.Option(500, help="Checkpoint every N steps.")
+_CKPT_EVERY = typer.Option(LoopConfig.ckpt_every, help="Checkpoint every N steps.")
 _JSON = typer.Option(False, "--json", help="Print one JSON summary on stdout.")
 
 
@@ -73,33 +84,32 @@ def _trained(result: dict, out: Path, what: str, unit: str, json_out: bool) -> N
 @app.command()
 def collect(
     out: Path = typer.Option(Path("datasets/default.h5"), "--out", help="Dataset file to write (.h5)."),
-    episodes: int = typer.Option(750, help="Episodes to collect (the paper: ~750)."),
-    steps: int = typer.Option(20, help="Pushes per episode."),
-    objects: int = typer.Option(3, help="Objects on the table (1 to 6)."),
-    object_set: str = typer.Option("primitives", help="primitives (coloured boxes/cylinders) or household."),
-    camera: str = typer.Option("angled", help="angled (oblique, the paper's dynamics view) or top."),
-    size: int = typer.Option(64, help="Image side in pixels (32 to 256)."),
-    seed: int = typer.Option(0, help="Run seed; episode i uses a seed derived from (seed, i)."),
-    directed: float = typer.Option(0.8, help="Share of pushes aimed through an object's centre."),
-    retract: bool = typer.Option(False, help="Return the arm to its rest pose (out of view) after each push, "
-                                 "so frames show the objects unoccluded and no robot."),
-    workers: int = typer.Option(1, help="Parallel simulator processes."),
+    episodes: int = typer.Option(CollectConfig.episodes, help="Episodes to collect (the paper: ~750)."),
+    steps: int = typer.Option(CollectConfig.steps, help="Pushes per episode."),
+    objects: int = typer.Option(CollectConfig.objects, help="Objects on the table (1 to 6)."),
+    object_set: str = typer.Option(
+        CollectConfig.object_set, help="primitives (coloured boxes/cylinders) or household."),
+    camera: str = typer.Option(CollectConfig.camera, help="angled (oblique, the paper's dynamics view) or top."),
+    size: int = typer.Option(CollectConfig.size, help="Image side in pixels (32 to 256)."),
+    seed: int = typer.Option(CollectConfig.seed, help="Run seed; episode i uses a seed derived from (seed, i)."),
+    directed: float = typer.Option(CollectConfig.directed, help="Share of pushes aimed through an object's centre."),
+    retract: bool = typer.Option(
+        CollectConfig.retract, help="Return the arm to its rest pose (out of view) after each push, so frames show "
+        "the objects unoccluded and no robot."),
+    workers: int = typer.Option(CollectConfig.workers, help="Parallel simulator processes."),
     shard: str = typer.Option("0/1", help="Write shard I of N (episodes i with i % N == I)."),
-    resume: bool = typer.Option(False, help="Continue an interrupted or smaller dataset at --out."),
-    overwrite: bool = typer.Option(False, help="Replace an existing dataset at --out."),
+    resume: bool = typer.Option(CollectConfig.resume, help="Continue an interrupted or smaller dataset at --out."),
+    overwrite: bool = typer.Option(CollectConfig.overwrite, help="Replace an existing dataset at --out."),
     json_out: bool = _JSON,
 ):
     """Collect robosuite pushing episodes (I_t, a_t, I_t+1) into an HDF5 dataset."""
+    flags = dict(locals())
     with guarded():
-        from slotctl.sim.collect import CollectConfig
         from slotctl.sim.collect import collect as run
 
-        cfg = CollectConfig(out=out, episodes=episodes, steps=steps, objects=objects, object_set=object_set,
-                            camera=camera, size=size, seed=seed, directed=directed, retract=retract,
-                            workers=workers, shard=_shard(shard), resume=resume, overwrite=overwrite)
         progress = EpisodeProgress("collect")
         try:
-            result = run(cfg, progress)
+            result = run(from_flags(CollectConfig, {**flags, "shard": _shard(shard)}), progress)
         finally:
             progress.stop()
         err.print(f"[green]collected[/] {result['episodes']} episodes ({result['new_episodes']} new, "
@@ -111,52 +121,61 @@ def collect(
 @app.command("train-transport")
 def train_transport(
     data: Path = typer.Argument(..., help="Dataset (.h5 file or folder of shards)."),
-    out: Path = typer.Option(Path("checkpoints/transport"), "--out", help="Run directory."),
-    slots: Optional[int] = typer.Option(None, help="Slots K (default: objects + 2, for table and robot)."),
+    out: Path = typer.Option(TransportRun.out, "--out", help="Run directory."),
+    slots: Optional[int] = typer.Option(
+        TransportRun.slots, help="Slots K (default: objects + 2, for table and robot)."),
     steps: int = _STEPS,
     time_limit: Optional[float] = _TIME_LIMIT,
-    batch: int = typer.Option(TRANSPORT_BATCH, help="Pairs per step (each pair is two images)."),
+    batch: int = typer.Option(TRANSPORT_LOOP.batch, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
     warmup: float = _WARMUP,
     decay: float = _DECAY,
     seed: int = _SEED,
     device: str = _TRAIN_DEVICE,
     precision: str = _PRECISION,
-    no_transport: bool = typer.Option(False, "--no-transport", help="Plain Slot Attention baseline."),
-    key_position: bool = typer.Option(False, "--key-position", help="Slot attention's keys see the position "
-                                      "embedding too (the usual recipe; slots then bind by place, not by look)."),
+    no_transport: bool = typer.Option(
+        not TransportRun.transport, "--no-transport", help="Plain Slot Attention baseline."),
+    key_position: bool = typer.Option(TransportRun.key_position, "--key-position", help="Slot attention's keys see the "
+                                      "position embedding too (the usual recipe; slots then bind by place, not by "
+                                      "look)."),
     dec_upsamples: Optional[int] = typer.Option(
-        None, help="2x upsampling stages in f_dec, 0-3: its broadcast grid is the image size / 2^N (default 2; "
-                   "with --resume, the run's own)."),
+        TransportRun.dec_upsamples, help="2x upsampling stages in f_dec, 0-3: its broadcast grid is the image size "
+        f"/ 2^N (default {TransportConfig.dec_upsamples}; with --resume, the run's own)."),
     slot_frames: Optional[bool] = typer.Option(
-        None, "--slot-frames/--no-slot-frames", help="Each slot carries its position and spread (from its attention) "
-        "and f_dec draws it in that frame, so a shape is learned once wherever the object is (default on; with "
-        "--resume, the run's own)."),
+        TransportRun.slot_frames, "--slot-frames/--no-slot-frames", help="Each slot carries its position and spread "
+        "(from its attention) and f_dec draws it in that frame, so a shape is learned once wherever the object is "
+        f"(default {'on' if TransportConfig.slot_frames else 'off'}; with --resume, the run's own)."),
     bilevel: Optional[bool] = typer.Option(
-        None, "--bilevel/--no-bilevel", help="Train only slot attention's last iteration, whose gradient goes "
-        "straight to the learned slot init (BO-QSA; default on; with --resume, the run's own)."),
+        TransportRun.bilevel, "--bilevel/--no-bilevel", help="Train only slot attention's last iteration, whose "
+        "gradient goes straight to the learned slot init (BO-QSA; default "
+        f"{'on' if TransportConfig.bilevel else 'off'}; with --resume, the run's own)."),
     transport_warmup: Optional[float] = typer.Option(
-        None, help="Fraction of the run trained without the transport (plain slot attention), then as much to fade "
-                   f"it in (default {SCHEDULES['transport_warmup']}; with --resume, the run's own)."),
+        TransportRun.transport_warmup, help="Fraction of the run trained without the transport (plain slot "
+        f"attention), then as much to fade it in (default {SCHEDULES['transport_warmup']}; with --resume, the run's "
+        "own)."),
     key_fade: Optional[float] = typer.Option(
-        None, help="Fraction of the run whose slot-attention keys see the position (it breaks the slots' symmetry), "
-                   f"then as much to fade it out (default {SCHEDULES['key_fade']}; 0: never; with --resume, the "
-                   "run's own)."),
+        TransportRun.key_fade, help="Fraction of the run whose slot-attention keys see the position (it breaks the "
+        f"slots' symmetry), then as much to fade it out (default {SCHEDULES['key_fade']}; 0: never; with --resume, "
+        "the run's own)."),
     resume: bool = _RESUME,
-    max_gap: Optional[int] = typer.Option(None, help="Most frames between source and target (default: any)."),
-    eval_every: int = typer.Option(0, help="Held-out MSE and mIoU every N steps (0: never)."),
+    max_gap: Optional[int] = typer.Option(
+        TransportRun.max_gap, help="Most frames between source and target (default: any)."),
+    eval_every: int = typer.Option(TRANSPORT_LOOP.eval_every, help="Held-out MSE and mIoU every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
-    workers: int = typer.Option(0, help="DataLoader worker processes (0 reads in the training process)."),
-    restarts: int = typer.Option(1, help="Fresh initialisations (new seed) allowed when the slot masks are still "
-                                         "stuck (explain under 8% of the images' colour variance) at "
-                                         "--restart-check (0: never)."),
-    restart_check: float = typer.Option(LoopConfig.restart_check, help="Fraction of the run after an "
-                                        "initialisation at which the stuck check runs ..."),
-    restart_after: int = typer.Option(LoopConfig.restart_after, help="... but never before this many steps after "
-                                      "it (slots leave their early state after ~1,000-1,500 steps)."),
-    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the training step's forward: "
-                                 "4-8 % more steps per minute on a 2-core CPU after 20-50 s of compiling (eager "
-                                 "where it cannot compile)."),
+    workers: int = typer.Option(
+        TRANSPORT_LOOP.workers, help="DataLoader worker processes (0 reads in the training process)."),
+    restarts: int = typer.Option(
+        TRANSPORT_LOOP.restarts, help="Fresh initialisations (new seed) allowed when the slot masks are still stuck "
+        "(explain under 8% of the images' colour variance) at --restart-check (0: never)."),
+    restart_check: float = typer.Option(
+        TRANSPORT_LOOP.restart_check, help="Fraction of the run after an initialisation at which the stuck check "
+        "runs ..."),
+    restart_after: int = typer.Option(
+        TRANSPORT_LOOP.restart_after, help="... but never before this many steps after it (slots leave their early "
+        "state after ~1,000-1,500 steps)."),
+    compile: bool = typer.Option(
+        TRANSPORT_LOOP.compile, "--compile/--no-compile", help="torch.compile the training step's forward: 4-8 % "
+        "more steps per minute on a 2-core CPU after 20-50 s of compiling (eager where it cannot compile)."),
     json_out: bool = _JSON,
 ):
     """Train SlotTransport (or, with --no-transport, plain Slot Attention) on a dataset, no labels used.
@@ -164,30 +183,27 @@ def train_transport(
     Schedules are fractions of the run, so a run has the same shape on any CPU: with --steps, of the steps; with
     --time-limit, of the steps the measured rate fits into the minutes (timed from step 5 to 15, then fixed and
     stored, so --resume keeps them). The learning-rate warm-up and decay follow the clock."""
+    flags = {**locals(), "transport": not no_transport}
     with guarded():
         from slotctl.train.run import train_transport as run
 
-        progress = TrainProgress("train-transport")
-        result = run(data=data, out=out, slots=slots, steps=steps, time_limit=time_limit, batch=batch, lr=lr,
-                     warmup=warmup, decay=decay, seed=seed, device=device, precision=precision, transport=not no_transport,
-                     key_position=key_position, dec_upsamples=dec_upsamples, slot_frames=slot_frames,
-                     bilevel=bilevel, resume=resume, max_gap=max_gap, eval_every=eval_every, ckpt_every=ckpt_every,
-                     workers=workers, transport_warmup=transport_warmup, key_fade=key_fade, restarts=restarts,
-                     restart_check=restart_check, restart_after=restart_after, compile=compile, progress=progress)
+        result = run(from_flags(TransportRun, flags), from_flags(TRANSPORT_LOOP, flags),
+                     TrainProgress("train-transport"))
         _trained(result, out, "", "img/s", json_out)
 
 
 @app.command("train-gnn")
 def train_gnn(
     data: Path = typer.Argument(..., help="Dataset (.h5 file or folder of shards)."),
-    transport: Path = typer.Option(..., "--transport", help="Trained SlotTransport checkpoint or run directory (frozen)."),
-    out: Path = typer.Option(Path("checkpoints/gnn"), "--out", help="Run directory."),
-    model: str = typer.Option("gnn", help="gnn (SlotGNN) or mlp (SlotMLP ablation)."),
-    rounds: int = typer.Option(1, help="Message-passing rounds (gnn)."),
-    hidden: int = typer.Option(128, help="Width of f_edge/f_node (and of SlotMLP, x4)."),
+    transport: Path = typer.Option(
+        ..., "--transport", help="Trained SlotTransport checkpoint or run directory (frozen)."),
+    out: Path = typer.Option(DynamicsRun.out, "--out", help="Run directory."),
+    model: str = typer.Option(DynamicsRun.model, help="gnn (SlotGNN) or mlp (SlotMLP ablation)."),
+    rounds: int = typer.Option(DynamicsRun.rounds, help="Message-passing rounds (gnn)."),
+    hidden: int = typer.Option(DynamicsRun.hidden, help="Width of f_edge/f_node (and of SlotMLP, x4)."),
     steps: int = _STEPS,
     time_limit: Optional[float] = _TIME_LIMIT,
-    batch: int = typer.Option(32, help="Windows per step."),
+    batch: int = typer.Option(DYNAMICS_LOOP.batch, help="Windows per step."),
     lr: float = _LR,
     warmup: float = _WARMUP,
     decay: float = _DECAY,
@@ -195,31 +211,24 @@ def train_gnn(
     device: str = _TRAIN_DEVICE,
     precision: str = _PRECISION,
     resume: bool = _RESUME,
-    rollout_steps: int = typer.Option(1, "--rollout-steps", help="Train through k-step rollouts (1: single step)."),
-    image_weight: float = typer.Option(1.0, "--image-weight", help="Weight of the image MSE beside the slot MSE."),
-    eval_every: int = typer.Option(0, help="Held-out single-step MSE every N steps (0: never)."),
+    rollout_steps: int = typer.Option(
+        DynamicsRun.rollout_steps, "--rollout-steps", help="Train through k-step rollouts (1: single step)."),
+    image_weight: float = typer.Option(
+        DynamicsRun.image_weight, "--image-weight", help="Weight of the image MSE beside the slot MSE."),
+    eval_every: int = typer.Option(DYNAMICS_LOOP.eval_every, help="Held-out single-step MSE every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
-    cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Slot cache folder (default $SLOTCTL_CACHE or ~/.cache/slotctl)."),
+    cache_dir: Optional[Path] = typer.Option(DynamicsRun.cache_dir, "--cache-dir", help="Slot cache folder (default "
+                                             "$SLOTCTL_CACHE or ~/.cache/slotctl)."),
     json_out: bool = _JSON,
 ):
     """Train SlotGNN (or SlotMLP) on slots of a frozen SlotTransport: predict z_t+1 from z_t and the push a_t."""
+    flags = dict(locals())
     with guarded():
         from slotctl.train.run import train_gnn as run
 
-        progress = TrainProgress("train-gnn", unit="samples/s")
-        result = run(data=data, transport=transport, out=out, model=model, rounds=rounds, hidden=hidden, steps=steps,
-                     time_limit=time_limit, batch=batch, lr=lr, warmup=warmup, decay=decay, seed=seed, device=device,
-                     precision=precision, resume=resume, rollout_steps=rollout_steps, image_weight=image_weight,
-                     eval_every=eval_every, ckpt_every=ckpt_every, cache_dir=cache_dir, progress=progress)
+        result = run(from_flags(DynamicsRun, flags), from_flags(DYNAMICS_LOOP, flags),
+                     TrainProgress("train-gnn", unit="samples/s"))
         _trained(result, out, f"{model} ", "samples/s", json_out)
-
-
-def _cuda_check(device: str) -> None:
-    if device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
 
 
 @app.command()
@@ -228,7 +237,8 @@ def evaluate(
     data: Path = typer.Argument(..., help="Dataset to evaluate on (ideally scenes from unseen seeds)."),
     split: str = typer.Option("valid", help="train, valid or all."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
-    compare: Optional[list[Path]] = typer.Option(None, "--compare", help="More dynamics checkpoints for one table and plot."),
+    compare: Optional[list[Path]] = typer.Option(
+        None, "--compare", help="More dynamics checkpoints for one table and plot."),
     horizon: int = typer.Option(10, help="Rollout horizon H for dynamics (capped by episode length)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Where to write the picture (default: next to CKPT)."),
     precision: str = _PRECISION,
@@ -236,28 +246,12 @@ def evaluate(
 ):
     """Evaluate a checkpoint: slots (MSE, LPIPS, mIoU, consistent mIoU) or dynamics (1-step and rollout errors)."""
     with guarded():
-        from slotctl import checkpoint
-        from slotctl.report import print_dynamics_eval, print_eval
+        from slotctl.eval import evaluate as run
+        from slotctl.tables import print_dynamics_eval, print_eval
 
-        _cuda_check(device)
-        kind = checkpoint.load(ckpt).kind
-        base = Path(ckpt) if Path(ckpt).is_dir() else Path(ckpt).parent
-        if kind == "dynamics":
-            from slotctl.eval.dynamics import evaluate as run
-
-            if horizon < 1:
-                raise ValueError(f"--horizon must be at least 1, got {horizon}")
-            result = run([ckpt, *(compare or [])], data, split=split, device=device, horizon=horizon,
-                         plot=out or base / f"rollout_error_{split}.png", precision_choice=precision)
-            print_dynamics_eval(result)
-        else:
-            from slotctl.eval.transport import evaluate as run
-
-            if compare:
-                raise ValueError("--compare is for dynamics checkpoints; evaluate transport checkpoints one by one")
-            result = run(ckpt, data, split=split, device=device, picture=out or base / f"eval_{split}.png",
-                         precision_choice=precision)
-            print_eval(result)
+        result = run(ckpt, data, split=split, device=device, compare=compare, horizon=horizon, out=out,
+                     precision_choice=precision)
+        print_dynamics_eval(result) if result["kind"] == "dynamics" else print_eval(result)
         if json_out:
             emit_json(result)
 
@@ -279,9 +273,6 @@ def rollout(
     with guarded():
         from slotctl.rollout import rollout as run
 
-        _cuda_check(device)
-        if horizon is not None and horizon < 1:
-            raise ValueError(f"--horizon must be at least 1, got {horizon}")
         result = run(ckpt, out, data=data, episode=episode, image=image, actions=actions, horizon=horizon,
                      device=device, precision_choice=precision)
         mse = f", mean MSE {sum(result['mse']) / len(result['mse']):.5f}" if result.get("mse") else ""
@@ -296,57 +287,47 @@ def plan(
     image: Optional[Path] = typer.Option(None, "--image", help="Current camera image (PNG): plan the next push."),
     goal: Optional[Path] = typer.Option(None, "--goal", help="Goal image (PNG) of the arrangement to reach."),
     sim: bool = typer.Option(False, "--sim", help="Closed loop in simulation on seeded scenes instead of images."),
-    trials: int = typer.Option(10, help="--sim: number of trials (scenes)."),
-    max_steps: int = typer.Option(10, "--max-steps", help="--sim: most pushes per trial."),
-    goal_pushes: int = typer.Option(2, "--goal-pushes", help="--sim: object-directed pushes that make the goal."),
-    success_cm: float = typer.Option(2.0, "--success-cm", help="--sim: success when the mean object error is below this."),
-    seed: int = typer.Option(1000, help="--sim: trial seeds derive from this (keep it away from training seeds)."),
-    compare: Optional[list[Path]] = typer.Option(None, "--compare", help="--sim: more dynamics checkpoints on the same trials."),
-    no_random: bool = typer.Option(False, "--no-random", help="--sim: skip the random-push baseline."),
-    horizon: int = typer.Option(2, help="Pushes per planned sequence (1 to 3 is sensible)."),
-    samples: int = typer.Option(512, help="Sampled sequences per optimiser iteration."),
-    iters: int = typer.Option(4, help="Optimiser iterations per replanning step."),
-    optimizer: str = typer.Option("cem", help="cem or mppi."),
-    arm_slot: str = typer.Option("auto", "--arm-slot", help="Slot left out of the cost: auto (the one a push moves "
-                                 "most: the robot's, which no goal image can place), none, or a slot index."),
+    trials: int = typer.Option(TrialConfig.trials, help="--sim: number of trials (scenes)."),
+    max_steps: int = typer.Option(TrialConfig.max_steps, "--max-steps", help="--sim: most pushes per trial."),
+    goal_pushes: int = typer.Option(
+        TrialConfig.goal_pushes, "--goal-pushes", help="--sim: object-directed pushes that make the goal."),
+    success_cm: float = typer.Option(
+        TrialConfig.success_cm, "--success-cm", help="--sim: success when the mean object error is below this."),
+    seed: int = typer.Option(
+        TrialConfig.seed, help="--sim: trial seeds derive from this (keep it away from training seeds)."),
+    compare: Optional[list[Path]] = typer.Option(
+        None, "--compare", help="--sim: more dynamics checkpoints on the same trials."),
+    no_random: bool = typer.Option(not TrialConfig.random_baseline, "--no-random", help="--sim: skip the random-push "
+                                   "baseline."),
+    horizon: int = typer.Option(PlanConfig.horizon, help="Pushes per planned sequence (1 to 3 is sensible)."),
+    samples: int = typer.Option(PlanConfig.samples, help="Sampled sequences per optimiser iteration."),
+    iters: int = typer.Option(PlanConfig.iters, help="Optimiser iterations per replanning step."),
+    optimizer: str = typer.Option(PlanConfig.optimizer, help="cem or mppi."),
+    arm_slot: str = typer.Option(
+        PlanConfig.arm_slot, "--arm-slot", help="Slot left out of the cost: auto (the one a push moves most: the "
+        "robot's, which no goal image can place), none, or a slot index."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
     precision: str = _PRECISION,
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for pictures (plan strip, per-trial strips)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Plan pushes toward a goal image by MPC in slot space: one step from images, or closed loop with --sim."""
+    flags = {**locals(), "random_baseline": not no_random}
     with guarded():
-        from slotctl.plan.mpc import PlanConfig
-        from slotctl.report import print_plan, print_sim
+        from slotctl.plan.run import plan as run
+        from slotctl.tables import print_plan, print_sim
 
-        _cuda_check(device)
-        cfg = PlanConfig(optimizer=optimizer, horizon=horizon, samples=samples, iters=iters, arm_slot=arm_slot)
-        cfg.validate()
-        if sim:
-            from slotctl.plan.closed_loop import TrialConfig, simulate
-
-            if image is not None or goal is not None:
-                raise ValueError("--sim makes its own scenes and goals; drop --image/--goal")
-            tcfg = TrialConfig(trials=trials, max_steps=max_steps, goal_pushes=goal_pushes, success_cm=success_cm,
-                               seed=seed, random_baseline=not no_random)
-            progress = EpisodeProgress("plan --sim", unit="trials x methods")
-            try:
-                result = simulate([ckpt, *(compare or [])], cfg, tcfg, out=out, device=device, progress=progress,
-                                  precision_choice=precision)
-            finally:
+        progress = EpisodeProgress("plan --sim", unit="trials x methods") if sim else None
+        try:
+            planner = from_flags(PlanConfig, {k: v for k, v in flags.items() if k != "seed"})  # --seed: the trials'
+            result = run(ckpt, planner, image=image, goal=goal, sim=sim,
+                         trials=from_flags(TrialConfig, flags), compare=compare, out=out, device=device,
+                         precision_choice=precision, progress=progress,
+                         warn=lambda m: err.print(f"[yellow]warning:[/] {m}"))
+        finally:
+            if progress is not None:
                 progress.stop()
-            print_sim(result)
-        else:
-            from slotctl.plan.step import plan_images
-
-            if image is None or goal is None:
-                raise ValueError("give --image CURRENT.png and --goal GOAL.png, or --sim for closed-loop trials")
-            if compare:
-                raise ValueError("--compare is for --sim")
-            result = plan_images(ckpt, image, goal, cfg, device=device,
-                                 out=(out / "plan.png") if out else None,
-                                 warn=lambda m: err.print(f"[yellow]warning:[/] {m}"), precision_choice=precision)
-            print_plan(result)
+        print_sim(result) if sim else print_plan(result)
         if json_out:
             emit_json(result)
 
@@ -359,8 +340,8 @@ def report(
 ):
     """Put a results folder's measured numbers beside the paper's: one table, and a Markdown report with pictures."""
     with guarded():
-        from slotctl.report import print_results
-        from slotctl.results import gather, write_markdown
+        from slotctl.report import gather, write_markdown
+        from slotctl.tables import print_results
 
         g = gather(folder)
         path = write_markdown(g, out or folder / "report.md")
@@ -373,13 +354,14 @@ def report(
 @app.command()
 def info(
     path: Path = typer.Argument(..., help="A dataset (.h5 file or folder of shards), a checkpoint or a run directory."),
-    check: bool = typer.Option(False, "--check", help="Verify a dataset's integrity; exit 1 naming the first problems."),
+    check: bool = typer.Option(
+        False, "--check", help="Verify a dataset's integrity; exit 1 naming the first problems."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Summarise a dataset or a checkpoint; with --check, verify a dataset."""
     with guarded():
         from slotctl import episodes
-        from slotctl.report import print_checkpoint, print_dataset_summary
+        from slotctl.tables import print_checkpoint, print_dataset_summary
 
         if _is_checkpoint(path):
             from slotctl import checkpoint
@@ -400,6 +382,7 @@ def info(
 
 
 def _is_checkpoint(path: Path) -> bool:
+    """A .pt file or a run directory (it has a `latest` pointer): read by checkpoint.py, which loads torch."""
     return path.suffix == ".pt" or (path.is_dir() and (path / "latest").exists())
 
 

@@ -16,10 +16,6 @@ err = Console(stderr=True, highlight=False)
 EXIT_INTERNAL, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
 
 
-class UsageError(ValueError):
-    """Bad input from the user: reported as one line, exit code 2."""
-
-
 def emit_json(obj: dict) -> None:
     sys.stdout.write(json.dumps(obj, default=str) + "\n")
     sys.stdout.flush()
@@ -110,6 +106,24 @@ class TrainProgress:
             self.bar.console.print(message)
         elif self.enabled:
             err.print(message)
+
+    # what the loop says along the way
+    def compiling(self) -> None:
+        self.note("compiling the training step (torch.compile: up to a minute on a CPU)")
+
+    def planned(self, steps: int, minutes: float) -> None:
+        self.note(f"planned {steps:,} steps in {minutes:g} min at the measured rate; schedules placed as fractions "
+                  "of them")
+
+    def evaluated(self, step: int, ev: dict) -> None:
+        self.note(f"step {step}: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.items() if isinstance(v, float)))
+
+    def stuck_kept(self, step: int, why: str) -> None:
+        self.note(f"step {step}: {why}; past half of the run, so no restart (a fresh initialisation would get less "
+                  "of the budget than this one had)")
+
+    def restarted(self, step: int, n: int, why: str) -> None:
+        self.note(f"step {step}: {why}; restart {n} from a fresh initialisation")
 
     def stop(self) -> None:
         if self.bar is not None:

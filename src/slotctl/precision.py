@@ -58,6 +58,14 @@ def cpu_summary() -> str:
             + (f" (SLOTCTL_CPU_BF16={os.environ['SLOTCTL_CPU_BF16']} overrides the CPU's flags)" if forced else ""))
 
 
+def check_device(device: str, choices: tuple[str, ...] = ("cpu", "cuda")) -> None:
+    """A --device value this machine can run: one of `choices`, and cuda only where torch sees a GPU."""
+    if device not in choices:
+        raise ValueError(f"--device must be {', '.join(choices[:-1])} or {choices[-1]}, got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
+
+
 def resolve(precision: str, device: torch.device | str) -> str:
     """'bf16' or 'fp32': what `precision` (auto | bf16 | fp32) runs as on `device`."""
     validate(precision)

@@ -1,160 +1,148 @@
-"""Human-readable summaries (rich tables on stderr)."""
+"""The pipeline's results beside the paper's: read the stages' --json outputs in a results folder, write report.md.
+
+A results folder (what `make demo` fills) holds one JSON file per stage, named below, optional `times/<stage>.s`
+files (seconds the stage took), and the pictures the stages wrote. Missing stages are reported as missing.
+"""
 
 from __future__ import annotations
 
+import json
+import os
+import platform
+from datetime import datetime, timezone
 from pathlib import Path
 
-from rich.table import Table
-
-from slotctl.console import err
-
-
-def _bytes(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return str(n)
-
-
-def print_dataset_summary(s: dict) -> None:
-    t = Table(title=f"dataset {s['path']}", show_header=False, title_justify="left")
-    t.add_column(style="bold")
-    t.add_column()
-    state = "complete" if s["complete"] else "in progress / interrupted (resume with --resume)"
-    rows = [
-        ("format", f"{s['format']} v{s['format_version']} ({state})"),
-        ("episodes", f"{s['episodes']} of {s['episodes_total']} planned" + (f", shard {s['shard']}" if s.get("shard") not in (None, "0/1") else "")),
-        ("frames / pushes", f"{s['frames']} / {s['pushes']}"),
-        ("splits", ", ".join(f"{k} {v}" for k, v in s["splits"].items())),
-        ("objects", f"{s['object_set']}: " + ", ".join(f"{k}={v}" for k, v in s["objects"].items())),
-        ("camera / size", f"{s['camera']}, {s['image_size']}x{s['image_size']}"),
-        ("seed / directed", f"{s['seed']} / {s['directed']}" + (", arm retracted" if s.get("retract") else "")),
-        ("versions", ", ".join(f"{k} {v}" for k, v in (s.get("versions") or {}).items())),
-        ("size on disk", _bytes(s["size_bytes"])),
-    ]
-    if "check" in s:
-        rows.append(("check", "[green]ok[/]" if s["check"]["ok"] else f"[red]{len(s['check']['problems'])} problem(s)[/]"))
-    for k, v in rows:
-        t.add_row(k, v)
-    err.print(t)
+# The paper's Table I (object discovery, x1e-2 for MSE and LPIPS) and Table II (single-step dynamics).
+PAPER = {
+    "SlotTransport": {"mse": 0.0017, "lpips": 0.0129, "miou": 0.934},
+    "SlotAttention": {"mse": 0.0043, "lpips": 0.0479, "miou": 0.505},
+    "SlotGNN": {"mse_1step": 0.0014, "miou_1step": 0.869},
+    "SlotMLP": {"mse_1step": 0.0032, "miou_1step": 0.726},
+}
+STAGES = [("collect-train", "collect training episodes"), ("collect-test", "collect held-out episodes"),
+          ("train-transport", "train SlotTransport"), ("train-slot-attention", "train Slot Attention baseline"),
+          ("eval-transport", "evaluate SlotTransport"), ("eval-slot-attention", "evaluate Slot Attention"),
+          ("train-gnn", "train SlotGNN"), ("train-mlp", "train SlotMLP"), ("eval-dynamics", "evaluate dynamics"),
+          ("rollout", "one rollout"), ("plan", "simulated planning trials")]
 
 
-def print_eval(r: dict) -> None:
-    t = Table(title=f"evaluate {r['checkpoint']} on {r['data']} ({r['split']}, {r['n_images']} images)",
-              title_justify="left")
-    for col in ("model", "MSE (x1e-2)", "LPIPS (x1e-2)", "mIoU %", "consistent mIoU %"):
-        t.add_column(col, justify="right")
-    lp = "n/a" if r["lpips"] is None else f"{100 * r['lpips']:.2f}"
-    name = "SlotTransport" if r.get("transport", True) else "SlotAttention"
-    t.add_row(name, f"{100 * r['mse']:.3f}", lp, f"{100 * r['miou']:.1f}", f"{100 * r['miou_consistent']:.1f}")
-    err.print(t)
-    if r.get("entities"):
-        t = Table(title="per entity, slots held per episode", title_justify="left")
-        for col in ("entity", "IoU %", "wrong pixels at its edge %"):
-            t.add_column(col, justify="right")
-        pct = lambda x: "n/a" if x is None else f"{100 * x:.1f}"  # noqa: E731
-        for e in r["entities"]:
-            t.add_row(e["name"], pct(e["iou"]), pct(e["edge_share"]))
-        err.print(t)
-    if r.get("lpips_error"):
-        err.print(f"[yellow]note:[/] {r['lpips_error']}")
-    if r.get("picture"):
-        err.print(f"slot masks beside ground truth: {r['picture']}")
+def _load(folder: Path, name: str) -> dict | None:
+    path = folder / f"{name}.json"
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError:
+        raise ValueError(f"{path}: not valid JSON (an interrupted stage?); delete it and rerun make demo")
 
 
-def _plan(s: dict) -> str:
-    """The run's planned steps and where its schedules sit in them."""
-    if not s.get("planned_steps"):
-        return "not recorded (schedules counted steps)"
-    where = ", ".join(f"{k} {v:,}" for k, v in (s.get("schedule_steps") or {}).items() if v is not None)
-    return f"{s['planned_steps']:,}" + (f" ({where})" if where else "")
+def _seconds(folder: Path, name: str) -> float | None:
+    path = folder / "times" / f"{name}.s"
+    try:
+        return float(path.read_text().strip())
+    except (OSError, ValueError):
+        return None
 
 
-def print_checkpoint(s: dict) -> None:
-    t = Table(title=f"checkpoint {s['path']}", show_header=False, title_justify="left")
-    t.add_column(style="bold")
-    t.add_column()
-    ds = s.get("dataset") or {}
-    rows = [("kind", f"{s['kind']} (schema v{s['schema_version']}, slotctl {s['slotctl_version']})"),
-            ("step", str(s["step"])), ("parameters", f"{s['parameters']:,}"), ("fingerprint", s["fingerprint"]),
-            ("precision", s.get("precision") or "not recorded"),
-            ("planned steps", _plan(s)),
-            ("model", ", ".join(f"{k}={v}" for k, v in (s.get("model") or {}).items())),
-            ("dataset", f"{ds.get('path')} (fingerprint {ds.get('fingerprint')})"),
-            ("metrics", ", ".join(f"{k}={v}" for k, v in (s.get("metrics") or {}).items())),
-            ("size on disk", _bytes(s["size_bytes"]))]
-    init = s.get("init") or {}
-    if init.get("restarts"):
-        rows.insert(2, ("restarts", f"{init['restarts']}, this initialisation from step {init['origin']} "
-                                    f"({'; '.join(init['why'])})"))
-    for k, v in rows:
-        t.add_row(k, v)
-    err.print(t)
+def gather(folder: str | os.PathLike) -> dict:
+    """Every stage's summary, its time, and the rows of the comparison table."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"{folder}: no such results folder (run make demo first)")
+    s = {name: _load(folder, name) for name, _ in STAGES}
+    if not any(s.values()):
+        raise ValueError(f"{folder}: holds none of the stage results ({', '.join(n + '.json' for n, _ in STAGES)})")
+    rows = []  # (table, method, metric, ours, paper)
+    for name, key in (("SlotTransport", "eval-transport"), ("SlotAttention", "eval-slot-attention")):
+        r = s[key]
+        for m in ("mse", "lpips", "miou", "miou_consistent"):
+            rows.append(("I", name, m, None if r is None else r.get(m), PAPER[name].get(m)))
+    dyn = s["eval-dynamics"]
+    for r in (dyn.get("compare") or [dyn]) if dyn else []:
+        for m in ("mse_1step", "miou_1step", "miou_1step_consistent"):
+            rows.append(("II", r["name"], m, r.get(m), PAPER[r["name"]].get(m)))
+        rows.append(("II", r["name"], "rollout_mse@H", r["rollout_mse"][-1], None))
+    plan = s["plan"]
+    if plan:
+        start = [t["start_error_cm"] for t in plan.get("trials", [])]
+        if start:
+            rows.append(("plan", "goal distance at the start", "mean_final_error_cm", sum(start) / len(start), None))
+        for c in plan.get("compare", []):
+            name = {"gnn": "SlotGNN", "mlp": "SlotMLP"}[c["model"]]
+            rows.append(("plan", name, "success_rate", c["success_rate"], None))
+            rows.append(("plan", name, "mean_final_error_cm", c["mean_final_error_cm"], None))
+        if plan.get("baseline_random"):
+            rows.append(("plan", "random pushes", "success_rate", plan["baseline_random"]["success_rate"], None))
+            rows.append(("plan", "random pushes", "mean_final_error_cm",
+                         plan["baseline_random"]["mean_final_error_cm"], None))
+    times = {name: _seconds(folder, name) for name, _ in STAGES}
+    return {"folder": str(folder), "stages": s, "times": times, "rows": rows,
+            "total_s": round(sum(t for t in times.values() if t), 1)}
 
 
-def print_dynamics_eval(r: dict) -> None:
-    rows = r.get("compare") or [r]
-    t = Table(title=f"evaluate dynamics on {r['data']} ({r['split']}, {r['n_tuples']} tuples, "
-                    f"{r['n_episodes']} episodes)", title_justify="left")
-    for col in ("model", "run", "1-step MSE (x1e-2)", "1-step mIoU %", "consistent %",
-                f"rollout MSE @1 / @{r['horizon']} (x1e-2)"):
-        t.add_column(col, justify="right")
-    for x in rows:
-        t.add_row(x["name"], Path(x["checkpoint"]).parent.name, f"{100 * x['mse_1step']:.3f}", f"{100 * x['miou_1step']:.1f}",
-                  f"{100 * x['miou_1step_consistent']:.1f}",
-                  f"{100 * x['rollout_mse'][0]:.3f} / {100 * x['rollout_mse'][-1]:.3f}")
-    err.print(t)
-    if r.get("plot"):
-        err.print(f"error against horizon: {r['plot']}")
+def fmt(metric: str, v) -> str:
+    if v is None:
+        return "—"
+    if metric in ("mse", "lpips", "mse_1step", "rollout_mse@H"):
+        return f"{100 * v:.2f}"
+    if metric.startswith("miou") or metric == "success_rate":
+        return f"{100 * v:.1f}"
+    return f"{v:.2f}"
 
 
-def print_plan(r: dict) -> None:
-    a, p = r["action"], r["action_px"]
-    err.print(f"next push: ({a[0]:.3f}, {a[1]:.3f}) -> ({a[2]:.3f}, {a[3]:.3f}) normalised, "
-              f"({p[0]:.1f}, {p[1]:.1f}) -> ({p[2]:.1f}, {p[3]:.1f}) px of {r['image_size']}x{r['image_size']}")
-    err.print(f"plan of {len(r['plan'])}: " + "; ".join("(" + ", ".join(f"{x:.3f}" for x in s) + ")" for s in r["plan"]))
-    arm = "all slots" if r.get("arm_slot") is None else f"slot {r['arm_slot']} (the arm's) left out"
-    err.print(f"slot cost {r['current_cost']:.5f} now -> {r['predicted_cost']:.5f} predicted after the plan, {arm} "
-              f"({r['optimizer']}, {r['samples']} samples x {r['iters']} iterations, {r['replan_ms']:.0f} ms)")
-    if r.get("picture"):
-        err.print(f"current, goal, predicted: {r['picture']}")
+UNITS = {"mse": "MSE x1e-2", "lpips": "LPIPS x1e-2", "miou": "mIoU %", "miou_consistent": "consistent mIoU %",
+         "mse_1step": "1-step MSE x1e-2", "miou_1step": "1-step mIoU %", "miou_1step_consistent": "1-step consistent %",
+         "rollout_mse@H": "rollout MSE at H x1e-2", "success_rate": "success %", "mean_final_error_cm": "final error cm"}
 
 
-def print_sim(r: dict) -> None:
-    tc = r["trial_config"]
-    t = Table(title=f"closed-loop planning: {tc['trials']} trials, {tc['goal_pushes']}-push goals, at most "
-                    f"{tc['max_steps']} pushes, success < {tc['success_cm']} cm", title_justify="left")
-    for col in ("method", "success %", "mean final error (cm)", "mean pushes"):
-        t.add_column(col, justify="right")
-    for c in r["compare"]:
-        name = {"gnn": "SlotGNN", "mlp": "SlotMLP"}.get(c["model"], c["model"])
-        t.add_row(f"{name} ({c['name']})", f"{100 * c['success_rate']:.0f}", f"{c['mean_final_error_cm']:.2f}",
-                  f"{c['mean_pushes']:.1f}")
-    if r.get("baseline_random"):
-        b = r["baseline_random"]
-        t.add_row("random pushes", f"{100 * b['success_rate']:.0f}", f"{b['mean_final_error_cm']:.2f}",
-                  f"{b['mean_pushes']:.1f}")
-    err.print(t)
-    start = sum(x["start_error_cm"] for x in r["trials"]) / max(len(r["trials"]), 1)
-    ms = "no push planned" if r["replan_ms_mean"] is None else f"replanning {r['replan_ms_mean']} ms per push"
-    err.print(f"mean start error {start:.2f} cm; {ms}"
-              + (f"; strips in {r['out']}" if r.get("out") else ""))
+def _pictures(folder: Path, g: dict) -> list[str]:
+    out = []
+
+    def pic(rel: str, caption: str):
+        if (folder / rel).exists():
+            out.extend([f"**{caption}**", "", f"![{caption}]({rel})", ""])
+
+    pic("eval-transport.png", "SlotTransport on held-out scenes: input, reconstruction, slot masks, ground truth, "
+                              "each slot's reconstruction")
+    pic("eval-slot-attention.png", "Slot Attention baseline, same layout")
+    pic("rollout-error.png", "Rollout error against horizon (held-out episodes)")
+    pic("rollout/strip.png", "One rollout: ground truth (top), SlotGNN prediction with the pushes, predicted slot masks")
+    for p in sorted((folder / "plan").glob("trial_*.png"))[:6]:
+        pic(str(p.relative_to(folder)), f"Planning {p.stem.replace('_', ' ')}: goal, then the frames the robot saw "
+                                        f"with its push (top) and the predicted next frame (bottom)")
+    return out
 
 
-def print_results(g: dict) -> None:
-    from slotctl.results import UNITS, _fmt
+def write_markdown(g: dict, path: Path) -> Path:
+    from slotctl.precision import cpu_summary
 
-    t = Table(title=f"slotctl pipeline results ({g['folder']}) beside the paper", title_justify="left")
-    for col, just in (("table", "left"), ("method", "left"), ("metric", "left"), ("this run", "right"),
-                      ("paper", "right")):
-        t.add_column(col, justify=just)
-    last = None
+    folder = Path(g["folder"])
+    s, t = g["stages"], g["times"]
+    lines = ["# slotctl demo report", "",
+             f"Generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} on {platform.node()} "
+             f"({os.cpu_count()} CPUs, {cpu_summary()}).", ""]
+    tr = s.get("train-transport") or {}
+    col = s.get("collect-train") or {}
+    if col:
+        lines += [f"Data: {col.get('episodes')} training episodes x {col.get('config', {}).get('steps', '?')} pushes "
+                  f"(seed 0), evaluated on held-out episodes from another seed.", ""]
+    if tr:
+        lines += [f"SlotTransport: {tr.get('steps')} steps in {tr.get('seconds', 0):.0f} s "
+                  f"({tr.get('img_per_s')} img/s, {tr.get('device')}, {tr.get('precision')}).", ""]
+    sa = s.get("train-slot-attention") or {}
+    if sa:
+        lines += [f"Slot Attention baseline: {sa.get('steps')} steps in {sa.get('seconds', 0):.0f} s (a smaller "
+                  "budget than SlotTransport's: the demo shows the baseline, Table I's comparison at equal budgets "
+                  "is benchmarks/transport_quality.sh).", ""]
+    lines += ["## Measured beside the paper", "",
+              "The paper trains at larger scale (about 750 episodes, long GPU training); this run is the demo's "
+              "budget on the machine above, so the gap is expected. Numbers are measured, none are copied.", "",
+              "| table | method | metric | this run | paper |", "|---|---|---|---|---|"]
     for table, method, metric, ours, paper in g["rows"]:
-        if last is not None and table != last:
-            t.add_section()
-        last = table
-        t.add_row(table, method, UNITS[metric], _fmt(metric, ours), _fmt(metric, paper))
-    err.print(t)
-    done = {k: v for k, v in g["times"].items() if v is not None}
-    err.print("stage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in done.items()) + f"; total {g['total_s']:.0f} s")
+        lines.append(f"| {table} | {method} | {UNITS[metric]} | {fmt(metric, ours)} | {fmt(metric, paper)} |")
+    lines += ["", "## Stages", "", "| stage | seconds |", "|---|---|"]
+    for name, label in STAGES:
+        lines.append(f"| {label} | {'—' if t[name] is None else f'{t[name]:.0f}'} |")
+    lines += [f"| **total** | **{g['total_s']:.0f}** |", "", "## Pictures", ""] + _pictures(folder, g)
+    path.write_text("\n".join(lines) + "\n")
+    return path

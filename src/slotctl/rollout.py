@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from slotctl import episodes, precision
-from slotctl.eval.dynamics import decode_images, load_world
+from slotctl.loaders import decode_images, load_world
 from slotctl.slotcache import encode_frames
 
 
@@ -42,6 +42,9 @@ def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, i
     """Predict, write frames, masks, a strip, a GIF and rollout.json; returns the summary."""
     from slotctl.viz import colour, draw_push, grid, load_image, save_gif, save_png, to_uint8
 
+    precision.check_device(device)
+    if horizon is not None and horizon < 1:
+        raise ValueError(f"--horizon must be at least 1, got {horizon}")
     precision.use(precision_choice)
     world, ck = load_world(ckpt)
     size = world.transport.cfg.image_size

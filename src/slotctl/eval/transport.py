@@ -10,16 +10,10 @@ import torch
 from slotctl import checkpoint, episodes, precision
 from slotctl.data import Frames, to_float
 from slotctl.eval import metrics
-from slotctl.models.transport import SlotTransport, TransportConfig
+from slotctl.loaders import load_transport
 
 LPIPS_HELP = ("the lpips AlexNet backbone needs torchvision's alexnet-owt-7be5be79.pth; put it in "
               "$TORCH_HOME/hub/checkpoints/ (default ~/.cache/torch/hub/checkpoints/) on a machine without network")
-
-
-def load_model(ck: checkpoint.Checkpoint) -> SlotTransport:
-    model = SlotTransport(checkpoint.model_config(TransportConfig, ck))
-    model.load_state_dict(ck.model)
-    return model.eval()
 
 
 def lpips_model():
@@ -64,7 +58,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     precision.use(precision_choice)
     ck = checkpoint.load(ckpt, kind="transport")
     ds = episodes.Dataset.open(data)
-    model = load_model(ck).to(device)
+    model = load_transport(ck).to(device)
     if ds.size != model.cfg.image_size:
         raise ValueError(f"{data}: images are {ds.size}px but {ck.path} was trained on {model.cfg.image_size}px")
     frames = Frames(ds, split, "memory", with_masks=True)

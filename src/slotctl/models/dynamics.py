@@ -2,32 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-
-@dataclass(frozen=True)
-class DynamicsConfig:
-    """Shapes of a dynamics model over K slots of size d and a 4-number push a_t."""
-
-    num_slots: int
-    slot_dim: int
-    model: str = "gnn"  # gnn | mlp
-    hidden: int = 128  # edge embedding and MLP width
-    rounds: int = 1  # message-passing rounds (gnn)
-    action_dim: int = 4
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    def validate(self) -> None:
-        if self.model not in ("gnn", "mlp"):
-            raise ValueError(f"--model must be gnn or mlp, got {self.model!r}")
-        if self.rounds < 1:
-            raise ValueError(f"--rounds must be at least 1, got {self.rounds}")
+from slotctl.models.config import DynamicsConfig
 
 
 def mlp(i: int, h: int, o: int) -> nn.Sequential:
@@ -71,24 +50,24 @@ class SlotGNN(nn.Module):
         b, k, d = z.shape
         h = self.cfg.hidden
         lin1, norm, lin2, lin3 = self.f_edge[0], self.f_edge[1], self.f_edge[3], self.f_edge[5]
-        w_e, w_i, w_j = lin1.weight.split([h, d, d], dim=1)
-        e0_i, e0_j = self.f_e0.weight.split([d, d], dim=1)
-        act = (a * 2 - 1).unsqueeze(1).expand(b, k, -1)  # centred push, one copy per node
-        n, e = z, None
+        w_e, w_i, w_j = lin1.weight.split([h, d, d], dim=1)  # (h, h), (h, d), (h, d): f_edge's first layer per input
+        e0_i, e0_j = self.f_e0.weight.split([d, d], dim=1)  # (h, d) each: f_e0 per slot of the pair
+        act = (a * 2 - 1).unsqueeze(1).expand(b, k, -1)  # (B, K, 4): centred push, one copy per node
+        n, e = z, None  # n (B, K, d); e (B, K(K-1), h) once built, receiver-major
         for r in range(self.cfg.rounds):
             if e is None:  # e_ij = f_e0(z_i, z_j) is linear too: fold it into the node terms
-                pre_i = F.linear(n, w_e @ e0_i + w_i)
-                pre_j = F.linear(n, w_e @ e0_j + w_j, w_e @ self.f_e0.bias + lin1.bias)
-                pre = pre_i[:, self.send] + pre_j[:, self.recv]
+                pre_i = F.linear(n, w_e @ e0_i + w_i)  # (B, K, h): sender terms, per node
+                pre_j = F.linear(n, w_e @ e0_j + w_j, w_e @ self.f_e0.bias + lin1.bias)  # (B, K, h): receiver terms
+                pre = pre_i[:, self.send] + pre_j[:, self.recv]  # (B, K(K-1), h): f_edge's first layer, per edge
             else:
                 pre = F.linear(e, w_e) + F.linear(n, w_i)[:, self.send] + F.linear(n, w_j, lin1.bias)[:, self.recv]
-            hid = F.relu(lin2(F.relu(norm(pre)))).reshape(b, k, k - 1, h)
+            hid = F.relu(lin2(F.relu(norm(pre)))).reshape(b, k, k - 1, h)  # (B, K receivers, K - 1 senders, h)
             if r == self.cfg.rounds - 1:  # sum_i f_edge(...) = W3 sum_i hidden + (K - 1) b3
-                incoming = F.linear(hid.sum(2), lin3.weight, lin3.bias * (k - 1))
+                incoming = F.linear(hid.sum(2), lin3.weight, lin3.bias * (k - 1))  # (B, K, h)
             else:
-                e = lin3(hid).flatten(1, 2)
-                incoming = e.reshape(b, k, k - 1, h).sum(2)
-            n = self.f_node(torch.cat([n, incoming, act], dim=-1))
+                e = lin3(hid).flatten(1, 2)  # (B, K(K-1), h)
+                incoming = e.reshape(b, k, k - 1, h).sum(2)  # (B, K, h)
+            n = self.f_node(torch.cat([n, incoming, act], dim=-1))  # (B, K, d + h + 4) -> (B, K, d)
         return z + self.f_out(n)
 
     def reference(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:

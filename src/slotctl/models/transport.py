@@ -2,55 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import torch
 from torch import nn
 
+from slotctl.models.config import TransportConfig
 from slotctl.models.slot_attention import MIN_SCALE, SlotAttention, SoftPositionEmbed, centres, frames
-
-
-@dataclass(frozen=True)
-class TransportConfig:
-    """Shapes of SlotTransport. image_size must be a multiple of 2^dec_upsamples (f_dec's broadcast grid side)."""
-
-    image_size: int = 64
-    num_slots: int = 5
-    slot_dim: int = 64
-    enc_channels: int = 32
-    dec_channels: int = 32
-    feat_dim: int = 8  # m: channels of each slot's feature map Phi^i
-    iters: int = 3
-    transport: bool = True
-    key_position: bool = False  # True: slot attention's keys see the position embedding too (the usual recipe)
-    dec_upsamples: int = 2  # f_dec's 2x upsampling stages (0-3): its broadcast grid is image_size / 2^dec_upsamples
-    slot_frames: bool = True  # each slot carries its position and spread, and f_dec draws it in that frame
-    bilevel: bool = True  # gradients skip all but slot attention's last iteration, which passes them to the init
-    dec_refine: bool = False  # f_dec ends in a 16-channel layer and a 3x3 conv at full resolution (2.7x its cost)
-    rec_kernel: int = 1  # f_rec's first kernel: 1 per pixel, 3 with a 3x3 context
-
-    # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
-    LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
-              "rec_kernel": 3}
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @property
-    def z_dim(self) -> int:
-        """Length of a slot vector z_i: slot_dim, plus [p_y, p_x, s_y, s_x] with slot_frames."""
-        return self.slot_dim + 4 * self.slot_frames
-
-    def validate(self) -> None:
-        if self.dec_upsamples not in (0, 1, 2, 3):
-            raise ValueError(f"--dec-upsamples must be 0, 1, 2 or 3, got {self.dec_upsamples}")
-        if self.image_size % max(2, 2 ** self.dec_upsamples):
-            raise ValueError(f"image size {self.image_size} must be a multiple of {max(2, 2 ** self.dec_upsamples)} "
-                             f"for --dec-upsamples {self.dec_upsamples}")
-        if self.rec_kernel not in (1, 3):
-            raise ValueError(f"f_rec's kernel must be 1 or 3, got {self.rec_kernel}")
-        if self.num_slots < 2:
-            raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
 
 
 class Encoder(nn.Module):
@@ -123,13 +79,14 @@ class Decoder(nn.Module):
         channels with unit inner stride, the fast path for the transport's elementwise products."""
         b, k, d = slots.shape[0], slots.shape[1], self.d
         if self.slot_frames:
-            p = slots[:, :, None, None, d:d + 2]
-            s = slots[:, :, None, None, d + 2:].clamp(min=MIN_SCALE)
+            p = slots[:, :, None, None, d:d + 2]  # (B, K, 1, 1, 2): the slot's centre
+            s = slots[:, :, None, None, d + 2:].clamp(min=MIN_SCALE)  # (B, K, 1, 1, 2): its spread
+            # z broadcast on the g x g grid plus Linear((x - p) / s): (B, K, g, g, d) -> (B K, g, g, d)
             x = (slots[:, :, None, None, :d] + self.rel((self.coords - p) / s)).flatten(0, 1)
         else:
-            x = self.pos(slots.reshape(b * k, 1, 1, d).expand(-1, self.g, self.g, -1))
+            x = self.pos(slots.reshape(b * k, 1, 1, d).expand(-1, self.g, self.g, -1))  # (B K, g, g, d)
         out = self.net(x.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last)).contiguous()
-        out = out.reshape(b, k, *out.shape[1:])
+        out = out.reshape(b, k, *out.shape[1:])  # (B, K, m + 1, H, W)
         return out[:, :, :-1], out[:, :, -1:]
 
 

@@ -8,31 +8,14 @@ max_steps. The error is the mean distance in the table plane between each object
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from slotctl import precision
-from slotctl.plan.mpc import PlanConfig, SlotPlanner
-
-
-@dataclass(frozen=True)
-class TrialConfig:
-    trials: int = 10
-    max_steps: int = 10
-    goal_pushes: int = 2
-    success_cm: float = 2.0  # success: mean object error below this
-    seed: int = 1_000  # trial i uses a seed derived from (seed, i); training data used seeds 0 and 1
-    random_baseline: bool = True
-
-    def validate(self) -> None:
-        for name in ("trials", "max_steps", "goal_pushes"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
-        if self.success_cm <= 0:
-            raise ValueError(f"--success-cm must be positive, got {self.success_cm}")
+from slotctl.plan.config import PlanConfig, TrialConfig
+from slotctl.plan.mpc import SlotPlanner
 
 
 def object_error_cm(scene, goal_xy: np.ndarray) -> float:
@@ -65,7 +48,7 @@ def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
 
 
 def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int):
-    from slotctl.eval.dynamics import decode_images
+    from slotctl.loaders import decode_images
     from slotctl.viz import to_uint8
 
     z_goal = planner.encode(torch.from_numpy(goal_img.copy()))

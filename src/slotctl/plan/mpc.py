@@ -7,41 +7,11 @@ MPPI. Every sample of an iteration rolls through the dynamics in one batched cal
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
 
 import torch
 
 from slotctl import precision
-
-
-@dataclass(frozen=True)
-class PlanConfig:
-    optimizer: str = "cem"  # cem | mppi
-    horizon: int = 2  # pushes per planned sequence
-    samples: int = 512  # sequences per iteration
-    iters: int = 4
-    elite_frac: float = 0.1  # CEM: the best 10% refit the sampling distribution
-    temperature: float = 0.1  # MPPI: weights exp(-(cost - min) / (temperature * cost spread))
-    init_std: float = 0.25  # initial std of each push coordinate (the mean starts at the image centre)
-    min_std: float = 0.02
-    min_length: float = 0.03  # pushes shorter than this (normalised) are not worth a robot motion
-    arm_slot: str = "auto"  # the slot left out of the cost: auto (the one the push moves most), none, or an index
-    arm_probes: int = 256  # auto: random pushes whose one-step predictions find the arm's slot
-    seed: int = 0
-
-    def validate(self) -> None:
-        if self.optimizer not in ("cem", "mppi"):
-            raise ValueError(f"--optimizer must be cem or mppi, got {self.optimizer!r}")
-        for name in ("horizon", "samples", "iters"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
-        if not 0 < self.elite_frac <= 1:
-            raise ValueError(f"elite fraction must be in (0, 1], got {self.elite_frac}")
-        if self.arm_slot not in ("auto", "none") and not self.arm_slot.isdigit():
-            raise ValueError(f"--arm-slot must be auto, none or a slot index, got {self.arm_slot!r}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+from slotctl.plan.config import PlanConfig
 
 
 def inside(points: torch.Tensor, polygon: torch.Tensor) -> torch.Tensor:

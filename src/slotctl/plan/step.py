@@ -8,12 +8,13 @@ import numpy as np
 import torch
 
 from slotctl import precision
-from slotctl.plan.mpc import PlanConfig, SlotPlanner
+from slotctl.plan.config import PlanConfig
+from slotctl.plan.mpc import SlotPlanner
 
 
 def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", precision_choice: str = "auto"):
     """The planner of a dynamics checkpoint on `device`, its models run at `precision_choice` (auto | bf16 | fp32)."""
-    from slotctl.eval.dynamics import load_world
+    from slotctl.loaders import load_world
 
     precision.use(precision_choice)
     world, ck = load_world(ckpt)
@@ -59,7 +60,7 @@ def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: st
 def plan_picture(planner: SlotPlanner, cur: np.ndarray, goal: np.ndarray, z: torch.Tensor, actions: torch.Tensor,
                  path: Path) -> Path:
     """current (with the first push drawn), goal, and the predicted image after each planned push."""
-    from slotctl.eval.dynamics import decode_images
+    from slotctl.loaders import decode_images
     from slotctl.viz import draw_push, grid, save_png, to_uint8
 
     world = planner.world

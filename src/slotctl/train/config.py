@@ -4,6 +4,9 @@ help all read these (no torch import here, so the command line starts fast)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+
+from slotctl.models.config import DynamicsConfig
 
 PRECISIONS = ("auto", "bf16", "fp32")  # slotctl.precision holds what each runs as
 
@@ -16,7 +19,6 @@ def validate_precision(precision: str) -> None:
 # SlotTransport's schedules as fractions of the run's planned steps, and their defaults (docs/architecture.md):
 # plain slot attention before the transport fades in; position in slot attention's keys before it fades out.
 SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04}
-TRANSPORT_BATCH = 8  # train-transport's pairs per step: on 2 CPU cores, more steps beat bigger ones (docs/experiments.md)
 
 
 @dataclass(frozen=True)
@@ -57,11 +59,62 @@ class LoopConfig:
                 raise ValueError(f"--{name} must be a fraction of the run in [0, 1], got {getattr(self, name)}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ValueError(f"--time-limit must be positive minutes, got {self.time_limit}")
-        if self.device not in ("auto", "cpu", "cuda"):
-            raise ValueError(f"--device must be auto, cpu or cuda, got {self.device!r}")
-        if self.device == "cuda":
-            import torch
+        from slotctl.precision import check_device  # torch: only when a run is about to start
 
-            if not torch.cuda.is_available():
-                raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
+        check_device(self.device, ("auto", "cpu", "cuda"))
         validate_precision(self.precision)
+
+
+# Each command's loop defaults: SlotTransport takes 8 pairs a step (on 2 CPU cores more, smaller steps train further
+# in the same minutes: docs/experiments.md) and may restart stuck slots once; dynamics takes 32 windows a step.
+TRANSPORT_LOOP = LoopConfig(batch=8, restarts=1)
+DYNAMICS_LOOP = LoopConfig(batch=32)
+
+
+@dataclass(frozen=True)
+class TransportRun:
+    """What train-transport trains, beside its loop: the data, the model's flags and the schedules. None means the
+    resumed run's own value, else the default (TransportConfig's, or SCHEDULES)."""
+
+    data: Path
+    out: Path = Path("checkpoints/transport")
+    slots: int | None = None  # K; None: the dataset's objects + 2 (table and robot count as entities)
+    transport: bool = True  # False: the plain Slot Attention baseline
+    key_position: bool = False
+    dec_upsamples: int | None = None
+    slot_frames: bool | None = None
+    bilevel: bool | None = None
+    transport_warmup: float | None = None
+    key_fade: float | None = None
+    max_gap: int | None = None  # most frames between a pair's source and target; None: any
+
+    def schedules(self) -> dict:
+        return {"transport_warmup": self.transport_warmup, "key_fade": self.key_fade}
+
+    def validate(self) -> None:
+        if self.max_gap is not None and self.max_gap < 0:
+            raise ValueError(f"--max-gap must be >= 0, got {self.max_gap}")
+        for name, value in self.schedules().items():
+            if value is not None and not 0 <= value <= 0.5:
+                raise ValueError(f"--{name.replace('_', '-')} must be a fraction of the run in [0, 0.5], got {value}")
+
+
+@dataclass(frozen=True)
+class DynamicsRun:
+    """What train-gnn trains, beside its loop: the data, the frozen transport, the model's flags and the loss."""
+
+    data: Path
+    transport: Path  # the frozen SlotTransport checkpoint or run directory
+    out: Path = Path("checkpoints/gnn")
+    model: str = DynamicsConfig.model
+    rounds: int = DynamicsConfig.rounds
+    hidden: int = DynamicsConfig.hidden
+    rollout_steps: int = 1  # train through k-step rollouts fed their own predictions (1: the paper's single step)
+    image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
+    cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl
+
+    def validate(self) -> None:
+        if self.rollout_steps < 1:
+            raise ValueError(f"--rollout-steps must be at least 1, got {self.rollout_steps}")
+        if self.image_weight < 0:
+            raise ValueError(f"--image-weight must be >= 0, got {self.image_weight}")

@@ -10,7 +10,8 @@ import torch
 
 from slotctl import checkpoint, episodes, precision, slotcache
 from slotctl.data import WindowBatches, to_float
-from slotctl.models.dynamics import DynamicsConfig, WorldModel
+from slotctl.models.config import DynamicsConfig
+from slotctl.models.dynamics import WorldModel
 from slotctl.sim.workspace import workspace_uv
 
 
@@ -30,9 +31,9 @@ class DynamicsTask:
     def __post_init__(self):
         self.ds = episodes.Dataset.open(self.data)
         self.parent = checkpoint.load(self.transport_ckpt, kind="transport")
-        from slotctl.eval.transport import load_model
+        from slotctl.loaders import load_transport
 
-        transport = load_model(self.parent)
+        transport = load_transport(self.parent)
         tcfg = transport.cfg
         if self.ds.size != tcfg.image_size:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but {self.parent.path} is for "

@@ -125,7 +125,8 @@ CALIBRATE = (5, 15)  # a time-limited run's step rate is timed from its 5th step
 def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict, done: int, dist: Dist,
                       elapsed: float, planned: int | None) -> tuple[dict | None, str | None]:
     """At --restart-check of the planned steps (not before --restart-after steps) after the current initialisation,
-    with restarts left: if the task finds the model stuck (on any rank), re-initialise it in place (seed + 1000 n) and return (the new init record, None).
+    with restarts left: if the task finds the model stuck (on any rank), re-initialise it in place (seed + 1000 n)
+    and return (the new init record, None).
     Past half of the run it keeps the model and returns (None, why): a fresh start gets less of the budget than
     the stuck one had, and the learning rate may already be decaying. (None, None): not stuck, or no check due."""
     if planned is None or init["restarts"] >= cfg.restarts or not hasattr(task, "stuck") or \
@@ -166,28 +167,41 @@ class Log:
             self.fh.close()
 
 
+class _Quiet:
+    """The progress of a rank that does not print (or of a run without a console): every call does nothing."""
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: None
+
+
+def _resume(task: Task, cfg: LoopConfig, out: Path, model: nn.Module, opt) -> tuple[int, dict, int | None]:
+    """(first step, initialisation record, planned steps): the stored run's with --resume, else a fresh start's.
+    A time-limited fresh run has no plan yet: it measures its step rate first."""
+    init = {"restarts": 0, "origin": 0, "why": []}  # origin: the step the current initialisation began
+    planned = None if cfg.time_limit else cfg.steps
+    if not (cfg.resume and (out / "latest").exists()):
+        return 0, init, planned
+    ck = checkpoint.load(out, kind=task.kind)
+    model.load_state_dict(ck.model)
+    opt.load_state_dict(ck.state["optimizer"])
+    torch.set_rng_state(ck.state["rng"])
+    # the run's own plan: its schedules stay where they were
+    return ck.meta["step"], ck.meta.get("init", init), ck.meta.get("planned_steps") or planned
+
+
 def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     """Run the loop; returns the --json summary. Ctrl-C checkpoints the current step before it propagates."""
     cfg.validate()
     dist = setup(cfg)
     precision.use(cfg.precision)  # the task's checks and pictures run under it too
+    say = progress if progress is not None and dist.main else _Quiet()
     torch.manual_seed(cfg.seed)
     model = task.model.to(dist.device, memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    start, init = 0, {"restarts": 0, "origin": 0, "why": []}  # origin: the step the current initialisation began
-    planned = None if cfg.time_limit else cfg.steps  # a time-limited run plans its steps from its measured rate
-    if cfg.resume and (out / "latest").exists():
-        ck = checkpoint.load(out, kind=task.kind)
-        model.load_state_dict(ck.model)
-        opt.load_state_dict(ck.state["optimizer"])
-        torch.set_rng_state(ck.state["rng"])
-        start = ck.meta["step"]
-        init = ck.meta.get("init", init)
-        planned = ck.meta.get("planned_steps") or planned  # the run's own plan: its schedules stay where they were
+    start, init, planned = _resume(task, cfg, out, model, opt)
     if planned is not None and hasattr(task, "plan"):
         task.plan(planned)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "images").mkdir(exist_ok=True)
+    (out / "images").mkdir(parents=True, exist_ok=True)
     log = Log(out / "metrics.jsonl", dist.main)
     net = torch.nn.parallel.DistributedDataParallel(model) if dist.world > 1 else model
     net = compiled(net) if cfg.compile else net
@@ -205,15 +219,16 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
         return checkpoint.save(out, task.kind, step, meta, model.state_dict(), state)
 
     limit = cfg.time_limit * 60 if cfg.time_limit else None
-    if progress and dist.main:
-        progress.start(total=(cfg.steps - start) if not limit else None, limit=limit)
-        if cfg.compile:
-            progress.note("compiling the training step (torch.compile: up to a minute on a CPU)")
+    say.start(total=(cfg.steps - start) if not limit else None, limit=limit)
+    if cfg.compile:
+        say.compiling()
+    per_step = cfg.batch * dist.world * task.images_per_item
     t0 = time.perf_counter()
     warm_t, warm_step, done, last, batch, elapsed = None, None, start, {}, None, 0.0
     origin_s, calib_s = 0.0, None  # seconds at which the current initialisation began; at CALIBRATE[0]
     try:
         for step, batch in enumerate(loader, start=start):
+            # one optimiser step at this step's learning rate
             model.train()
             lr = cfg.lr * lr_factor(step, cfg, elapsed, (init["origin"], origin_s))
             for group in opt.param_groups:
@@ -226,26 +241,27 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
             opt.step()
             done = step + 1
             elapsed = _agreed_elapsed(time.perf_counter() - t0, dist)
-            if done - start == 5:  # throughput is measured after warm-up
+            stop = limit is not None and elapsed >= limit
+
+            # the clock: throughput after 5 warm-up steps; a time-limited run plans its steps from steps 5-15
+            if done - start == 5:
                 warm_t, warm_step = time.perf_counter(), done
             if planned is None and done - start == CALIBRATE[0]:
                 calib_s = elapsed
             elif planned is None and done - start == CALIBRATE[1]:
-                planned = planned_steps(cfg, done, elapsed, (CALIBRATE[1] - CALIBRATE[0]) / max(elapsed - calib_s, 1e-6))
+                rate = (CALIBRATE[1] - CALIBRATE[0]) / max(elapsed - calib_s, 1e-6)
+                planned = planned_steps(cfg, done, elapsed, rate)
                 if hasattr(task, "plan"):
                     task.plan(planned)
-                    if progress and dist.main:
-                        progress.note(f"planned {planned:,} steps in {cfg.time_limit:g} min at the measured rate; "
-                                      "schedules placed as fractions of them")
-            stop = limit is not None and elapsed >= limit
+                    say.planned(planned, cfg.time_limit)
+
+            # logs, pictures, held-out checks
             if done % cfg.log_every == 0 or done == cfg.steps or stop:
-                rate = _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item)
                 last = {"step": done, "loss": round(loss.item(), 6), "lr": lr,
-                        "grad_norm": round(grad_norm.item(), 4), "img_per_s": rate,
+                        "grad_norm": round(grad_norm.item(), 4), "img_per_s": _rate(warm_t, warm_step, done, per_step),
                         "elapsed_s": round(elapsed, 1), **logs}
                 log.write(**last)
-                if progress and dist.main:
-                    progress.update(done - start, elapsed, last)
+                say.update(done - start, elapsed, last)
             if dist.main and cfg.image_every and done % cfg.image_every == 0:
                 task.picture(model, batch, dist.device, out / "images" / f"step_{done:07d}.png")
             if dist.main and cfg.eval_every and done % cfg.eval_every == 0:
@@ -253,22 +269,19 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
                 if ev:
                     log.write(step=done, **{f"eval_{k}": v for k, v in ev.items()})
                     last.update({f"eval_{k}": v for k, v in ev.items()})
-                    if progress:
-                        progress.note(f"step {done}: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.items()
-                                                                  if isinstance(v, float)))
+                    say.evaluated(done, ev)
+
+            # the stuck check: a fresh initialisation, or (past half of the run) the model kept
             fresh, kept = (None, None) if stop else _restart_if_stuck(task, model, cfg, init, done, dist, elapsed,
                                                                       planned)
             if kept:
                 log.write(step=done, stuck_kept=kept)
-                if progress and dist.main:
-                    progress.note(f"step {done}: {kept}; past half of the run, so no restart (a fresh "
-                                  "initialisation would get less of the budget than this one had)")
+                say.stuck_kept(done, kept)
             elif fresh:
                 init, opt, origin_s = fresh, torch.optim.Adam(model.parameters(), lr=cfg.lr), elapsed
                 log.write(step=done, restart=init["restarts"], why=init["why"][-1])
-                if progress and dist.main:
-                    progress.note(f"step {done}: {init['why'][-1]}; restart {init['restarts']} from a fresh "
-                                  "initialisation")
+                say.restarted(done, init["restarts"], init["why"][-1])
+
             if cfg.ckpt_every and done % cfg.ckpt_every == 0 and done < cfg.steps and not stop:
                 save(done, last)
             if stop:
@@ -278,19 +291,18 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
         raise
     finally:
         log.close()
-        if progress and dist.main:
-            progress.stop()
+        say.stop()
     seconds = time.perf_counter() - t0
-    rate = _rate(warm_t, warm_step, done, cfg.batch * dist.world * task.images_per_item)
     if dist.main and cfg.image_every and batch is not None:
         task.picture(model, batch, dist.device, out / "images" / f"step_{done:07d}.png")
     path = save(done, last) if done > start or not (out / "latest").exists() else checkpoint.resolve(out)
     if dist.world > 1:
         torch.distributed.barrier()
-    return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2), "img_per_s": rate,
-            "final_loss": last.get("loss"), "checkpoint": str(path) if path else None, "run_dir": str(out),
-            "device": str(dist.device), "precision": "bf16" if dtype else "fp32", "world_size": dist.world,
-            "planned_steps": planned, "restarts": init["restarts"], "compiled_graphs": compiled_graphs() if cfg.compile else 0, "metrics": last}
+    return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2),
+            "img_per_s": _rate(warm_t, warm_step, done, per_step), "final_loss": last.get("loss"),
+            "checkpoint": str(path) if path else None, "run_dir": str(out), "device": str(dist.device),
+            "precision": "bf16" if dtype else "fp32", "world_size": dist.world, "planned_steps": planned,
+            "restarts": init["restarts"], "compiled_graphs": compiled_graphs() if cfg.compile else 0, "metrics": last}
 
 
 def _rate(warm_t, warm_step, done, per_step) -> float | None:

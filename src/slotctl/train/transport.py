@@ -9,7 +9,8 @@ import torch
 
 from slotctl import episodes, precision
 from slotctl.data import Frames, PairBatches, to_float
-from slotctl.models.transport import SlotTransport, TransportConfig
+from slotctl.models.config import TransportConfig
+from slotctl.models.transport import SlotTransport
 
 
 def transport_mix(step: int, warmup: int | None) -> float:

@@ -1,0 +1,69 @@
+"""The models' shapes and their defaults, torch-free, so the command line reads them without loading torch."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """Shapes of SlotTransport. image_size must be a multiple of 2^dec_upsamples (f_dec's broadcast grid side)."""
+
+    image_size: int = 64
+    num_slots: int = 5
+    slot_dim: int = 64
+    enc_channels: int = 32
+    dec_channels: int = 32
+    feat_dim: int = 8  # m: channels of each slot's feature map Phi^i
+    iters: int = 3
+    transport: bool = True
+    key_position: bool = False  # True: slot attention's keys see the position embedding too (the usual recipe)
+    dec_upsamples: int = 2  # f_dec's 2x upsampling stages (0-3): its broadcast grid is image_size / 2^dec_upsamples
+    slot_frames: bool = True  # each slot carries its position and spread, and f_dec draws it in that frame
+    bilevel: bool = True  # gradients skip all but slot attention's last iteration, which passes them to the init
+    dec_refine: bool = False  # f_dec ends in a 16-channel layer and a 3x3 conv at full resolution (2.7x its cost)
+    rec_kernel: int = 1  # f_rec's first kernel: 1 per pixel, 3 with a 3x3 context
+
+    # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
+    LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
+              "rec_kernel": 3}
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def z_dim(self) -> int:
+        """Length of a slot vector z_i: slot_dim, plus [p_y, p_x, s_y, s_x] with slot_frames."""
+        return self.slot_dim + 4 * self.slot_frames
+
+    def validate(self) -> None:
+        if self.dec_upsamples not in (0, 1, 2, 3):
+            raise ValueError(f"--dec-upsamples must be 0, 1, 2 or 3, got {self.dec_upsamples}")
+        if self.image_size % max(2, 2 ** self.dec_upsamples):
+            raise ValueError(f"image size {self.image_size} must be a multiple of {max(2, 2 ** self.dec_upsamples)} "
+                             f"for --dec-upsamples {self.dec_upsamples}")
+        if self.rec_kernel not in (1, 3):
+            raise ValueError(f"f_rec's kernel must be 1 or 3, got {self.rec_kernel}")
+        if self.num_slots < 2:
+            raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """Shapes of a dynamics model over K slots of size d and a 4-number push a_t."""
+
+    num_slots: int
+    slot_dim: int
+    model: str = "gnn"  # gnn | mlp
+    hidden: int = 128  # edge embedding and MLP width
+    rounds: int = 1  # message-passing rounds (gnn)
+    action_dim: int = 4
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def validate(self) -> None:
+        if self.model not in ("gnn", "mlp"):
+            raise ValueError(f"--model must be gnn or mlp, got {self.model!r}")
+        if self.rounds < 1:
+            raise ValueError(f"--rounds must be at least 1, got {self.rounds}")

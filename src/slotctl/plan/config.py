@@ -1,0 +1,52 @@
+"""The planner's and the simulated trials' settings and their defaults (torch-free: the command line reads them)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    optimizer: str = "cem"  # cem | mppi
+    horizon: int = 2  # pushes per planned sequence
+    samples: int = 512  # sequences per iteration
+    iters: int = 4
+    elite_frac: float = 0.1  # CEM: the best 10% refit the sampling distribution
+    temperature: float = 0.1  # MPPI: weights exp(-(cost - min) / (temperature * cost spread))
+    init_std: float = 0.25  # initial std of each push coordinate (the mean starts at the image centre)
+    min_std: float = 0.02
+    min_length: float = 0.03  # pushes shorter than this (normalised) are not worth a robot motion
+    arm_slot: str = "auto"  # the slot left out of the cost: auto (the one the push moves most), none, or an index
+    arm_probes: int = 256  # auto: random pushes whose one-step predictions find the arm's slot
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.optimizer not in ("cem", "mppi"):
+            raise ValueError(f"--optimizer must be cem or mppi, got {self.optimizer!r}")
+        for name in ("horizon", "samples", "iters"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
+        if not 0 < self.elite_frac <= 1:
+            raise ValueError(f"elite fraction must be in (0, 1], got {self.elite_frac}")
+        if self.arm_slot not in ("auto", "none") and not self.arm_slot.isdigit():
+            raise ValueError(f"--arm-slot must be auto, none or a slot index, got {self.arm_slot!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    trials: int = 10
+    max_steps: int = 10
+    goal_pushes: int = 2
+    success_cm: float = 2.0  # success: mean object error below this
+    seed: int = 1_000  # trial i uses a seed derived from (seed, i); training data used seeds 0 and 1
+    random_baseline: bool = True
+
+    def validate(self) -> None:
+        for name in ("trials", "max_steps", "goal_pushes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+        if self.success_cm <= 0:
+            raise ValueError(f"--success-cm must be positive, got {self.success_cm}")

@@ -1,0 +1,160 @@
+"""The rich tables commands print on stderr: datasets, checkpoints, evaluations, plans, the report's table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rich.table import Table
+
+from slotctl.console import err
+
+
+def _bytes(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return str(n)
+
+
+def print_dataset_summary(s: dict) -> None:
+    t = Table(title=f"dataset {s['path']}", show_header=False, title_justify="left")
+    t.add_column(style="bold")
+    t.add_column()
+    state = "complete" if s["complete"] else "in progress / interrupted (resume with --resume)"
+    rows = [
+        ("format", f"{s['format']} v{s['format_version']} ({state})"),
+        ("episodes", f"{s['episodes']} of {s['episodes_total']} planned" + (f", shard {s['shard']}" if s.get("shard") not in (None, "0/1") else "")),
+        ("frames / pushes", f"{s['frames']} / {s['pushes']}"),
+        ("splits", ", ".join(f"{k} {v}" for k, v in s["splits"].items())),
+        ("objects", f"{s['object_set']}: " + ", ".join(f"{k}={v}" for k, v in s["objects"].items())),
+        ("camera / size", f"{s['camera']}, {s['image_size']}x{s['image_size']}"),
+        ("seed / directed", f"{s['seed']} / {s['directed']}" + (", arm retracted" if s.get("retract") else "")),
+        ("versions", ", ".join(f"{k} {v}" for k, v in (s.get("versions") or {}).items())),
+        ("size on disk", _bytes(s["size_bytes"])),
+    ]
+    if "check" in s:
+        rows.append(("check", "[green]ok[/]" if s["check"]["ok"] else f"[red]{len(s['check']['problems'])} problem(s)[/]"))
+    for k, v in rows:
+        t.add_row(k, v)
+    err.print(t)
+
+
+def print_eval(r: dict) -> None:
+    t = Table(title=f"evaluate {r['checkpoint']} on {r['data']} ({r['split']}, {r['n_images']} images)",
+              title_justify="left")
+    for col in ("model", "MSE (x1e-2)", "LPIPS (x1e-2)", "mIoU %", "consistent mIoU %"):
+        t.add_column(col, justify="right")
+    lp = "n/a" if r["lpips"] is None else f"{100 * r['lpips']:.2f}"
+    name = "SlotTransport" if r.get("transport", True) else "SlotAttention"
+    t.add_row(name, f"{100 * r['mse']:.3f}", lp, f"{100 * r['miou']:.1f}", f"{100 * r['miou_consistent']:.1f}")
+    err.print(t)
+    if r.get("entities"):
+        t = Table(title="per entity, slots held per episode", title_justify="left")
+        for col in ("entity", "IoU %", "wrong pixels at its edge %"):
+            t.add_column(col, justify="right")
+        pct = lambda x: "n/a" if x is None else f"{100 * x:.1f}"  # noqa: E731
+        for e in r["entities"]:
+            t.add_row(e["name"], pct(e["iou"]), pct(e["edge_share"]))
+        err.print(t)
+    if r.get("lpips_error"):
+        err.print(f"[yellow]note:[/] {r['lpips_error']}")
+    if r.get("picture"):
+        err.print(f"slot masks beside ground truth: {r['picture']}")
+
+
+def _plan(s: dict) -> str:
+    """The run's planned steps and where its schedules sit in them."""
+    if not s.get("planned_steps"):
+        return "not recorded (schedules counted steps)"
+    where = ", ".join(f"{k} {v:,}" for k, v in (s.get("schedule_steps") or {}).items() if v is not None)
+    return f"{s['planned_steps']:,}" + (f" ({where})" if where else "")
+
+
+def print_checkpoint(s: dict) -> None:
+    t = Table(title=f"checkpoint {s['path']}", show_header=False, title_justify="left")
+    t.add_column(style="bold")
+    t.add_column()
+    ds = s.get("dataset") or {}
+    rows = [("kind", f"{s['kind']} (schema v{s['schema_version']}, slotctl {s['slotctl_version']})"),
+            ("step", str(s["step"])), ("parameters", f"{s['parameters']:,}"), ("fingerprint", s["fingerprint"]),
+            ("precision", s.get("precision") or "not recorded"),
+            ("planned steps", _plan(s)),
+            ("model", ", ".join(f"{k}={v}" for k, v in (s.get("model") or {}).items())),
+            ("dataset", f"{ds.get('path')} (fingerprint {ds.get('fingerprint')})"),
+            ("metrics", ", ".join(f"{k}={v}" for k, v in (s.get("metrics") or {}).items())),
+            ("size on disk", _bytes(s["size_bytes"]))]
+    init = s.get("init") or {}
+    if init.get("restarts"):
+        rows.insert(2, ("restarts", f"{init['restarts']}, this initialisation from step {init['origin']} "
+                                    f"({'; '.join(init['why'])})"))
+    for k, v in rows:
+        t.add_row(k, v)
+    err.print(t)
+
+
+def print_dynamics_eval(r: dict) -> None:
+    rows = r.get("compare") or [r]
+    t = Table(title=f"evaluate dynamics on {r['data']} ({r['split']}, {r['n_tuples']} tuples, "
+                    f"{r['n_episodes']} episodes)", title_justify="left")
+    for col in ("model", "run", "1-step MSE (x1e-2)", "1-step mIoU %", "consistent %",
+                f"rollout MSE @1 / @{r['horizon']} (x1e-2)"):
+        t.add_column(col, justify="right")
+    for x in rows:
+        t.add_row(x["name"], Path(x["checkpoint"]).parent.name, f"{100 * x['mse_1step']:.3f}", f"{100 * x['miou_1step']:.1f}",
+                  f"{100 * x['miou_1step_consistent']:.1f}",
+                  f"{100 * x['rollout_mse'][0]:.3f} / {100 * x['rollout_mse'][-1]:.3f}")
+    err.print(t)
+    if r.get("plot"):
+        err.print(f"error against horizon: {r['plot']}")
+
+
+def print_plan(r: dict) -> None:
+    a, p = r["action"], r["action_px"]
+    err.print(f"next push: ({a[0]:.3f}, {a[1]:.3f}) -> ({a[2]:.3f}, {a[3]:.3f}) normalised, "
+              f"({p[0]:.1f}, {p[1]:.1f}) -> ({p[2]:.1f}, {p[3]:.1f}) px of {r['image_size']}x{r['image_size']}")
+    err.print(f"plan of {len(r['plan'])}: " + "; ".join("(" + ", ".join(f"{x:.3f}" for x in s) + ")" for s in r["plan"]))
+    arm = "all slots" if r.get("arm_slot") is None else f"slot {r['arm_slot']} (the arm's) left out"
+    err.print(f"slot cost {r['current_cost']:.5f} now -> {r['predicted_cost']:.5f} predicted after the plan, {arm} "
+              f"({r['optimizer']}, {r['samples']} samples x {r['iters']} iterations, {r['replan_ms']:.0f} ms)")
+    if r.get("picture"):
+        err.print(f"current, goal, predicted: {r['picture']}")
+
+
+def print_sim(r: dict) -> None:
+    tc = r["trial_config"]
+    t = Table(title=f"closed-loop planning: {tc['trials']} trials, {tc['goal_pushes']}-push goals, at most "
+                    f"{tc['max_steps']} pushes, success < {tc['success_cm']} cm", title_justify="left")
+    for col in ("method", "success %", "mean final error (cm)", "mean pushes"):
+        t.add_column(col, justify="right")
+    for c in r["compare"]:
+        name = {"gnn": "SlotGNN", "mlp": "SlotMLP"}.get(c["model"], c["model"])
+        t.add_row(f"{name} ({c['name']})", f"{100 * c['success_rate']:.0f}", f"{c['mean_final_error_cm']:.2f}",
+                  f"{c['mean_pushes']:.1f}")
+    if r.get("baseline_random"):
+        b = r["baseline_random"]
+        t.add_row("random pushes", f"{100 * b['success_rate']:.0f}", f"{b['mean_final_error_cm']:.2f}",
+                  f"{b['mean_pushes']:.1f}")
+    err.print(t)
+    start = sum(x["start_error_cm"] for x in r["trials"]) / max(len(r["trials"]), 1)
+    ms = "no push planned" if r["replan_ms_mean"] is None else f"replanning {r['replan_ms_mean']} ms per push"
+    err.print(f"mean start error {start:.2f} cm; {ms}"
+              + (f"; strips in {r['out']}" if r.get("out") else ""))
+
+
+def print_results(g: dict) -> None:
+    from slotctl.report import UNITS, fmt
+
+    t = Table(title=f"slotctl pipeline results ({g['folder']}) beside the paper", title_justify="left")
+    for col, just in (("table", "left"), ("method", "left"), ("metric", "left"), ("this run", "right"),
+                      ("paper", "right")):
+        t.add_column(col, justify=just)
+    last = None
+    for table, method, metric, ours, paper in g["rows"]:
+        if last is not None and table != last:
+            t.add_section()
+        last = table
+        t.add_row(table, method, UNITS[metric], fmt(metric, ours), fmt(metric, paper))
+    err.print(t)
+    done = {k: v for k, v in g["times"].items() if v is not None}
+    err.print("stage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in done.items()) + f"; total {g['total_s']:.0f} s")
