@@ -154,6 +154,9 @@ def test_evaluate_compares_dynamics_checkpoints(dyn, small_dataset, tmp_path):
     assert len(out["rollout_mse"]) == 3 and all(0 < v < 1 for v in out["rollout_mse"])  # H = episode length
     assert [c["model"] for c in out["compare"]] == ["gnn", "mlp"]
     assert (tmp_path / "plot.png").stat().st_size > 0
+    for ref in ("no_change", "ceiling"):  # the reference rows, in --json too
+        assert set(out[ref]) == {"mse_1step", "miou_1step"} and 0 < out[ref]["mse_1step"] < 1
+    assert sum(v["n"] for v in out["by_push"].values()) == out["n_tuples"]
 
 
 def test_rollout_from_an_episode_and_from_files(dyn, small_dataset, tmp_path):
@@ -214,3 +217,44 @@ def test_multi_step_rollout_training(dyn, trained, small_dataset, tmp_path):
     bad = slotctl("train-gnn", small_dataset[0], "--transport", trained[0], "--out", tmp_path / "k9",
                   "--rollout-steps", "9", "--cache-dir", dyn[1], check=False)
     assert bad.returncode == 2 and "--rollout-steps" in bad.stderr
+
+
+def test_moved_split_on_known_poses():
+    """A push moved an object when one moved more than 5 mm in the table plane; lifting (z) does not count."""
+    from slotctl.eval.dynamics import moved_objects
+
+    p = np.zeros((4, 2, 3))
+    p[1:, 0, 0] = 0.01  # push 0 moves object 0 by 1 cm
+    p[2:, 1, 1] = 0.003  # push 1 moves object 1 by 3 mm: under the threshold, the arm alone
+    p[3:, 1, 2] = 0.05  # push 2 lifts object 1 straight up: no motion in the table plane
+    other = np.zeros((2, 2, 3))
+    other[1, 1, :2] = 0.004  # a second episode: 4 mm along each axis, 5.7 mm in the plane
+    assert moved_objects([p, other]).tolist() == [True, False, False, True]
+
+
+@torch.no_grad()
+def test_reference_rows_on_hand_made_cases(dyn, small_dataset):
+    """A dynamics model that is the identity scores exactly no_change; the ceiling is SlotTransport's own
+    reconstruction of I_t+1; the moved / still split covers every tuple."""
+    from slotctl import episodes, precision
+    from slotctl.data import Frames, to_float
+    from slotctl.eval import metrics
+    from slotctl.eval.dynamics import evaluate_one, moved_objects
+    from slotctl.loaders import load_world
+
+    precision.use("fp32")
+    world, ck = load_world(dyn[0] / "gnn")
+    world.dynamics.f_out.weight.zero_()
+    world.dynamics.f_out.bias.zero_()  # z^{t+1} = z^t + 0
+    ds = episodes.Dataset.open(small_dataset[0])
+    frames = Frames(ds, "all", "memory", with_masks=True)
+    actions = [ds.read(e, "actions") for e in frames.episodes]
+    moved = moved_objects([ds.read(e, "object_pos") for e in frames.episodes])
+    r = evaluate_one(world, ck, frames, actions, len(ds.legend), "cpu", 3, moved)
+    assert r["mse_1step"] == r["no_change"]["mse_1step"] and r["miou_1step"] == r["no_change"]["miou_1step"]
+    nxt = torch.from_numpy(np.concatenate([o + np.arange(1, k) for o, k in zip(frames.offsets, frames.lengths)]))
+    x = to_float(frames.images[nxt], "cpu", channels_last=False)
+    own = metrics.mse(world.transport(x)["recon"].float().clamp(0, 1), x).mean()
+    assert abs(r["ceiling"]["mse_1step"] - float(own)) < 1e-5
+    assert sum(v["n"] for v in r["by_push"].values()) == r["n_tuples"] == len(moved)
+    assert r["by_push"].get("moved", {"n": 0})["n"] == int(moved.sum())

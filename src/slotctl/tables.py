@@ -101,10 +101,24 @@ def print_dynamics_eval(r: dict) -> None:
                 f"rollout MSE @1 / @{r['horizon']} (x1e-2)"):
         t.add_column(col, justify="right")
     for x in rows:
-        t.add_row(x["name"], Path(x["checkpoint"]).parent.name, f"{100 * x['mse_1step']:.3f}", f"{100 * x['miou_1step']:.1f}",
-                  f"{100 * x['miou_1step_consistent']:.1f}",
+        t.add_row(x["name"], Path(x["checkpoint"]).parent.name, f"{100 * x['mse_1step']:.3f}",
+                  f"{100 * x['miou_1step']:.1f}", f"{100 * x['miou_1step_consistent']:.1f}",
                   f"{100 * x['rollout_mse'][0]:.3f} / {100 * x['rollout_mse'][-1]:.3f}")
+    if "no_change" in r:  # the references, on the first checkpoint's slots
+        t.add_section()
+        for label, key in (("no change", "no_change"), ("ceiling", "ceiling")):
+            t.add_row(label, "", f"{100 * r[key]['mse_1step']:.3f}", f"{100 * r[key]['miou_1step']:.1f}", "", "")
     err.print(t)
+    if r.get("by_push"):
+        s = Table(title="1-step MSE (x1e-2), pushes that moved an object or not", title_justify="left")
+        for col in ("model", *(f"{k} ({v['n']})" for k, v in r["by_push"].items())):
+            s.add_column(col, justify="right")
+        for x in rows:
+            s.add_row(x["name"], *(f"{100 * v['mse_1step']:.3f}" for v in x["by_push"].values()))
+        s.add_section()
+        for label, key in (("no change", "no_change_mse"), ("ceiling", "ceiling_mse")):
+            s.add_row(label, *(f"{100 * v[key]:.3f}" for v in r["by_push"].values()))
+        err.print(s)
     if r.get("plot"):
         err.print(f"error against horizon: {r['plot']}")
 

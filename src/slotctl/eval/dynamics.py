@@ -15,12 +15,22 @@ from slotctl.models.dynamics import WorldModel
 from slotctl.slotcache import encode_frames
 
 MODEL_NAMES = {"gnn": "SlotGNN", "mlp": "SlotMLP"}
+MOVED_M = 0.005  # a push moved an object when one of them moved more than this in the table plane (metres)
+
+
+def moved_objects(poses: list[np.ndarray]) -> np.ndarray:
+    """(tuples,) bool, over every (I_t, a_t, I_t+1) of episodes with object positions (T + 1, N, 3): whether the
+    push moved any object more than MOVED_M in the table plane (a push can move the arm alone)."""
+    return np.concatenate([np.linalg.norm(p[1:, :, :2] - p[:-1, :, :2], axis=-1).max(-1) > MOVED_M for p in poses])
 
 
 @torch.no_grad()
 def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, actions: list[np.ndarray],
-                 num_entities: int, device, horizon: int = 10) -> dict:
-    """Metrics of one dynamics model on every (I_t, a_t, I_t+1) of the frames' episodes and H-step rollouts."""
+                 num_entities: int, device, horizon: int = 10, moved: np.ndarray | None = None) -> dict:
+    """Metrics of one dynamics model on every (I_t, a_t, I_t+1) of the frames' episodes and H-step rollouts, beside
+    two references on the same tuples: `no_change` (z^{t+1} = z^t, decoded alike: a model that learned nothing)
+    and `ceiling` (I_t+1 decoded from its own slots: the best any dynamics over these slots can do); with `moved`,
+    the 1-step error of each split by whether the push moved an object."""
     dev = torch.device(device)
     z = encode_frames(world.transport, frames.images, dev)
     n, off = frames.lengths, frames.offsets
@@ -37,6 +47,10 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
     mse1 = metrics.mse(img1, truth)
     miou1 = metrics.miou(lab1, frames.masks[nxt], k, num_entities)
     miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities)
+    refs = {}
+    for name, zs in (("no_change", z[torch.from_numpy(t_idx)]), ("ceiling", z[nxt])):
+        img, lab = decode_images(world, zs, dev)
+        refs[name] = (metrics.mse(img, truth), metrics.miou(lab, frames.masks[nxt], k, num_entities))
     h = int(min(horizon, (n - 1).min()))
     a0 = torch.from_numpy(np.stack([a[:h] for a in actions])).float()
     with precision.autocast(dev):
@@ -45,11 +59,21 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
     truth_h = to_float(frames.images[torch.from_numpy(off[:, None] + np.arange(1, h + 1)).flatten()], "cpu",
                        channels_last=False)
     roll = metrics.mse(imgh, truth_h).reshape(len(n), h).mean(0)
+    by_push = {}
+    for name, sel in (("moved", moved), ("still", None if moved is None else ~moved)):
+        if sel is not None and sel.any():
+            s = torch.from_numpy(sel)
+            by_push[name] = {"n": int(sel.sum()), "mse_1step": round(float(mse1[s].mean()), 6),
+                             "miou_1step": round(float(miou1[sel].mean()), 4),
+                             **{f"{r}_mse": round(float(refs[r][0][s].mean()), 6) for r in refs}}
     return {"kind": "dynamics", "checkpoint": str(ck.path), "model": ck.meta["model"]["model"],
             "name": MODEL_NAMES[ck.meta["model"]["model"]], "step": ck.meta["step"],
             "mse_1step": round(float(mse1.mean()), 6), "miou_1step": round(float(miou1.mean()), 4),
             "miou_1step_consistent": round(float(miou1c.mean()), 4),
             "rollout_mse": [round(float(v), 6) for v in roll], "horizon": h,
+            **{r: {"mse_1step": round(float(e.mean()), 6), "miou_1step": round(float(m.mean()), 4)}
+               for r, (e, m) in refs.items()},
+            "by_push": by_push,
             "n_tuples": int(len(t_idx)), "n_episodes": int(len(n))}
 
 
@@ -60,6 +84,7 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
     ds = episodes.Dataset.open(data)
     frames = Frames(ds, split, "memory", with_masks=True)
     actions = [ds.read(e, "actions") for e in frames.episodes]
+    moved = moved_objects([ds.read(e, "object_pos") for e in frames.episodes])
     results = []
     for c in ckpts:
         world, ck = load_world(c)
@@ -67,7 +92,7 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
             raise ValueError(f"{data}: images are {ds.size}px but {ck.path} works on "
                              f"{world.transport.cfg.image_size}px")
         world.to(device)
-        results.append(evaluate_one(world, ck, frames, actions, len(ds.legend), device, horizon))
+        results.append(evaluate_one(world, ck, frames, actions, len(ds.legend), device, horizon, moved))
     out = {**results[0], "data": str(data), "split": split, "plot": str(plot) if plot else None,
            "precision": precision.active(device)}
     if len(results) > 1:
