@@ -1,17 +1,21 @@
 #!/usr/bin/env bash
-# SlotGNN / SlotMLP quality (issue 4): MINUTES of training each on the slots of a trained SlotTransport, evaluated
-# on held-out episodes (1-step MSE / mIoU, rollout MSE at 1..10), then closed-loop planning trials (issue 5).
-#   TRANSPORT=results/transport-quality/transport bash benchmarks/dynamics_quality.sh
+# SlotGNN / SlotMLP quality: MINUTES of training each on the slots of a trained SlotTransport, evaluated on held-out
+# episodes: 1-step MSE / mIoU beside the no-change and ceiling references, split by whether the push moved an
+# object, rollout MSE at 1 / 5 / 10, the slot error per entity; then closed-loop planning trials.
+#   TRANSPORT=results/transport-quality/transport-s0 bash benchmarks/dynamics_quality.sh
+#   EXTRA=--action-frame bash benchmarks/dynamics_quality.sh   # more train-gnn flags (SlotGNN only)
 # SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 TRANSPORT=${TRANSPORT:-$OUT/transport-s1}  # seed 0 stayed in the one-slot state here; take the run with the lower final_loss
 MINUTES=${MINUTES:-15}
 TRIALS=${TRIALS:-20}
+EXTRA=${EXTRA:-}  # more train-gnn flags for SlotGNN, e.g. --action-frame
 BIN=${BIN:-.venv/bin}
 for model in gnn mlp; do
+  flags=$([ "$model" = gnn ] && echo "$EXTRA" || true)
   "$BIN/slotctl" train-gnn "$OUT/train.h5" --transport "$TRANSPORT" --out "$OUT/$model" --model "$model" \
-    --time-limit "$MINUTES" --eval-every 1000 --json > "$OUT/train_$model.json"
+    --time-limit "$MINUTES" --eval-every 1000 $flags --json > "$OUT/train_$model.json"
 done
 "$BIN/slotctl" evaluate "$OUT/gnn" "$OUT/test.h5" --split all --compare "$OUT/mlp" --out "$OUT/rollout_error.png" \
   --json > "$OUT/eval_dynamics.json"
@@ -20,5 +24,5 @@ cat "$OUT/eval_dynamics.json"
 if [ -n "${SAVE:-}" ]; then
   "$BIN/python" benchmarks/record.py "$OUT" --name "$SAVE" \
     --what "SlotGNN and SlotMLP, $MINUTES minutes each on $TRANSPORT; held out: 10 episodes of seed 1; $TRIALS planning trials" \
-    --command "OUT=$OUT TRANSPORT=$TRANSPORT MINUTES=$MINUTES TRIALS=$TRIALS bash benchmarks/dynamics_quality.sh"
+    --command "OUT=$OUT TRANSPORT=$TRANSPORT MINUTES=$MINUTES TRIALS=$TRIALS EXTRA='$EXTRA' bash benchmarks/dynamics_quality.sh"
 fi

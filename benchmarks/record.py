@@ -28,6 +28,9 @@ def stage_row(name: str, out: dict) -> dict:
     row = {"stage": name, **{k: out[k] for k in KEEP if isinstance(out.get(k), (int, float, str, bool))}}
     if isinstance(out.get("rollout_mse"), list) and out["rollout_mse"]:
         row["rollout_mse_1"], row["rollout_mse_last"] = out["rollout_mse"][0], out["rollout_mse"][-1]
+    for ref in ("no_change", "ceiling"):  # a dynamics evaluation's references
+        if isinstance(out.get(ref), dict):
+            row[f"{ref}_mse_1step"], row[f"{ref}_miou_1step"] = out[ref]["mse_1step"], out[ref]["miou_1step"]
     base = out.get("baseline_random")
     if isinstance(base, dict):
         row["random_success_rate"] = base.get("success_rate")

@@ -29,10 +29,11 @@ def _untrained(net):
     return net
 
 
-@pytest.mark.parametrize("rounds", [1, 2])
-def test_slotgnn_is_permutation_equivariant(rounds):
+@pytest.mark.parametrize("rounds,action_frame", [(1, False), (2, False), (1, True)])
+def test_slotgnn_is_permutation_equivariant(rounds, action_frame):
     torch.manual_seed(0)
-    net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds)))
+    net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds,
+                                            action_frame=action_frame)))
     z, a = _inputs()
     perm = torch.tensor([3, 0, 4, 1, 2])
     out, out_perm = net(z, a), net(z[:, perm], a)
@@ -201,10 +202,11 @@ def test_bad_rollout_and_training_input_is_refused(dyn, trained, small_dataset, 
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)
 
 
-@pytest.mark.parametrize("rounds", [1, 2])
-def test_fast_slotgnn_equals_the_edge_by_edge_form(rounds):
+@pytest.mark.parametrize("rounds,action_frame", [(1, False), (2, False), (2, True)])
+def test_fast_slotgnn_equals_the_edge_by_edge_form(rounds, action_frame):
     torch.manual_seed(0)
-    net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds)))
+    net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds,
+                                            action_frame=action_frame)))
     z, a = _inputs()
     assert torch.allclose(net(z, a), net.reference(z, a), atol=1e-5)
 
@@ -217,6 +219,19 @@ def test_multi_step_rollout_training(dyn, trained, small_dataset, tmp_path):
     bad = slotctl("train-gnn", small_dataset[0], "--transport", trained[0], "--out", tmp_path / "k9",
                   "--rollout-steps", "9", "--cache-dir", dyn[1], check=False)
     assert bad.returncode == 2 and "--rollout-steps" in bad.stderr
+
+
+def test_the_push_in_each_slots_frame_depends_on_where_the_slot_is():
+    """--action-frame: a node sees the push relative to its slot's centre, so moving a slot's frame changes what
+    the push does to it (and only the frame: the first 16 - 4 entries carry no position)."""
+    torch.manual_seed(0)
+    net = _untrained(SlotGNN(DynamicsConfig(num_slots=4, slot_dim=16, hidden=32, action_frame=True)))
+    z, a = _inputs(k=4)
+    feats = net.push_features(z, a)
+    assert feats.shape == (3, 4, 8) and torch.allclose(feats[..., :4], (a * 2 - 1)[:, None].expand(3, 4, 4))
+    assert torch.allclose(feats[:, 0, 4:6], (a[:, :2] * 2 - 1) - z[:, 0, -4:-2].flip(-1))
+    with pytest.raises(ValueError, match="--action-frame"):
+        DynamicsConfig(num_slots=4, slot_dim=16, model="mlp", action_frame=True).validate()
 
 
 def test_moved_split_on_known_poses():
@@ -239,7 +254,7 @@ def test_reference_rows_on_hand_made_cases(dyn, small_dataset):
     from slotctl import episodes, precision
     from slotctl.data import Frames, to_float
     from slotctl.eval import metrics
-    from slotctl.eval.dynamics import evaluate_one, moved_objects
+    from slotctl.eval.dynamics import displacements, evaluate_one, moved_objects
     from slotctl.loaders import load_world
 
     precision.use("fp32")
@@ -249,8 +264,9 @@ def test_reference_rows_on_hand_made_cases(dyn, small_dataset):
     ds = episodes.Dataset.open(small_dataset[0])
     frames = Frames(ds, "all", "memory", with_masks=True)
     actions = [ds.read(e, "actions") for e in frames.episodes]
-    moved = moved_objects([ds.read(e, "object_pos") for e in frames.episodes])
-    r = evaluate_one(world, ck, frames, actions, len(ds.legend), "cpu", 3, moved)
+    poses = [ds.read(e, "object_pos") for e in frames.episodes]
+    moved = moved_objects(poses)
+    r = evaluate_one(world, ck, frames, actions, len(ds.legend), "cpu", 3, displacements(poses), ds.legend)
     assert r["mse_1step"] == r["no_change"]["mse_1step"] and r["miou_1step"] == r["no_change"]["miou_1step"]
     nxt = torch.from_numpy(np.concatenate([o + np.arange(1, k) for o, k in zip(frames.offsets, frames.lengths)]))
     x = to_float(frames.images[nxt], "cpu", channels_last=False)
@@ -258,3 +274,5 @@ def test_reference_rows_on_hand_made_cases(dyn, small_dataset):
     assert abs(r["ceiling"]["mse_1step"] - float(own)) < 1e-5
     assert sum(v["n"] for v in r["by_push"].values()) == r["n_tuples"] == len(moved)
     assert r["by_push"].get("moved", {"n": 0})["n"] == int(moved.sum())
+    for entity, row in r["slot_error"].items():  # the identity's slot error is no change's, part by part
+        assert entity in ds.legend.values() and row["all"]["appearance"] == row["all"]["appearance_no_change"]

@@ -201,6 +201,9 @@ def train_gnn(
     model: str = typer.Option(DynamicsRun.model, help="gnn (SlotGNN) or mlp (SlotMLP ablation)."),
     rounds: int = typer.Option(DynamicsRun.rounds, help="Message-passing rounds (gnn)."),
     hidden: int = typer.Option(DynamicsRun.hidden, help="Width of f_edge/f_node (and of SlotMLP, x4)."),
+    action_frame: bool = typer.Option(
+        DynamicsRun.action_frame, "--action-frame/--no-action-frame", help="SlotGNN: each node also gets the push "
+        "relative to its slot's centre, so it sees whether the push passes through its object."),
     steps: int = _STEPS,
     time_limit: Optional[float] = _TIME_LIMIT,
     batch: int = typer.Option(DYNAMICS_LOOP.batch, help="Windows per step."),

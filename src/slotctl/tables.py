@@ -98,12 +98,12 @@ def print_dynamics_eval(r: dict) -> None:
     t = Table(title=f"evaluate dynamics on {r['data']} ({r['split']}, {r['n_tuples']} tuples, "
                     f"{r['n_episodes']} episodes)", title_justify="left")
     for col in ("model", "run", "1-step MSE (x1e-2)", "1-step mIoU %", "consistent %",
-                f"rollout MSE @1 / @{r['horizon']} (x1e-2)"):
+                f"rollout MSE @1 / @{min(5, r['horizon'])} / @{r['horizon']} (x1e-2)"):
         t.add_column(col, justify="right")
     for x in rows:
         t.add_row(x["name"], Path(x["checkpoint"]).parent.name, f"{100 * x['mse_1step']:.3f}",
                   f"{100 * x['miou_1step']:.1f}", f"{100 * x['miou_1step_consistent']:.1f}",
-                  f"{100 * x['rollout_mse'][0]:.3f} / {100 * x['rollout_mse'][-1]:.3f}")
+                  " / ".join(f"{100 * x['rollout_mse'][i]:.3f}" for i in (0, min(5, len(x["rollout_mse"])) - 1, -1)))
     if "no_change" in r:  # the references, on the first checkpoint's slots
         t.add_section()
         for label, key in (("no change", "no_change"), ("ceiling", "ceiling")):
@@ -118,6 +118,22 @@ def print_dynamics_eval(r: dict) -> None:
         s.add_section()
         for label, key in (("no change", "no_change_mse"), ("ceiling", "ceiling_mse")):
             s.add_row(label, *(f"{100 * v[key]:.3f}" for v in r["by_push"].values()))
+        err.print(s)
+    if r.get("slot_error"):
+        s = Table(title=f"{r['name']}'s slot error, z^t+1 predicted against true (x1e-2; no change in brackets)",
+                  title_justify="left")
+        for col in ("entity", "tuples", "appearance z[:d]", "frame [p, s]", "moved: tuples", "appearance",
+                    "frame"):
+            s.add_column(col, justify="right")
+
+        def cells(x: dict | None) -> list[str]:
+            if x is None:
+                return ["", "", ""]
+            return [str(x["n"]), *(f"{100 * x[p]:.2f} ({100 * x[p + '_no_change']:.2f})" if p in x else ""
+                                   for p in ("appearance", "frame"))]
+
+        for entity, row in r["slot_error"].items():
+            s.add_row(entity, *cells(row.get("all")), *cells(row.get("moved")))
         err.print(s)
     if r.get("plot"):
         err.print(f"error against horizon: {r['plot']}")

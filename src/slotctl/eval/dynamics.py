@@ -18,19 +18,26 @@ MODEL_NAMES = {"gnn": "SlotGNN", "mlp": "SlotMLP"}
 MOVED_M = 0.005  # a push moved an object when one of them moved more than this in the table plane (metres)
 
 
+def displacements(poses: list[np.ndarray]) -> np.ndarray:
+    """(tuples, objects): how far each push moved each object in the table plane (metres), over every
+    (I_t, a_t, I_t+1) of episodes with object positions (T + 1, objects, 3)."""
+    return np.concatenate([np.linalg.norm(p[1:, :, :2] - p[:-1, :, :2], axis=-1) for p in poses])
+
+
 def moved_objects(poses: list[np.ndarray]) -> np.ndarray:
-    """(tuples,) bool, over every (I_t, a_t, I_t+1) of episodes with object positions (T + 1, N, 3): whether the
-    push moved any object more than MOVED_M in the table plane (a push can move the arm alone)."""
-    return np.concatenate([np.linalg.norm(p[1:, :, :2] - p[:-1, :, :2], axis=-1).max(-1) > MOVED_M for p in poses])
+    """(tuples,) bool: whether the push moved any object more than MOVED_M (a push can move the arm alone)."""
+    return displacements(poses).max(-1) > MOVED_M
 
 
 @torch.no_grad()
 def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, actions: list[np.ndarray],
-                 num_entities: int, device, horizon: int = 10, moved: np.ndarray | None = None) -> dict:
+                 num_entities: int, device, horizon: int = 10, disp: np.ndarray | None = None,
+                 legend: dict[int, str] | None = None) -> dict:
     """Metrics of one dynamics model on every (I_t, a_t, I_t+1) of the frames' episodes and H-step rollouts, beside
     two references on the same tuples: `no_change` (z^{t+1} = z^t, decoded alike: a model that learned nothing)
-    and `ceiling` (I_t+1 decoded from its own slots: the best any dynamics over these slots can do); with `moved`,
-    the 1-step error of each split by whether the push moved an object."""
+    and `ceiling` (I_t+1 decoded from its own slots: the best any dynamics over these slots can do). With the
+    objects' displacements `disp` (tuples, objects): the 1-step error of each split by whether the push moved an
+    object, and `slot_error`, where in z the error is."""
     dev = torch.device(device)
     z = encode_frames(world.transport, frames.images, dev)
     n, off = frames.lengths, frames.offsets
@@ -47,10 +54,14 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
     mse1 = metrics.mse(img1, truth)
     miou1 = metrics.miou(lab1, frames.masks[nxt], k, num_entities)
     miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities)
-    refs = {}
+    refs, own_labels = {}, None
     for name, zs in (("no_change", z[torch.from_numpy(t_idx)]), ("ceiling", z[nxt])):
         img, lab = decode_images(world, zs, dev)
         refs[name] = (metrics.mse(img, truth), metrics.miou(lab, frames.masks[nxt], k, num_entities))
+        own_labels = lab
+    moved = None if disp is None else disp.max(-1) > MOVED_M
+    slot_error = _slot_error(z[torch.from_numpy(t_idx)], z1, z[nxt], own_labels, frames.masks[nxt], disp,
+                             world.transport.cfg.slot_dim, num_entities, legend or {})
     h = int(min(horizon, (n - 1).min()))
     a0 = torch.from_numpy(np.stack([a[:h] for a in actions])).float()
     with precision.autocast(dev):
@@ -73,8 +84,34 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
             "rollout_mse": [round(float(v), 6) for v in roll], "horizon": h,
             **{r: {"mse_1step": round(float(e.mean()), 6), "miou_1step": round(float(m.mean()), 4)}
                for r, (e, m) in refs.items()},
-            "by_push": by_push,
+            "by_push": by_push, "slot_error": slot_error,
             "n_tuples": int(len(t_idx)), "n_episodes": int(len(n))}
+
+
+def _slot_error(z0: torch.Tensor, z1: torch.Tensor, z_true: torch.Tensor, own_labels: torch.Tensor, gt: torch.Tensor,
+                disp: np.ndarray | None, slot_dim: int, num_entities: int, legend: dict[int, str]) -> dict:
+    """Where in z the 1-step error is: per entity (each slot labelled, per tuple, by the entity its own mask at t+1
+    overlaps most), the mean squared error of the predicted z^{t+1} against the true one in the appearance part
+    z[:d] and in the frame [p, s], beside no change's; over all tuples, and over those where the entity moved (an
+    object: more than MOVED_M; the background never; the robot with every push)."""
+    iou = metrics.iou_matrix(own_labels, gt, z1.shape[1], num_entities)  # (N, K, E)
+    ent = torch.where(iou.amax(-1) > 0, iou.argmax(-1), torch.full_like(iou.argmax(-1), -1))  # (N, K)
+    parts = {"appearance": slice(0, slot_dim), **({"frame": slice(slot_dim, None)} if z1.shape[-1] > slot_dim else {})}
+    err = {"model": (z1 - z_true) ** 2, "no_change": (z0 - z_true) ** 2}  # (N, K, d + 4)
+    out = {}
+    for e in range(num_entities):
+        row, sets = {}, {"all": torch.ones(len(z1), dtype=torch.bool)}
+        if disp is not None and e >= 2:
+            sets["moved"] = torch.from_numpy(disp[:, e - 2] > MOVED_M)
+        for set_name, rows in sets.items():
+            sel = (ent == e) & rows[:, None]
+            if not sel.any():
+                continue
+            row[set_name] = {"n": int(sel.sum()), **{f"{part}{'' if who == 'model' else '_no_change'}":
+                             round(float(err[who][sel][:, sl].mean()), 6) for part, sl in parts.items() for who in err}}
+        if row:
+            out[legend.get(e, str(e))] = row
+    return out
 
 
 def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", device: str = "cpu",
@@ -84,7 +121,7 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
     ds = episodes.Dataset.open(data)
     frames = Frames(ds, split, "memory", with_masks=True)
     actions = [ds.read(e, "actions") for e in frames.episodes]
-    moved = moved_objects([ds.read(e, "object_pos") for e in frames.episodes])
+    disp = displacements([ds.read(e, "object_pos") for e in frames.episodes])
     results = []
     for c in ckpts:
         world, ck = load_world(c)
@@ -92,7 +129,7 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
             raise ValueError(f"{data}: images are {ds.size}px but {ck.path} works on "
                              f"{world.transport.cfg.image_size}px")
         world.to(device)
-        results.append(evaluate_one(world, ck, frames, actions, len(ds.legend), device, horizon, moved))
+        results.append(evaluate_one(world, ck, frames, actions, len(ds.legend), device, horizon, disp, ds.legend))
     out = {**results[0], "data": str(data), "split": split, "plot": str(plot) if plot else None,
            "precision": precision.active(device)}
     if len(results) > 1:

@@ -58,6 +58,7 @@ class DynamicsConfig:
     hidden: int = 128  # edge embedding and MLP width
     rounds: int = 1  # message-passing rounds (gnn)
     action_dim: int = 4
+    action_frame: bool = False  # gnn: each node also gets the push relative to its slot's centre p (z[-4:-2])
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -67,3 +68,5 @@ class DynamicsConfig:
             raise ValueError(f"--model must be gnn or mlp, got {self.model!r}")
         if self.rounds < 1:
             raise ValueError(f"--rounds must be at least 1, got {self.rounds}")
+        if self.action_frame and self.model != "gnn":
+            raise ValueError("--action-frame is for --model gnn (SlotMLP sees every slot at once)")

@@ -38,7 +38,7 @@ class SlotGNN(nn.Module):
         self.cfg = cfg
         self.f_e0 = nn.Linear(2 * d, h)  # initial edge embedding from the two slots it joins
         self.f_edge = mlp(h + 2 * d, h, h)
-        self.f_node = mlp(d + h + a, h, d)
+        self.f_node = mlp(d + h + a * (1 + cfg.action_frame), h, d)
         self.f_out = _zero(nn.Linear(d, d))
         # edges receiver-major: row k holds the K - 1 edges i -> k, i != k
         send = torch.tensor([i for r in range(k) for i in range(k) if i != r])
@@ -52,7 +52,7 @@ class SlotGNN(nn.Module):
         lin1, norm, lin2, lin3 = self.f_edge[0], self.f_edge[1], self.f_edge[3], self.f_edge[5]
         w_e, w_i, w_j = lin1.weight.split([h, d, d], dim=1)  # (h, h), (h, d), (h, d): f_edge's first layer per input
         e0_i, e0_j = self.f_e0.weight.split([d, d], dim=1)  # (h, d) each: f_e0 per slot of the pair
-        act = (a * 2 - 1).unsqueeze(1).expand(b, k, -1)  # (B, K, 4): centred push, one copy per node
+        act = self.push_features(z, a)  # (B, K, 4 or 8)
         n, e = z, None  # n (B, K, d); e (B, K(K-1), h) once built, receiver-major
         for r in range(self.cfg.rounds):
             if e is None:  # e_ij = f_e0(z_i, z_j) is linear too: fold it into the node terms
@@ -70,10 +70,21 @@ class SlotGNN(nn.Module):
             n = self.f_node(torch.cat([n, incoming, act], dim=-1))  # (B, K, d + h + 4) -> (B, K, d)
         return z + self.f_out(n)
 
+    def push_features(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """What each node k gets of the push a_t (B, 4) = (u0, v0, u1, v1): 2a - 1 in the image's (-1, 1) frame,
+        and with cfg.action_frame also both ends relative to the slot's centre p_k = z_k[-4:-2] ([y, x]), so a
+        node sees whether the push passes through its object: (B, K, 4 or 8)."""
+        b, k, _ = z.shape
+        act = (a * 2 - 1).unsqueeze(1).expand(b, k, -1)
+        if not self.cfg.action_frame:
+            return act
+        centre = z[:, :, -4:-2].flip(-1).repeat(1, 1, 2)  # [x, y, x, y], the push's (u, v) order
+        return torch.cat([act, act - centre], dim=-1)
+
     def reference(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """The same function written as the paper states it, edge by edge (K x K, diagonal masked): for tests."""
         b, k, d = z.shape
-        act = (a * 2 - 1).unsqueeze(1).expand(b, k, -1)
+        act = self.push_features(z, a)
         n_i = lambda n: n.unsqueeze(2).expand(b, k, k, n.shape[-1])  # noqa: E731  sender i on dim 1
         n_j = lambda n: n.unsqueeze(1).expand(b, k, k, n.shape[-1])  # noqa: E731  receiver j on dim 2
         off_diag = (1 - torch.eye(k, device=z.device)).reshape(1, k, k, 1)

@@ -109,6 +109,7 @@ class DynamicsRun:
     model: str = DynamicsConfig.model
     rounds: int = DynamicsConfig.rounds
     hidden: int = DynamicsConfig.hidden
+    action_frame: bool = DynamicsConfig.action_frame
     rollout_steps: int = 1  # train through k-step rollouts fed their own predictions (1: the paper's single step)
     image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
     cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl

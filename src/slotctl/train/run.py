@@ -97,8 +97,10 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
     parent = checkpoint.load(run.transport, kind="transport")
     tcfg = checkpoint.model_config(TransportConfig, parent)
     cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim, model=run.model, hidden=run.hidden,
-                         rounds=run.rounds)
+                         rounds=run.rounds, action_frame=run.action_frame)
     cfg.validate()
+    if cfg.action_frame and not tcfg.slot_frames:
+        raise ValueError(f"--action-frame needs slots that carry their frames; {parent.path} has none")
     loop.validate()
     if loop.resume and (run.out / "latest").exists():
         old = checkpoint.load(run.out, kind="dynamics")
@@ -109,7 +111,7 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
                              "resume with that --transport or start a new --out")
         if checkpoint.model_config(DynamicsConfig, old) != cfg:
             raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); "
-                             "pass the same --model/--rounds/--hidden to resume")
+                             "pass the same --model/--rounds/--hidden/--action-frame to resume")
         _refuse_changed(run.out, {**old.meta["train"], **old.meta.get("loss", {})},
                         {**_loop_flags(loop), "rollout_steps": run.rollout_steps, "image_weight": run.image_weight})
     task = DynamicsTask(data=run.data, transport_ckpt=run.transport, model_cfg=cfg, batch=loop.batch, seed=loop.seed,
