@@ -122,7 +122,7 @@ def print_dynamics_eval(r: dict) -> None:
     if r.get("slot_error"):
         s = Table(title=f"{r['name']}'s slot error, z^t+1 predicted against true (x1e-2; no change in brackets)",
                   title_justify="left")
-        for col in ("entity", "tuples", "appearance z[:d]", "frame [p, s]", "moved: tuples", "appearance",
+        for col in ("entity", "slots", "appearance z(:d)", "frame (p, s)", "moved: slots", "appearance",
                     "frame"):
             s.add_column(col, justify="right")
 
