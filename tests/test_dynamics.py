@@ -143,6 +143,9 @@ def test_slot_cache_is_invalidated_when_its_inputs_change(trained, small_dataset
     changed = slotctl("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", "--resume", *common,
                       "--image-weight", "0.5", check=False)
     assert changed.returncode == 2 and "--image-weight" in changed.stderr
+    changed = slotctl("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", "--resume", *common,
+                      "--frame-weight", "5", check=False)
+    assert changed.returncode == 2 and "--frame-weight" in changed.stderr
 
 
 def test_evaluate_compares_dynamics_checkpoints(dyn, small_dataset, tmp_path):
@@ -276,3 +279,23 @@ def test_reference_rows_on_hand_made_cases(dyn, small_dataset):
     assert r["by_push"].get("moved", {"n": 0})["n"] == int(moved.sum())
     for entity, row in r["slot_error"].items():  # the identity's slot error is no change's, part by part
         assert entity in ds.legend.values() and row["all"]["appearance"] == row["all"]["appearance_no_change"]
+
+
+def test_frame_weight_weighs_only_the_slot_frames(trained, small_dataset, tmp_path):
+    """L_slot with --frame-weight f: the 4 frame entries of z count f times, the appearance entries once."""
+    from slotctl.checkpoint import load, model_config
+    from slotctl.models.config import TransportConfig
+    from slotctl.train.dynamics import DynamicsTask
+
+    tcfg = model_config(TransportConfig, load(trained[0]))
+    cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim)
+    z = torch.zeros(2, 2, tcfg.num_slots, tcfg.z_dim)  # (B, 1 + k, K, d): z^t and the true z^{t+1}
+    pred = z[:, 1:].clone()
+    pred[..., tcfg.slot_dim:] = 1.0  # wrong in the frames only
+    losses = {}
+    for f in (0.0, 1.0, 3.0):
+        task = DynamicsTask(data=small_dataset[0], transport_ckpt=trained[0], model_cfg=cfg, batch=2, seed=0,
+                            image_weight=0.0, frame_weight=f, cache_dir=tmp_path)
+        losses[f] = float(task.loss(lambda z0, a: pred, (z, torch.zeros(2, 1, 4), None), "cpu")[0])
+    assert losses[0.0] == 0.0 and losses[1.0] == pytest.approx(4 / tcfg.z_dim)
+    assert losses[3.0] == pytest.approx(3 * losses[1.0])

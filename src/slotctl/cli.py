@@ -218,6 +218,8 @@ def train_gnn(
         DynamicsRun.rollout_steps, "--rollout-steps", help="Train through k-step rollouts (1: single step)."),
     image_weight: float = typer.Option(
         DynamicsRun.image_weight, "--image-weight", help="Weight of the image MSE beside the slot MSE."),
+    frame_weight: float = typer.Option(DynamicsRun.frame_weight, "--frame-weight", help="Weight of the slots' "
+                                       "frames (position and spread) in the slot MSE, beside 1 for the rest."),
     eval_every: int = typer.Option(DYNAMICS_LOOP.eval_every, help="Held-out single-step MSE every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
     cache_dir: Optional[Path] = typer.Option(DynamicsRun.cache_dir, "--cache-dir", help="Slot cache folder (default "

@@ -112,6 +112,7 @@ class DynamicsRun:
     action_frame: bool = DynamicsConfig.action_frame
     rollout_steps: int = 1  # train through k-step rollouts fed their own predictions (1: the paper's single step)
     image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
+    frame_weight: float = 1.0  # the slots' frames [p, s] weigh this much in the slot MSE (appearance: 1)
     cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl
 
     def validate(self) -> None:
@@ -119,3 +120,5 @@ class DynamicsRun:
             raise ValueError(f"--rollout-steps must be at least 1, got {self.rollout_steps}")
         if self.image_weight < 0:
             raise ValueError(f"--image-weight must be >= 0, got {self.image_weight}")
+        if self.frame_weight < 0:
+            raise ValueError(f"--frame-weight must be >= 0, got {self.frame_weight}")

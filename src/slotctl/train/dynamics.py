@@ -24,6 +24,7 @@ class DynamicsTask:
     seed: int
     rollout_steps: int = 1
     image_weight: float = 1.0
+    frame_weight: float = 1.0  # weight of the slots' frames [p, s] in L_slot, beside 1 for the appearance part
     cache_dir: Path | None = None
     kind: str = "dynamics"
     images_per_item: int = 1  # samples/s counts (I_t, a_t, I_t+1) windows
@@ -43,6 +44,8 @@ class DynamicsTask:
         self.fingerprint = self.ds.fingerprint()
         self.table = slotcache.slot_table(self.ds, transport, self.parent.fingerprint, torch.device("cpu"),
                                           self.cache_dir, data_fp=self.fingerprint)
+        self.slot_weights = torch.ones(tcfg.z_dim)  # per entry of z in L_slot
+        self.slot_weights[tcfg.slot_dim:] = self.frame_weight
         self.train_windows = self._windows("train")
         self._valid = None
 
@@ -66,11 +69,12 @@ class DynamicsTask:
         return w
 
     def loss(self, model, batch, device, step: int = 0):
-        """L = L_slot(z^{t+1..t+k}, z_hat) + w L_rec(I_{t+1..t+k}, f_dec/f_rec(z_hat)), z_hat rolled from z^t."""
+        """L = L_slot(z^{t+1..t+k}, z_hat) + w L_rec(I_{t+1..t+k}, f_dec/f_rec(z_hat)), z_hat rolled from z^t;
+        L_slot weighs the frame entries of z by frame_weight (1: the plain mean)."""
         z, a, img = batch
         z, a = z.to(device), a.to(device)
         pred = model(z[:, 0], a)  # (B, k, K, d), through DDP's forward when distributed
-        slot_loss = ((pred.float() - z[:, 1:]) ** 2).mean()
+        slot_loss = (((pred.float() - z[:, 1:]) ** 2) * self.slot_weights.to(device)).mean()
         logs = {"slot_loss": round(slot_loss.item(), 6)}
         if self.image_weight > 0:
             world = getattr(model, "module", model)
@@ -103,7 +107,8 @@ class DynamicsTask:
         p = self.parent
         return {"model": self.model_cfg.to_dict(), "transport": p.meta["model"],
                 "parent": {"path": str(p.path), "fingerprint": p.fingerprint, "step": p.meta["step"]},
-                "loss": {"rollout_steps": self.rollout_steps, "image_weight": self.image_weight},
+                "loss": {"rollout_steps": self.rollout_steps, "image_weight": self.image_weight,
+                         "frame_weight": self.frame_weight},
                 "slot_cache": {"path": str(self.table.path), "hit": self.table.hit},
                 "workspace_uv": workspace_uv(self.ds.meta["camera"]) if "camera" in self.ds.meta else None,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],

@@ -113,9 +113,11 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
             raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --model/--rounds/--hidden/--action-frame to resume")
         _refuse_changed(run.out, {**old.meta["train"], **old.meta.get("loss", {})},
-                        {**_loop_flags(loop), "rollout_steps": run.rollout_steps, "image_weight": run.image_weight})
+                        {**_loop_flags(loop), "rollout_steps": run.rollout_steps, "image_weight": run.image_weight,
+                         "frame_weight": run.frame_weight})
     task = DynamicsTask(data=run.data, transport_ckpt=run.transport, model_cfg=cfg, batch=loop.batch, seed=loop.seed,
-                        rollout_steps=run.rollout_steps, image_weight=run.image_weight, cache_dir=run.cache_dir)
+                        rollout_steps=run.rollout_steps, image_weight=run.image_weight,
+                        frame_weight=run.frame_weight, cache_dir=run.cache_dir)
     if progress is not None:
         progress.note(f"slot cache {'hit' if task.table.hit else 'built'}: {task.table.path}")
     result = train(task, loop, run.out, progress)
