@@ -3,14 +3,14 @@
 # episodes: 1-step MSE / mIoU beside the no-change and ceiling references, split by whether the push moved an
 # object, rollout MSE at 1 / 5 / 10, the slot error per entity; then closed-loop planning trials.
 #   TRANSPORT=results/transport-quality/transport-s0 bash benchmarks/dynamics_quality.sh
-#   EXTRA=--action-frame bash benchmarks/dynamics_quality.sh   # more train-gnn flags (SlotGNN only)
+#   EXTRA="--no-action-frame --frame-weight 1 --image-batch 0" bash benchmarks/dynamics_quality.sh  # the paper's recipe
 # SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
 TRANSPORT=${TRANSPORT:-$OUT/transport-s1}  # seed 0 stayed in the one-slot state here; take the run with the lower final_loss
 MINUTES=${MINUTES:-15}
 TRIALS=${TRIALS:-20}
-EXTRA=${EXTRA:-}  # more train-gnn flags for SlotGNN, e.g. --action-frame
+EXTRA=${EXTRA:-}  # more train-gnn flags for SlotGNN, e.g. --rounds 2
 BIN=${BIN:-.venv/bin}
 for model in gnn mlp; do
   flags=$([ "$model" = gnn ] && echo "$EXTRA" || true)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -299,3 +300,40 @@ def test_frame_weight_weighs_only_the_slot_frames(trained, small_dataset, tmp_pa
         losses[f] = float(task.loss(lambda z0, a: pred, (z, torch.zeros(2, 1, 4), None), "cpu")[0])
     assert losses[0.0] == 0.0 and losses[1.0] == pytest.approx(4 / tcfg.z_dim)
     assert losses[3.0] == pytest.approx(3 * losses[1.0])
+
+
+def test_image_batch_decodes_only_the_first_windows(trained, small_dataset, tmp_path):
+    """--image-batch n: L_rec is the image MSE of the first n windows alone; L_slot still covers the whole batch."""
+    from slotctl.checkpoint import load, model_config
+    from slotctl.data import to_float
+    from slotctl.models.config import TransportConfig
+    from slotctl.train.dynamics import DynamicsTask
+
+    tcfg = model_config(TransportConfig, load(trained[0]))
+    cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim)
+    g = torch.Generator().manual_seed(0)
+    z = torch.randn(3, 2, tcfg.num_slots, tcfg.z_dim, generator=g)  # (B, 1 + k, K, d)
+    a = torch.rand(3, 1, 4, generator=g)
+    img = torch.randint(0, 256, (3, 1, tcfg.image_size, tcfg.image_size, 3), generator=g, dtype=torch.uint8)
+    logs = {}
+    for n in (0, 1):
+        task = DynamicsTask(data=small_dataset[0], transport_ckpt=trained[0], model_cfg=cfg, batch=3, seed=0,
+                            image_batch=n, cache_dir=tmp_path)
+        with torch.no_grad():
+            logs[n] = task.loss(task.model, (z, a, img), "cpu")[1]
+            one = task.model.decode(task.model(z[:1, 0], a[:1])[:, 0])["recon"].float()
+    assert logs[1]["slot_loss"] == logs[0]["slot_loss"]  # the same zero-initialised model: the same L_slot
+    assert logs[1]["image_loss"] == pytest.approx(float(((one - to_float(img[:1, 0], "cpu")) ** 2).mean()), abs=1e-6)
+    assert logs[1]["image_loss"] != logs[0]["image_loss"]
+
+
+def test_slotgnn_gets_the_push_in_each_slots_frame_by_default(dyn):
+    """Unless told, SlotGNN's nodes get the push relative to their slot's centre, SlotMLP (one input) does not;
+    slots without frames have no centre to take it from."""
+    from slotctl.train.config import DynamicsRun
+
+    _, _, gnn, mlp = dyn
+    assert gnn["model"]["action_frame"] is True and mlp["model"]["action_frame"] is False
+    run = DynamicsRun(data=Path("d.h5"), transport=Path("t"))
+    assert run.action_frame_for(slot_frames=True) and not run.action_frame_for(slot_frames=False)
+    assert not DynamicsRun(data=Path("d.h5"), transport=Path("t"), action_frame=False).action_frame_for(True)

@@ -201,9 +201,10 @@ def train_gnn(
     model: str = typer.Option(DynamicsRun.model, help="gnn (SlotGNN) or mlp (SlotMLP ablation)."),
     rounds: int = typer.Option(DynamicsRun.rounds, help="Message-passing rounds (gnn)."),
     hidden: int = typer.Option(DynamicsRun.hidden, help="Width of f_edge/f_node (and of SlotMLP, x4)."),
-    action_frame: bool = typer.Option(
-        DynamicsRun.action_frame, "--action-frame/--no-action-frame", help="SlotGNN: each node also gets the push "
-        "relative to its slot's centre, so it sees whether the push passes through its object."),
+    action_frame: Optional[bool] = typer.Option(
+        DynamicsRun.action_frame, "--action-frame/--no-action-frame", show_default=False, help="SlotGNN: each node "
+        "also gets the push relative to its slot's centre, so it sees whether the push passes through its object "
+        "(default: on for SlotGNN over slots that carry frames)."),
     steps: int = _STEPS,
     time_limit: Optional[float] = _TIME_LIMIT,
     batch: int = typer.Option(DYNAMICS_LOOP.batch, help="Windows per step."),
@@ -220,6 +221,9 @@ def train_gnn(
         DynamicsRun.image_weight, "--image-weight", help="Weight of the image MSE beside the slot MSE."),
     frame_weight: float = typer.Option(DynamicsRun.frame_weight, "--frame-weight", help="Weight of the slots' "
                                        "frames (position and spread) in the slot MSE, beside 1 for the rest."),
+    image_batch: int = typer.Option(
+        DynamicsRun.image_batch, "--image-batch", help="Decode only this many windows of each batch for the image "
+        "MSE (the decoder is most of a step); 0: all of them."),
     eval_every: int = typer.Option(DYNAMICS_LOOP.eval_every, help="Held-out single-step MSE every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
     cache_dir: Optional[Path] = typer.Option(DynamicsRun.cache_dir, "--cache-dir", help="Slot cache folder (default "
@@ -243,7 +247,8 @@ def evaluate(
     split: str = typer.Option("valid", help="train, valid or all."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
     compare: Optional[list[Path]] = typer.Option(
-        None, "--compare", help="More dynamics checkpoints for one table and plot."),
+        None, "--compare", metavar="<ckpt>", help="Another dynamics checkpoint for the same table and plot; repeat "
+        "the flag for more (--compare A --compare B)."),
     horizon: int = typer.Option(10, help="Rollout horizon H for dynamics (capped by episode length)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Where to write the picture (default: next to CKPT)."),
     precision: str = _PRECISION,
@@ -301,7 +306,8 @@ def plan(
     seed: int = typer.Option(
         TrialConfig.seed, help="--sim: trial seeds derive from this (keep it away from training seeds)."),
     compare: Optional[list[Path]] = typer.Option(
-        None, "--compare", help="--sim: more dynamics checkpoints on the same trials."),
+        None, "--compare", metavar="<ckpt>", help="--sim: another dynamics checkpoint on the same trials; repeat the "
+        "flag for more."),
     no_random: bool = typer.Option(not TrialConfig.random_baseline, "--no-random", help="--sim: skip the random-push "
                                    "baseline."),
     horizon: int = typer.Option(PlanConfig.horizon, help="Pushes per planned sequence (1 to 3 is sensible)."),

@@ -109,11 +109,16 @@ class DynamicsRun:
     model: str = DynamicsConfig.model
     rounds: int = DynamicsConfig.rounds
     hidden: int = DynamicsConfig.hidden
-    action_frame: bool = DynamicsConfig.action_frame
+    action_frame: bool | None = None  # None: on for SlotGNN over slots that carry frames (the push in each one's frame)
     rollout_steps: int = 1  # train through k-step rollouts fed their own predictions (1: the paper's single step)
     image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
-    frame_weight: float = 1.0  # the slots' frames [p, s] weigh this much in the slot MSE (appearance: 1)
+    image_batch: int = 8  # the image MSE decodes only this many windows of each batch (0: all of them)
+    frame_weight: float = 10.0  # the slots' frames [p, s] weigh this much in the slot MSE (appearance: 1)
     cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl
+
+    def action_frame_for(self, slot_frames: bool) -> bool:
+        """--action-frame as given, else on for SlotGNN whenever the slots carry the centre it is taken from."""
+        return self.action_frame if self.action_frame is not None else self.model == "gnn" and slot_frames
 
     def validate(self) -> None:
         if self.rollout_steps < 1:
@@ -122,3 +127,5 @@ class DynamicsRun:
             raise ValueError(f"--image-weight must be >= 0, got {self.image_weight}")
         if self.frame_weight < 0:
             raise ValueError(f"--frame-weight must be >= 0, got {self.frame_weight}")
+        if self.image_batch < 0:
+            raise ValueError(f"--image-batch must be >= 0 (0: every window), got {self.image_batch}")

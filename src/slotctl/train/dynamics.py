@@ -25,6 +25,7 @@ class DynamicsTask:
     rollout_steps: int = 1
     image_weight: float = 1.0
     frame_weight: float = 1.0  # weight of the slots' frames [p, s] in L_slot, beside 1 for the appearance part
+    image_batch: int = 0  # L_rec on only the first N windows of each batch (the decoder is the cost); 0: all
     cache_dir: Path | None = None
     kind: str = "dynamics"
     images_per_item: int = 1  # samples/s counts (I_t, a_t, I_t+1) windows
@@ -70,7 +71,7 @@ class DynamicsTask:
 
     def loss(self, model, batch, device, step: int = 0):
         """L = L_slot(z^{t+1..t+k}, z_hat) + w L_rec(I_{t+1..t+k}, f_dec/f_rec(z_hat)), z_hat rolled from z^t;
-        L_slot weighs the frame entries of z by frame_weight (1: the plain mean)."""
+        L_slot weighs the frame entries of z by frame_weight (1: the plain mean); L_rec decodes image_batch windows."""
         z, a, img = batch
         z, a = z.to(device), a.to(device)
         pred = model(z[:, 0], a)  # (B, k, K, d), through DDP's forward when distributed
@@ -78,8 +79,9 @@ class DynamicsTask:
         logs = {"slot_loss": round(slot_loss.item(), 6)}
         if self.image_weight > 0:
             world = getattr(model, "module", model)
-            recon = world.decode(pred.flatten(0, 1))["recon"].float()
-            image_loss = ((recon - to_float(img.flatten(0, 1), device)) ** 2).mean()
+            n = self.image_batch or len(pred)
+            recon = world.decode(pred[:n].flatten(0, 1))["recon"].float()
+            image_loss = ((recon - to_float(img[:n].flatten(0, 1), device)) ** 2).mean()
             logs["image_loss"] = round(image_loss.item(), 6)
             return slot_loss + self.image_weight * image_loss, logs
         return slot_loss, logs
@@ -108,7 +110,7 @@ class DynamicsTask:
         return {"model": self.model_cfg.to_dict(), "transport": p.meta["model"],
                 "parent": {"path": str(p.path), "fingerprint": p.fingerprint, "step": p.meta["step"]},
                 "loss": {"rollout_steps": self.rollout_steps, "image_weight": self.image_weight,
-                         "frame_weight": self.frame_weight},
+                         "frame_weight": self.frame_weight, "image_batch": self.image_batch},
                 "slot_cache": {"path": str(self.table.path), "hit": self.table.hit},
                 "workspace_uv": workspace_uv(self.ds.meta["camera"]) if "camera" in self.ds.meta else None,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],

@@ -97,7 +97,7 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
     parent = checkpoint.load(run.transport, kind="transport")
     tcfg = checkpoint.model_config(TransportConfig, parent)
     cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim, model=run.model, hidden=run.hidden,
-                         rounds=run.rounds, action_frame=run.action_frame)
+                         rounds=run.rounds, action_frame=run.action_frame_for(tcfg.slot_frames))
     cfg.validate()
     if cfg.action_frame and not tcfg.slot_frames:
         raise ValueError(f"--action-frame needs slots that carry their frames; {parent.path} has none")
@@ -112,12 +112,13 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
         if checkpoint.model_config(DynamicsConfig, old) != cfg:
             raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --model/--rounds/--hidden/--action-frame to resume")
-        _refuse_changed(run.out, {**old.meta["train"], **old.meta.get("loss", {})},
+        old_loss = {"frame_weight": 1.0, "image_batch": 0, **old.meta.get("loss", {})}  # runs from before these flags
+        _refuse_changed(run.out, {**old.meta["train"], **old_loss},
                         {**_loop_flags(loop), "rollout_steps": run.rollout_steps, "image_weight": run.image_weight,
-                         "frame_weight": run.frame_weight})
+                         "frame_weight": run.frame_weight, "image_batch": run.image_batch})
     task = DynamicsTask(data=run.data, transport_ckpt=run.transport, model_cfg=cfg, batch=loop.batch, seed=loop.seed,
                         rollout_steps=run.rollout_steps, image_weight=run.image_weight,
-                        frame_weight=run.frame_weight, cache_dir=run.cache_dir)
+                        frame_weight=run.frame_weight, image_batch=run.image_batch, cache_dir=run.cache_dir)
     if progress is not None:
         progress.note(f"slot cache {'hit' if task.table.hit else 'built'}: {task.table.path}")
     result = train(task, loop, run.out, progress)
