@@ -3,7 +3,8 @@
     python benchmarks/plan.py [--samples 512] [--horizon 3] [--iters 4] [--repeats 10] [--precision auto] [--json]
                               [--save]
 
-Uses a SlotGNN of train-gnn's default shapes (K = 5, d = 64, hidden 128) with random weights: speed does not depend
+Uses a SlotGNN of train-gnn's defaults (K = 5 slots of 64 + 4 frame entries, hidden 128, the push in each slot's
+frame) with random weights: speed does not depend
 on the weights. `dynamics_ms` is the time spent in the batched dynamics rollouts (only feasible samples are rolled:
 `feasible_per_iter` of them per iteration); the rest of `replan_ms` is sampling, feasibility checks and the refit.
 """
@@ -34,15 +35,18 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--precision", default="auto", help="auto, bf16 or fp32, as plan --precision")
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--save", action="store_true", help="write results/bench/plan-PRECISION.json")
+    ap.add_argument("--save", action="store_true", help="write results/bench/NAME.json")
+    ap.add_argument("--name", default=None, help="the record's name (default plan-PRECISION)")
     args = ap.parse_args()
     precision.use(args.precision)
     torch.manual_seed(0)
-    world = WorldModel(SlotTransport(TransportConfig()), DynamicsConfig(num_slots=5, slot_dim=64, model=args.model))
+    tcfg = TransportConfig()
+    world = WorldModel(SlotTransport(tcfg), DynamicsConfig(num_slots=5, slot_dim=tcfg.z_dim, model=args.model,
+                                                           action_frame=args.model == "gnn"))
     world.eval()
     ws = [[0.169, 0.311], [0.022, 0.806], [0.978, 0.806], [0.831, 0.311]]  # the default angled camera's workspace
     planner = SlotPlanner(world, PlanConfig(horizon=args.horizon, samples=args.samples, iters=args.iters), ws)
-    z, zg = torch.randn(5, 64), torch.randn(5, 64)
+    z, zg = torch.randn(5, tcfg.z_dim), torch.randn(5, tcfg.z_dim)
     for _ in range(3):
         planner.plan(z, zg)
     inner, spent, rolled = planner.rollout_cost, [0.0], [0]
@@ -67,7 +71,7 @@ def main() -> None:
           "feasible_per_iter": round(statistics.mean(n), 1),
           "other_ms": round(statistics.median(total) - statistics.median(dyn), 1),
           "precision": precision.active("cpu"), "target_replan_ms": "<= 100"}, args.json,
-         f"plan-{precision.active('cpu')}" if args.save else None)
+         (args.name or f"plan-{precision.active('cpu')}") if args.save else None)
 
 
 if __name__ == "__main__":
