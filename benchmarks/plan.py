@@ -1,12 +1,12 @@
 """Speed of one replanning step: S samples x horizon h x I iterations of CEM through SlotGNN, and where time goes.
 
     python benchmarks/plan.py [--samples 512] [--horizon 3] [--iters 4] [--repeats 10] [--precision auto] [--json]
-                              [--save]
+                              [--save] [--name NAME]
 
 Uses a SlotGNN of train-gnn's defaults (K = 5 slots of 64 + 4 frame entries, hidden 128, the push in each slot's
-frame) with random weights: speed does not depend
-on the weights. `dynamics_ms` is the time spent in the batched dynamics rollouts (only feasible samples are rolled:
-`feasible_per_iter` of them per iteration); the rest of `replan_ms` is sampling, feasibility checks and the refit.
+frame) with random weights: speed does not depend on the weights. `dynamics_ms` is the time spent in the batched
+dynamics rollouts (only feasible samples are rolled: `feasible_per_iter` of them per iteration); the rest of
+`replan_ms` is sampling, feasibility checks and the refit.
 """
 
 from __future__ import annotations

@@ -24,9 +24,15 @@ def displacements(poses: list[np.ndarray]) -> np.ndarray:
     return np.concatenate([np.linalg.norm(p[1:, :, :2] - p[:-1, :, :2], axis=-1) for p in poses])
 
 
+def any_moved(disp: np.ndarray) -> np.ndarray:
+    """Displacements (tuples, objects) -> (tuples,) bool: the push moved an object more than MOVED_M (a push can
+    move the arm alone)."""
+    return disp.max(-1) > MOVED_M
+
+
 def moved_objects(poses: list[np.ndarray]) -> np.ndarray:
-    """(tuples,) bool: whether the push moved any object more than MOVED_M (a push can move the arm alone)."""
-    return displacements(poses).max(-1) > MOVED_M
+    """(tuples,) bool: whether each push of these episodes' object positions moved an object (any_moved)."""
+    return any_moved(displacements(poses))
 
 
 @torch.no_grad()
@@ -59,7 +65,7 @@ def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, a
         img, lab = decode_images(world, zs, dev)
         refs[name] = (metrics.mse(img, truth), metrics.miou(lab, frames.masks[nxt], k, num_entities))
         own_labels = lab
-    moved = None if disp is None else disp.max(-1) > MOVED_M
+    moved = None if disp is None else any_moved(disp)
     slot_error = _slot_error(z[torch.from_numpy(t_idx)], z1, z[nxt], own_labels, frames.masks[nxt], disp,
                              world.transport.cfg.slot_dim, num_entities, legend or {})
     h = int(min(horizon, (n - 1).min()))

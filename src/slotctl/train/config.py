@@ -116,6 +116,12 @@ class DynamicsRun:
     frame_weight: float = 10.0  # the slots' frames [p, s] weigh this much in the slot MSE (appearance: 1)
     cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl
 
+    LOSS = ("rollout_steps", "image_weight", "frame_weight", "image_batch")  # DynamicsTask's loss settings
+    LEGACY_LOSS = {"frame_weight": 1.0, "image_batch": 0}  # what a run from before a loss flag was trained with
+
+    def loss_flags(self) -> dict:
+        return {name: getattr(self, name) for name in self.LOSS}
+
     def action_frame_for(self, slot_frames: bool) -> bool:
         """--action-frame as given, else on for SlotGNN whenever the slots carry the centre it is taken from."""
         return self.action_frame if self.action_frame is not None else self.model == "gnn" and slot_frames

@@ -13,6 +13,7 @@ from slotctl.data import WindowBatches, to_float
 from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import WorldModel
 from slotctl.sim.workspace import workspace_uv
+from slotctl.train.config import DynamicsRun
 
 
 @dataclass
@@ -109,8 +110,7 @@ class DynamicsTask:
         p = self.parent
         return {"model": self.model_cfg.to_dict(), "transport": p.meta["model"],
                 "parent": {"path": str(p.path), "fingerprint": p.fingerprint, "step": p.meta["step"]},
-                "loss": {"rollout_steps": self.rollout_steps, "image_weight": self.image_weight,
-                         "frame_weight": self.frame_weight, "image_batch": self.image_batch},
+                "loss": {name: getattr(self, name) for name in DynamicsRun.LOSS},
                 "slot_cache": {"path": str(self.table.path), "hit": self.table.hit},
                 "workspace_uv": workspace_uv(self.ds.meta["camera"]) if "camera" in self.ds.meta else None,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],

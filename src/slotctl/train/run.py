@@ -112,13 +112,10 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
         if checkpoint.model_config(DynamicsConfig, old) != cfg:
             raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); "
                              "pass the same --model/--rounds/--hidden/--action-frame to resume")
-        old_loss = {"frame_weight": 1.0, "image_batch": 0, **old.meta.get("loss", {})}  # runs from before these flags
-        _refuse_changed(run.out, {**old.meta["train"], **old_loss},
-                        {**_loop_flags(loop), "rollout_steps": run.rollout_steps, "image_weight": run.image_weight,
-                         "frame_weight": run.frame_weight, "image_batch": run.image_batch})
+        _refuse_changed(run.out, {**old.meta["train"], **run.LEGACY_LOSS, **old.meta.get("loss", {})},
+                        {**_loop_flags(loop), **run.loss_flags()})
     task = DynamicsTask(data=run.data, transport_ckpt=run.transport, model_cfg=cfg, batch=loop.batch, seed=loop.seed,
-                        rollout_steps=run.rollout_steps, image_weight=run.image_weight,
-                        frame_weight=run.frame_weight, image_batch=run.image_batch, cache_dir=run.cache_dir)
+                        cache_dir=run.cache_dir, **run.loss_flags())
     if progress is not None:
         progress.note(f"slot cache {'hit' if task.table.hit else 'built'}: {task.table.path}")
     result = train(task, loop, run.out, progress)
