@@ -3,7 +3,7 @@
 # episodes: 1-step MSE / mIoU beside the no-change and ceiling references, split by whether the push moved an
 # object, rollout MSE at 1 / 5 / 10, the slot error per entity; then closed-loop planning trials.
 #   TRANSPORT=results/transport-quality/transport-s0 bash benchmarks/dynamics_quality.sh
-#   EXTRA="--no-action-frame --frame-weight 1 --image-batch 0" bash benchmarks/dynamics_quality.sh  # the paper's recipe
+#   EXTRA="--no-action-frame --frame-weight 1 --image-batch 0 --rollout-steps 1" bash benchmarks/dynamics_quality.sh  # the paper's recipe
 # SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}

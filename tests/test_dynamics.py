@@ -14,6 +14,7 @@ from conftest import SMALL, slotctl, slotctl_json
 from slotctl import checkpoint
 from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import SlotGNN, SlotMLP, build
+from slotctl.train.config import DynamicsRun
 
 
 def _inputs(b=3, k=5, d=16, seed=0):
@@ -97,7 +98,7 @@ def test_training_reduces_the_loss_and_uses_the_cache(dyn, trained):
     assert any("eval_mse_1step" in r for r in rows)
     ck = checkpoint.load(root / "gnn", kind="dynamics")
     assert ck.meta["parent"]["fingerprint"] == checkpoint.load(trained[0]).fingerprint
-    assert ck.meta["model"]["model"] == "gnn" and ck.meta["loss"]["rollout_steps"] == 1
+    assert ck.meta["model"]["model"] == "gnn" and ck.meta["loss"]["rollout_steps"] == DynamicsRun.rollout_steps
     assert slotctl_json("info", root / "mlp")["kind"] == "dynamics"
 
 

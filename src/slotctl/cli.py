@@ -216,14 +216,15 @@ def train_gnn(
     precision: str = _PRECISION,
     resume: bool = _RESUME,
     rollout_steps: int = typer.Option(
-        DynamicsRun.rollout_steps, "--rollout-steps", help="Train through k-step rollouts (1: single step)."),
+        DynamicsRun.rollout_steps, "--rollout-steps", help="Train through k-step rollouts fed their own "
+        "predictions (1: the paper's single step)."),
     image_weight: float = typer.Option(
         DynamicsRun.image_weight, "--image-weight", help="Weight of the image MSE beside the slot MSE."),
     frame_weight: float = typer.Option(DynamicsRun.frame_weight, "--frame-weight", help="Weight of the slots' "
                                        "frames (position and spread) in the slot MSE, beside 1 for the rest."),
     image_batch: int = typer.Option(
-        DynamicsRun.image_batch, "--image-batch", help="Decode only this many windows of each batch for the image "
-        "MSE (the decoder is most of a step); 0: all of them."),
+        DynamicsRun.image_batch, "--image-batch", help="Decode only this many windows of each batch (each one "
+        "--rollout-steps images) for the image MSE: the decoder is most of a step; 0: all of them."),
     eval_every: int = typer.Option(DYNAMICS_LOOP.eval_every, help="Held-out single-step MSE every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
     cache_dir: Optional[Path] = typer.Option(DynamicsRun.cache_dir, "--cache-dir", help="Slot cache folder (default "

@@ -110,9 +110,9 @@ class DynamicsRun:
     rounds: int = DynamicsConfig.rounds
     hidden: int = DynamicsConfig.hidden
     action_frame: bool | None = None  # None: on for SlotGNN over slots that carry frames (the push in each one's frame)
-    rollout_steps: int = 1  # train through k-step rollouts fed their own predictions (1: the paper's single step)
+    rollout_steps: int = 2  # train through k-step rollouts fed their own predictions (1: the paper's single step)
     image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
-    image_batch: int = 8  # the image MSE decodes only this many windows of each batch (0: all of them)
+    image_batch: int = 4  # the image MSE decodes only this many windows (x rollout_steps images) of a batch; 0: all
     frame_weight: float = 10.0  # the slots' frames [p, s] weigh this much in the slot MSE (appearance: 1)
     cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl
 
