@@ -1,12 +1,12 @@
 """Speed of one replanning step: S samples x horizon h x I iterations of CEM through SlotGNN, and where time goes.
 
-    python benchmarks/plan.py [--samples 512] [--horizon 3] [--iters 4] [--repeats 10] [--precision auto] [--json]
-                              [--save] [--name NAME]
+    python benchmarks/plan.py [--samples 512] [--horizon 2] [--iters 4] [--cost slots] [--proposals 0]
+                              [--repeats 10] [--precision auto] [--json] [--save] [--name NAME]
 
 Uses a SlotGNN of train-gnn's defaults (K = 5 slots of 64 + 4 frame entries, hidden 128, the push in each slot's
 frame) with random weights: speed does not depend on the weights. `dynamics_ms` is the time spent in the batched
-dynamics rollouts (only feasible samples are rolled: `feasible_per_iter` of them per iteration); the rest of
-`replan_ms` is sampling, feasibility checks and the refit.
+dynamics rollouts (the arm's probes, then the feasible samples of each iteration: `rolled_per_plan` sequences in
+all); the rest of `replan_ms` is sampling, feasibility checks and the refit.
 """
 
 from __future__ import annotations
@@ -29,9 +29,12 @@ from slotctl.plan.mpc import SlotPlanner
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=512)
-    ap.add_argument("--horizon", type=int, default=3)
+    ap.add_argument("--horizon", type=int, default=PlanConfig.horizon)
     ap.add_argument("--iters", type=int, default=4)
     ap.add_argument("--model", default="gnn")
+    ap.add_argument("--rounds", type=int, default=DynamicsConfig.rounds)
+    ap.add_argument("--cost", default=PlanConfig.cost)
+    ap.add_argument("--proposals", type=float, default=PlanConfig.proposals)
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--precision", default="auto", help="auto, bf16 or fp32, as plan --precision")
     ap.add_argument("--json", action="store_true")
@@ -42,33 +45,36 @@ def main() -> None:
     torch.manual_seed(0)
     tcfg = TransportConfig()
     world = WorldModel(SlotTransport(tcfg), DynamicsConfig(num_slots=5, slot_dim=tcfg.z_dim, model=args.model,
-                                                           action_frame=args.model == "gnn"))
+                                                           action_frame=args.model == "gnn", rounds=args.rounds))
     world.eval()
     ws = [[0.169, 0.311], [0.022, 0.806], [0.978, 0.806], [0.831, 0.311]]  # the default angled camera's workspace
-    planner = SlotPlanner(world, PlanConfig(horizon=args.horizon, samples=args.samples, iters=args.iters), ws)
+    planner = SlotPlanner(world, PlanConfig(horizon=args.horizon, samples=args.samples, iters=args.iters,
+                                                  cost=args.cost, proposals=args.proposals), ws)
     z, zg = torch.randn(5, tcfg.z_dim), torch.randn(5, tcfg.z_dim)
     for _ in range(3):
         planner.plan(z, zg)
-    inner, spent, rolled = planner.rollout_cost, [0.0], [0]
+    inner, spent, rolled = planner.predict, [0.0], [0]
 
-    def timed(*a):  # the batched dynamics rollouts of the feasible samples, timed inside plan()
+    def timed(z, actions):  # the batched dynamics rollouts (the feasible samples, the arm probes) inside plan()
         t = time.perf_counter()
-        out = inner(*a)
+        out = inner(z, actions)
         spent[0] += time.perf_counter() - t
-        rolled[0] += len(a[2])
+        rolled[0] += len(actions)
         return out
 
-    planner.rollout_cost = timed
+    planner.predict = timed
     total, dyn, n = [], [], []
     for _ in range(args.repeats):
         spent[0], rolled[0] = 0.0, 0
         total.append(planner.plan(z, zg)["replan_ms"])
         dyn.append(1000 * spent[0])
-        n.append(rolled[0] / args.iters)
+        n.append(rolled[0])
     emit({"samples": args.samples, "horizon": args.horizon, "iters": args.iters, "model": args.model,
+          "rounds": args.rounds,
+          "cost": args.cost, "proposals": args.proposals,
           "threads": torch.get_num_threads(), "replan_ms": round(statistics.median(total), 1),
           "dynamics_ms": round(statistics.median(dyn), 1),
-          "feasible_per_iter": round(statistics.mean(n), 1),
+          "rolled_per_plan": round(statistics.mean(n), 1),
           "other_ms": round(statistics.median(total) - statistics.median(dyn), 1),
           "precision": precision.active("cpu"), "target_replan_ms": "<= 100"}, args.json,
          (args.name or f"plan-{precision.active('cpu')}") if args.save else None)

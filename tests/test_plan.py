@@ -12,14 +12,14 @@ from slotctl.models.config import DynamicsConfig, TransportConfig
 from slotctl.models.dynamics import WorldModel
 from slotctl.models.transport import SlotTransport
 from slotctl.plan.config import PlanConfig
-from slotctl.plan.mpc import SlotPlanner, feasible, inside, optimise
+from slotctl.plan.mpc import SlotPlanner, aimed_pushes, draw, feasible, inside, optimise, starts_on
 
 TARGET = torch.tensor([[0.2, 0.7, 0.6, 0.3], [0.8, 0.4, 0.3, 0.5]])
 
 
 @pytest.mark.parametrize("optimizer", ["cem", "mppi"])
 def test_optimiser_finds_the_optimum_of_a_known_cost(optimizer):
-    cfg = PlanConfig(optimizer=optimizer, horizon=2, samples=512, iters=8, min_length=0.0)
+    cfg = PlanConfig(optimizer=optimizer, horizon=2, samples=512, iters=8, min_length=0.0, max_length=2.0)
     out = optimise(lambda a: ((a - TARGET) ** 2).sum(dim=(1, 2)), cfg)
     assert out["actions"].shape == (2, 4)
     assert (out["actions"] - TARGET).abs().max() < 0.06, out["actions"]
@@ -33,10 +33,108 @@ def test_pushes_stay_inside_the_workspace_and_the_image():
     assert inside(pts, square.flip(0)).tolist() == [True, False, True, False]  # either orientation
     acts = torch.tensor([[0.3, 0.3, 0.6, 0.6], [0.3, 0.3, 0.9, 0.6], [0.3, 0.3, 0.31, 0.3]])
     assert feasible(acts, square, 0.03).tolist() == [True, False, False]  # one end outside; too short
+    assert feasible(acts, square, 0.03, max_length=0.4).tolist() == [False, False, False]  # too long
     # the optimum of this cost lies outside the square: the planner returns the best push inside it
     cfg = PlanConfig(horizon=1, samples=256, iters=4)
     out = optimise(lambda a: ((a - 0.95) ** 2).sum(dim=(1, 2)), cfg, workspace=square)
     assert feasible(out["actions"], square, cfg.min_length).all()
+
+
+SQUARE = torch.tensor([[0.25, 0.25], [0.75, 0.25], [0.75, 0.75], [0.25, 0.75]])
+
+
+def test_samples_are_drawn_inside_the_workspace():
+    """Drawn plainly around the centre with std 0.25, four in five pushes leave this square; draw keeps the
+    feasible ones, and the mean stays the first candidate."""
+    g = torch.Generator().manual_seed(0)
+    mean, std = torch.full((1, 4), 0.5), torch.full((1, 4), 0.25)
+    plain = (mean + std * torch.randn(256, 1, 4, generator=g)).clamp(0, 1)
+    assert feasible(plain, SQUARE, 0.03).all(-1).float().mean() < 0.3
+    x, ok = draw(mean, std, 256, g, SQUARE, 0.03)
+    assert x.shape == (256, 1, 4) and ok[1:].all() and torch.equal(x[0], mean)
+    assert torch.equal(ok, feasible(x, SQUARE, 0.03).all(-1))
+
+
+def _framed(centres_yx, spreads) -> torch.Tensor:
+    """Slots (K, 8): 4 appearance entries and the frame [p_y, p_x, s_y, s_x]."""
+    z = torch.zeros(len(centres_yx), 8)
+    z[:, 4:6] = torch.tensor(centres_yx, dtype=torch.float32)
+    z[:, 6:] = torch.tensor(spreads, dtype=torch.float32)[:, None]
+    return z
+
+
+def test_aimed_pushes_start_behind_each_object_and_end_short_of_its_goal():
+    z = _framed([[0.0, 0.0], [0.5, 0.5], [-0.4, 0.2]], [0.05, 0.05, 0.6])
+    z_goal = _framed([[0.0, 0.4], [0.5, 0.5], [0.4, 0.2]], [0.05, 0.05, 0.6])
+    pushes = aimed_pushes(z, z_goal, torch.tensor([1.0, 1.0, 0.0]))  # slot 1 stays, slot 2 is left out
+    r = 1.5 * 0.05
+    # slot 0 from (u, v) = (0.5, 0.5) to (0.7, 0.5): start r + 2 cm behind it, end r short of the goal
+    assert torch.allclose(pushes, torch.tensor([[0.5 - r - 0.02, 0.5, 0.7 - r, 0.5]]), atol=1e-6), pushes
+    # the aimed push starts clear of its object; one starting on it, or on slot 1, does not (slot 2 is not an object)
+    on = starts_on(z, torch.tensor([1.0, 1.0, 0.0]))
+    seqs = torch.tensor([[0.5 - r - 0.02, 0.5, 0.7, 0.5], [0.52, 0.5, 0.7, 0.5], [0.74, 0.76, 0.9, 0.76],
+                         [0.6, 0.2, 0.8, 0.2]])[:, None]
+    assert on(seqs).tolist() == [False, True, True, False]
+
+
+class _FrameDynamics(torch.nn.Module):
+    """A known dynamics over framed slots: slot 1's centre moves by the push (start to end), slot 2 (the arm) goes
+    to the push's end; slot 0 is the background (widest spread)."""
+
+    def forward(self, z, a):
+        out = z.clone()
+        out[:, 1, 4:6] = z[:, 1, 4:6] + 2 * (a[:, 2:] - a[:, :2]).flip(-1)  # (u, v) in (0, 1) -> [y, x] in (-1, 1)
+        out[:, 2, 4:6] = (2 * a[:, 2:] - 1).flip(-1)
+        return out
+
+
+def test_the_frame_cost_with_proposals_finds_the_push_and_stays_in_the_workspace():
+    world = _random_world()
+    world.dynamics = _FrameDynamics()
+    z = _framed([[0.0, 0.0], [0.0, -0.2], [0.0, 0.0], [0.3, 0.3]], [0.6, 0.05, 0.05, 0.05])
+    z_goal = z.clone()
+    z_goal[1, 4:6] = torch.tensor([0.0, 0.2])  # slot 1 goes 0.2 right in (u, v); the rest stays
+    # proposals only, one iteration: the aimed push is what gets there
+    cfg = PlanConfig(horizon=1, samples=64, iters=1, init_std=0.01, cost="frames", proposals=0.5, arm_slot="2")
+    res = SlotPlanner(world, cfg, workspace_uv=SQUARE.tolist()).plan(z, z_goal)
+    assert res["cost"] < 0.05 * res["start_cost"], res
+    assert feasible(res["actions"], SQUARE, cfg.min_length).all()
+    # a goal far outside the square: the aimed pushes leave it, and are never chosen
+    z_goal[1, 4:6] = torch.tensor([0.0, 0.95])
+    cfg = PlanConfig(horizon=1, samples=64, iters=2, cost="frames", proposals=0.5, arm_slot="2")
+    res = SlotPlanner(world, cfg, workspace_uv=SQUARE.tolist()).plan(z, z_goal)
+    assert feasible(res["actions"], SQUARE, cfg.min_length).all()
+    with pytest.raises(ValueError, match="--cost"):
+        PlanConfig(cost="pixels").validate()
+
+
+def test_the_oracle_reaches_a_one_push_goal_made_by_a_known_push():
+    """The simulator as the model: a known push's sequence costs nothing, scoring leaves the scene as it was, and the
+    optimiser's choice, executed, reaches the goal."""
+    from slotctl.plan.closed_loop import object_error_cm, simulated_cost
+    from slotctl.plan.config import TrialConfig
+    from slotctl.sim.config import SceneConfig
+    from slotctl.sim.push import Pusher, PushSampler
+    from slotctl.sim.scene import Scene
+
+    scene = Scene(SceneConfig(size=64))
+    pusher = Pusher(scene)
+    rng = np.random.default_rng(3)
+    scene.reset(rng)
+    start = scene.get_state()
+    known = PushSampler(scene, pusher, directed=1.0).sample(rng)
+    pusher.execute(known)
+    goal_xy = scene.object_pose()[0][:, :2].copy()
+    scene.set_state(start)
+    before = scene.object_pose()[0].copy()
+    assert object_error_cm(scene, goal_xy) > 0.3  # the push moved an object
+    cost = simulated_cost(scene, pusher, goal_xy)
+    assert float(cost(torch.from_numpy(known)[None, None])[0]) < 1e-3
+    assert np.array_equal(scene.object_pose()[0], before)  # scored, then restored
+    res = optimise(cost, PlanConfig(horizon=1, samples=8, iters=2), init_mean=torch.from_numpy(known)[None])
+    pusher.execute(res["actions"][0].numpy())
+    assert object_error_cm(scene, goal_xy) < TrialConfig.success_cm
+    scene.close()
 
 
 def _random_world(seed=0):
@@ -53,7 +151,7 @@ def test_the_chosen_push_moves_the_predicted_slots_toward_the_goal():
     """Goal = the model's own prediction for a hidden push: the planner's push gets most of the way there."""
     world = _random_world()
     z = torch.randn(4, 68)  # slot_dim 64 and the slot's frame [p, s]
-    z[:, 66:] = z[:, 66:].abs()  # a spread is positive
+    z[:, 66:] = 0.05 * z[:, 66:].abs()  # a spread is positive, an object's small
     hidden = torch.tensor([[0.3, 0.6, 0.7, 0.4]])
     with torch.no_grad():
         z_goal = world.dynamics(z[None], hidden)[0]
@@ -85,7 +183,8 @@ def test_the_arms_slot_is_found_and_left_out_of_the_cost():
     world = _random_world()
     world.dynamics = _ArmDynamics()
     z = torch.randn(4, 8)
-    hidden = torch.tensor([[0.3, 0.6, 0.7, 0.4]])
+    z[:, 6:] = 0.05  # the slots' spreads (their last 4 entries are a frame [p, s])
+    hidden = torch.tensor([[0.4, 0.6, 0.6, 0.4]])  # within the planner's --max-length
     with torch.no_grad():
         z_goal = world.dynamics(z[None], hidden)[0]
     z_goal[2] = z[2]  # the goal image's arm is where it rests now, not where the push leaves it
@@ -115,7 +214,8 @@ def test_plan_from_images(dyn, small_dataset, tmp_path):
                        "--samples", "64", "--iters", "2", "--out", tmp_path / "p")
     for key in ("action", "action_px", "plan", "predicted_cost", "replan_ms", "arm_slot"):
         assert key in out
-    assert len(out["action"]) == 4 and all(0 <= x <= 1 for x in out["action"]) and len(out["plan"]) == 2
+    assert len(out["action"]) == 4 and all(0 <= x <= 1 for x in out["action"])
+    assert len(out["plan"]) == PlanConfig.horizon
     assert np.allclose(np.array(out["action"]) * 64, out["action_px"], atol=0.01)
     assert (tmp_path / "p" / "plan.png").stat().st_size > 0
     Image.fromarray(frames[0]).resize((96, 96)).save(tmp_path / "big.png")
@@ -145,15 +245,21 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
 
 def test_closed_loop_in_simulation(dyn, tmp_path):
     out = slotctl_json("plan", dyn[0] / "gnn", "--sim", "--trials", "1", "--max-steps", "2", "--goal-pushes", "2",
-                       "--samples", "64", "--iters", "2", "--compare", dyn[0] / "mlp", "--out", tmp_path / "sim")
-    for key in ("success_rate", "mean_final_error_cm", "replan_ms_mean", "baseline_random", "trials"):
+                       "--samples", "64", "--iters", "2", "--compare", dyn[0] / "mlp", "--out", tmp_path / "sim",
+                       "--oracle", "--oracle-samples", "4")
+    for key in ("success_rate", "mean_final_error_cm", "replan_ms_mean", "baseline_random", "trials", "stopped",
+                "start_error_cm", "goal_redraws", "oracle"):
         assert key in out
     trial = out["trials"][0]
     assert trial["pushes"] <= 2 and len(trial["errors_cm"]) == trial["pushes"] + 1
     assert trial["pushes"] >= 1 or trial["stopped"]  # it pushes, or says it predicts no push gets closer
     assert len(trial["arm_slots"]) >= 1 and all(0 <= k < 5 for k in trial["arm_slots"])  # one per replanning
     assert out["random_trials"][0]["pushes"] >= 1
-    assert trial["start_error_cm"] > 0  # the goal pushes moved something
+    assert trial["start_error_cm"] >= 2 * 2.0 or out["goal_redraws"][0] == 49  # a goal that needs a push
+    assert out["start_error_cm"] == [trial["start_error_cm"]]
+    assert len(out["success_by_budget"]) == 2 and out["oracle"]["samples"] == 4
+    assert out["oracle_trials"][0]["start_error_cm"] == trial["start_error_cm"]
+    assert (tmp_path / "sim" / "success_by_budget.png").stat().st_size > 0
     assert out["random_trials"][0]["start_error_cm"] == trial["start_error_cm"]  # same start, same goal
     assert [c["model"] for c in out["compare"]] == ["gnn", "mlp"]
     assert set(out["baseline_random"]) >= {"success_rate", "mean_final_error_cm"}

@@ -311,10 +311,29 @@ def plan(
         "flag for more."),
     no_random: bool = typer.Option(not TrialConfig.random_baseline, "--no-random", help="--sim: skip the random-push "
                                    "baseline."),
+    oracle: bool = typer.Option(TrialConfig.oracle, "--oracle", help="--sim: also plan with the simulator as the "
+                                "model (each candidate executed from the current state): the task's ceiling."),
+    oracle_samples: int = typer.Option(
+        TrialConfig.oracle_samples, "--oracle-samples", help="--sim --oracle: sequences per iteration for the oracle "
+        "(each one simulated, about 0.1 s a push)."),
+    min_start: float = typer.Option(
+        TrialConfig.min_start, "--min-start", help="--sim: goals whose objects lie closer to the start than this "
+        "times --success-cm are drawn again."),
     horizon: int = typer.Option(PlanConfig.horizon, help="Pushes per planned sequence (1 to 3 is sensible)."),
     samples: int = typer.Option(PlanConfig.samples, help="Sampled sequences per optimiser iteration."),
     iters: int = typer.Option(PlanConfig.iters, help="Optimiser iterations per replanning step."),
     optimizer: str = typer.Option(PlanConfig.optimizer, help="cem or mppi."),
+    cost: str = typer.Option(PlanConfig.cost, help="frames: the distance of the object slots' centres to the goal's "
+                             "(slots without frames: slots); slots: L_slot over every slot but the arm's (the paper's)."),
+    proposals: float = typer.Option(
+        PlanConfig.proposals, help="Share of the first iteration's samples whose first push is aimed at an object "
+        "slot, from behind it toward its goal position (0: none)."),
+    max_length: float = typer.Option(
+        PlanConfig.max_length, "--max-length", help="Longest push (normalised): the collection's pushes reach 0.33, "
+        "and a model is not to be trusted beyond what it saw."),
+    clear_start: bool = typer.Option(
+        PlanConfig.clear_start, "--clear-start/--no-clear-start", help="A first push may not start on an object slot "
+        "(the pusher would land on it)."),
     arm_slot: str = typer.Option(
         PlanConfig.arm_slot, "--arm-slot", help="Slot left out of the cost: auto (the one a push moves most: the "
         "robot's, which no goal image can place), none, or a slot index."),

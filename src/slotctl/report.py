@@ -12,6 +12,8 @@ import platform
 from datetime import datetime, timezone
 from pathlib import Path
 
+from slotctl.models.config import MODEL_NAMES
+
 # The paper's Table I (object discovery, x1e-2 for MSE and LPIPS) and Table II (single-step dynamics).
 PAPER = {
     "SlotTransport": {"mse": 0.0017, "lpips": 0.0129, "miou": 0.934},
@@ -68,7 +70,7 @@ def gather(folder: str | os.PathLike) -> dict:
         if start:
             rows.append(("plan", "goal distance at the start", "mean_final_error_cm", sum(start) / len(start), None))
         for c in plan.get("compare", []):
-            name = {"gnn": "SlotGNN", "mlp": "SlotMLP"}[c["model"]]
+            name = MODEL_NAMES[c["model"]]
             rows.append(("plan", name, "success_rate", c["success_rate"], None))
             rows.append(("plan", name, "mean_final_error_cm", c["mean_final_error_cm"], None))
         if plan.get("baseline_random"):

@@ -7,6 +7,7 @@ from pathlib import Path
 from rich.table import Table
 
 from slotctl.console import err
+from slotctl.models.config import MODEL_NAMES
 
 
 def _bytes(n: int) -> str:
@@ -145,7 +146,7 @@ def print_plan(r: dict) -> None:
               f"({p[0]:.1f}, {p[1]:.1f}) -> ({p[2]:.1f}, {p[3]:.1f}) px of {r['image_size']}x{r['image_size']}")
     err.print(f"plan of {len(r['plan'])}: " + "; ".join("(" + ", ".join(f"{x:.3f}" for x in s) + ")" for s in r["plan"]))
     arm = "all slots" if r.get("arm_slot") is None else f"slot {r['arm_slot']} (the arm's) left out"
-    err.print(f"slot cost {r['current_cost']:.5f} now -> {r['predicted_cost']:.5f} predicted after the plan, {arm} "
+    err.print(f"{r.get('cost', 'slots')} cost {r['current_cost']:.5f} now -> {r['predicted_cost']:.5f} predicted after the plan, {arm} "
               f"({r['optimizer']}, {r['samples']} samples x {r['iters']} iterations, {r['replan_ms']:.0f} ms)")
     if r.get("picture"):
         err.print(f"current, goal, predicted: {r['picture']}")
@@ -155,21 +156,24 @@ def print_sim(r: dict) -> None:
     tc = r["trial_config"]
     t = Table(title=f"closed-loop planning: {tc['trials']} trials, {tc['goal_pushes']}-push goals, at most "
                     f"{tc['max_steps']} pushes, success < {tc['success_cm']} cm", title_justify="left")
-    for col in ("method", "success %", "mean final error (cm)", "mean pushes"):
+    for col in ("method", "success %", "mean final error (cm)", "mean pushes", "stopped early"):
         t.add_column(col, justify="right")
+
+    def row(name: str, c: dict) -> None:
+        t.add_row(name, f"{100 * c['success_rate']:.0f}", f"{c['mean_final_error_cm']:.2f}", f"{c['mean_pushes']:.1f}",
+                  str(c["stopped"]))
+
     for c in r["compare"]:
-        name = {"gnn": "SlotGNN", "mlp": "SlotMLP"}.get(c["model"], c["model"])
-        t.add_row(f"{name} ({c['name']})", f"{100 * c['success_rate']:.0f}", f"{c['mean_final_error_cm']:.2f}",
-                  f"{c['mean_pushes']:.1f}")
+        row(f"{MODEL_NAMES.get(c['model'], c['model'])} ({c['name']})", c)
     if r.get("baseline_random"):
-        b = r["baseline_random"]
-        t.add_row("random pushes", f"{100 * b['success_rate']:.0f}", f"{b['mean_final_error_cm']:.2f}",
-                  f"{b['mean_pushes']:.1f}")
+        row("random pushes", r["baseline_random"])
+    if r.get("oracle"):
+        row(f"oracle (simulator, {r['oracle']['samples']} samples)", r["oracle"])
     err.print(t)
-    start = sum(x["start_error_cm"] for x in r["trials"]) / max(len(r["trials"]), 1)
+    start = sum(r["start_error_cm"]) / max(len(r["start_error_cm"]), 1)
     ms = "no push planned" if r["replan_ms_mean"] is None else f"replanning {r['replan_ms_mean']} ms per push"
-    err.print(f"mean start error {start:.2f} cm; {ms}"
-              + (f"; strips in {r['out']}" if r.get("out") else ""))
+    err.print(f"mean start error {start:.2f} cm ({sum(r['goal_redraws'])} goals redrawn as too close); {ms}"
+              + (f"; strips and success_by_budget.png in {r['out']}" if r.get("out") else ""))
 
 
 def print_results(g: dict) -> None:

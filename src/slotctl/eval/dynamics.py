@@ -11,10 +11,10 @@ from slotctl import checkpoint, episodes, precision
 from slotctl.data import Frames, to_float
 from slotctl.eval import metrics
 from slotctl.loaders import decode_images, load_world
+from slotctl.models.config import MODEL_NAMES
 from slotctl.models.dynamics import WorldModel
 from slotctl.slotcache import encode_frames
 
-MODEL_NAMES = {"gnn": "SlotGNN", "mlp": "SlotMLP"}
 MOVED_M = 0.005  # a push moved an object when one of them moved more than this in the table plane (metres)
 
 

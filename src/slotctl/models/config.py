@@ -48,6 +48,9 @@ class TransportConfig:
             raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
 
 
+MODEL_NAMES = {"gnn": "SlotGNN", "mlp": "SlotMLP"}  # a dynamics checkpoint's model key -> its name in tables
+
+
 @dataclass(frozen=True)
 class DynamicsConfig:
     """Shapes of a dynamics model over K slots of size d and a 4-number push a_t."""

@@ -1,13 +1,15 @@
 """Closed-loop planning in simulation: seeded scenes, goals made by object-directed pushes, MPC until success.
 
 Per trial: reset a seeded scene of the checkpoint's dataset config; record the start state; make a goal by k
-object-directed pushes (goal image and true object positions); restore the start; then every method (the
-checkpoint, each --compare checkpoint, random pushes) starts from that same state and pushes until success or
+object-directed pushes (goal image and true object positions), drawn again while it lies too close to the start to
+need a push; restore the start; then every method (the checkpoint, each --compare checkpoint, random pushes and,
+with --oracle, the simulator itself as the model) starts from that same state and pushes until success or
 max_steps. The error is the mean distance in the table plane between each object and its goal position.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +17,34 @@ import torch
 
 from slotctl import precision
 from slotctl.plan.config import PlanConfig, TrialConfig
-from slotctl.plan.mpc import SlotPlanner
+from slotctl.plan.mpc import SlotPlanner, optimise
+
+MAX_GOAL_DRAWS = 50  # after this many goals too close to the start, the farthest one drawn is kept
 
 
 def object_error_cm(scene, goal_xy: np.ndarray) -> float:
     return float(100 * np.linalg.norm(scene.object_pose()[0][:, :2] - goal_xy, axis=1).mean())
+
+
+def draw_goal(scene, pusher, sampler, rng, start: np.ndarray, tcfg: TrialConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    """Goal object positions, goal image and the number of goals redrawn: goal_pushes object-directed pushes from
+    `start`, drawn again while the objects end less than min_start x success_cm from where they began (a trial won
+    before its first push tests nothing). The scene is left in the goal state."""
+    scene.set_state(start)
+    start_xy = scene.object_pose()[0][:, :2].copy()
+    best = None
+    for redraws in range(MAX_GOAL_DRAWS):
+        scene.set_state(start)
+        for _ in range(tcfg.goal_pushes):
+            pusher.execute(sampler.sample(rng))
+        xy = scene.object_pose()[0][:, :2].copy()
+        dist = float(100 * np.linalg.norm(xy - start_xy, axis=1).mean())
+        if best is None or dist > best[0]:
+            best = (dist, xy, scene.get_state())
+        if dist >= tcfg.min_start * tcfg.success_cm:
+            break
+    scene.set_state(best[2])
+    return best[1], scene.render_with_arm_of(start), redraws  # the goal shows objects, not where the arm last rested
 
 
 def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
@@ -47,6 +72,14 @@ def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
             "replan_ms": ms, "arm_slots": arms, "_frames": frames, "_preds": preds}
 
 
+def warm_start(prev: torch.Tensor | None) -> torch.Tensor | None:
+    """The next replanning's initial mean: the rest of the last plan, its last push repeated (a feasible sequence,
+    so the mean itself is scored: a zero-length push at the centre never is)."""
+    if prev is None or len(prev) < 2:
+        return None
+    return torch.cat([prev[1:], prev[-1:]])
+
+
 def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int):
     from slotctl.loaders import decode_images
     from slotctl.viz import to_uint8
@@ -56,11 +89,7 @@ def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int):
 
     def choose(rgb: np.ndarray, step: int):
         z = planner.encode(torch.from_numpy(rgb.copy()))
-        prev = state["plan"]
-        init = None
-        if prev is not None and len(prev) > 1:  # warm start: the rest of the last plan, then the image centre
-            init = torch.cat([prev[1:], torch.full((1, 4), 0.5)])
-        res = planner.plan(z, z_goal, seed=seed * 1000 + step, init_mean=init)
+        res = planner.plan(z, z_goal, seed=seed * 1000 + step, init_mean=warm_start(state["plan"]))
         state["plan"] = res["actions"]
         if res["cost"] >= res["start_cost"]:
             return None, None, res["replan_ms"], res["arm_slot"]
@@ -72,10 +101,64 @@ def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int):
     return choose
 
 
-def _summary(trials: list[dict]) -> dict:
+def simulated_cost(scene, pusher, goal_xy: np.ndarray):
+    """The oracle's cost: (N, h, 4) push sequences -> (N,) object error to the goal (cm) after each is executed from
+    the scene's current state, which is restored after every sequence (MuJoCo's physics is deterministic)."""
+
+    def cost(actions: torch.Tensor) -> torch.Tensor:
+        here, out = scene.get_state(), []
+        for seq in actions.numpy():  # physics runs one push after another: ~0.1 s each
+            scene.set_state(here)
+            for a in seq:
+                pusher.execute(a)
+            out.append(object_error_cm(scene, goal_xy))
+        scene.set_state(here)
+        return torch.tensor(out)
+
+    return cost
+
+
+def _oracle_chooser(scene, pusher, goal_xy: np.ndarray, cfg: PlanConfig, planner: SlotPlanner,
+                    goal_img: np.ndarray, seed: int):
+    """The same optimiser, horizon and proposals (from the main model's slots), every candidate sequence scored by
+    the simulator (simulated_cost)."""
+    state = {"plan": None}
+    z_goal = planner.encode(torch.from_numpy(goal_img.copy())) if cfg.proposals > 0 else None
+    cost = simulated_cost(scene, pusher, goal_xy)
+
+    def choose(rgb: np.ndarray, step: int):
+        t0 = time.perf_counter()
+        init = warm_start(state["plan"])
+        step_cfg = PlanConfig(**{**cfg.to_dict(), "seed": seed * 1000 + step})
+        props = None
+        if z_goal is not None:
+            props = planner.setup(planner.encode(torch.from_numpy(rgb.copy())), z_goal, step_cfg)["proposals"]
+        res = optimise(cost, step_cfg, planner.workspace, init, proposals=props)
+        state["plan"] = res["actions"]
+        ms = round(1000 * (time.perf_counter() - t0), 1)
+        if res["cost"] >= object_error_cm(scene, goal_xy):
+            return None, None, ms, None
+        return res["actions"][0].numpy(), None, ms, None
+
+    return choose
+
+
+def _summary(trials: list[dict], max_steps: int) -> dict:
+    """Success rate, mean final error, mean pushes, trials the planner stopped (a failure) and the success rate
+    within each push budget 1..max_steps (a trial ends at its first success, so: success in at most b pushes)."""
     return {"success_rate": round(float(np.mean([t["success"] for t in trials])), 4),
             "mean_final_error_cm": round(float(np.mean([t["final_error_cm"] for t in trials])), 3),
-            "mean_pushes": round(float(np.mean([t["pushes"] for t in trials])), 2)}
+            "mean_pushes": round(float(np.mean([t["pushes"] for t in trials])), 2),
+            "stopped": int(sum(t["stopped"] for t in trials)),
+            "success_by_budget": [round(float(np.mean([t["success"] and t["pushes"] <= b for t in trials])), 4)
+                                  for b in range(1, max_steps + 1)]}
+
+
+def _budget_plot(path: Path, summaries: dict[str, dict]) -> None:
+    from slotctl.viz import line_plot, save_png
+
+    save_png(path, line_plot({name: [100 * v for v in s["success_by_budget"]] for name, s in summaries.items()},
+                             xlabel="push budget", ylabel="success %"))
 
 
 def _strip(path: Path, goal: np.ndarray, run: dict) -> None:
@@ -90,7 +173,8 @@ def _strip(path: Path, goal: np.ndarray, run: dict) -> None:
 
 def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: Path | None = None, device="cpu",
              progress=None, precision_choice: str = "auto") -> dict:
-    """Closed-loop trials for every checkpoint (the first is the main one) and random pushes; the --json summary."""
+    """Closed-loop trials for every checkpoint (the first is the main one), random pushes and, with tcfg.oracle,
+    the simulator as the model; the --json summary."""
     from slotctl.plan.step import load_planner
     from slotctl.sim.collect import episode_seed
     from slotctl.sim.push import PushSampler, rig
@@ -105,54 +189,62 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     scene, pusher = rig(scene_meta)
     goal_sampler = PushSampler(scene, pusher, directed=1.0)
     random_sampler = PushSampler(scene, pusher, directed=scene_meta.get("directed", 0.8))
+    oracle_cfg = PlanConfig(**{**cfg.to_dict(), "samples": tcfg.oracle_samples})
     methods = [(Path(ck.path).parent.name or str(ck.path), p, ck) for p, ck in planners]
-    results = {name: [] for name, _, _ in methods}
-    results["random"] = []
-    names = [m[0] for m in methods] + (["random"] if tcfg.random_baseline else [])
+    names = [m[0] for m in methods] + ["random"] * tcfg.random_baseline + ["oracle"] * tcfg.oracle
     if len(set(names)) < len(names):
-        raise ValueError("two checkpoints share a run-directory name; give them distinct run directories")
+        raise ValueError("two methods share a name (run-directory names, random, oracle); give distinct run "
+                         "directories")
+    results = {name: [] for name in names}
     done = 0
     if progress:
         progress.start(total=tcfg.trials * len(names), completed=0, steps=tcfg.max_steps)
+    starts, redraws = [], []
     for i in range(tcfg.trials):
         seed = episode_seed(tcfg.seed, i)
         rng = np.random.default_rng(seed)
         scene.reset(rng)
         start = scene.get_state()
-        for _ in range(tcfg.goal_pushes):
-            pusher.execute(goal_sampler.sample(rng))
-        goal_xy = scene.object_pose()[0][:, :2].copy()
-        goal_img = scene.render_with_arm_of(start)  # the goal shows objects, not where the arm last rested
-        for name, planner, _ in methods:
+        goal_xy, goal_img, n_redrawn = draw_goal(scene, pusher, goal_sampler, rng, start, tcfg)
+        redraws.append(n_redrawn)
+        choosers = [(name, _mpc_chooser(planner, goal_img, seed % 100_000)) for name, planner, _ in methods]
+        if tcfg.random_baseline:
+            rrng = np.random.default_rng([seed, 1])
+            choosers.append(("random", lambda rgb, step, rrng=rrng: (random_sampler.sample(rrng), None, 0.0, None)))
+        if tcfg.oracle:
+            choosers.append(("oracle", _oracle_chooser(scene, pusher, goal_xy, oracle_cfg, planners[0][0], goal_img,
+                                                       seed % 100_000)))
+        for name, choose in choosers:
             scene.set_state(start)
-            run = _run(scene, pusher, _mpc_chooser(planner, goal_img, seed % 100_000), goal_xy, tcfg)
+            run = _run(scene, pusher, choose, goal_xy, tcfg)
             run["seed"] = seed
-            if out is not None:
+            if out is not None and name != "random":
                 _strip(out / f"trial_{i:03d}_{name}.png", goal_img, run)
                 run["strip"] = str(out / f"trial_{i:03d}_{name}.png")
             results[name].append(run)
             done += 1
             if progress:
                 progress.advance(done)
-        if tcfg.random_baseline:
-            scene.set_state(start)
-            rrng = np.random.default_rng([seed, 1])
-            run = _run(scene, pusher, lambda rgb, step: (random_sampler.sample(rrng), None, 0.0, None), goal_xy, tcfg)
-            run["seed"] = seed
-            results["random"].append(run)
-            done += 1
-            if progress:
-                progress.advance(done)
+        starts.append(results[names[0]][-1]["start_error_cm"])
     clean = {k: [{a: b for a, b in t.items() if not a.startswith("_")} for t in v] for k, v in results.items()}
+    summaries = {name: _summary(clean[name], tcfg.max_steps) for name in names}
     main_name, _, main_ck = methods[0]
     main = clean[main_name]
     ms = [m for t in main for m in t["replan_ms"]]
-    summary = {"checkpoint": str(main_ck.path), "model": main_ck.meta["model"]["model"], **_summary(main),
+    summary = {"checkpoint": str(main_ck.path), "model": main_ck.meta["model"]["model"], **summaries[main_name],
                "replan_ms_mean": round(float(np.mean(ms)), 1) if ms else None,
-               "baseline_random": _summary(clean["random"]) if tcfg.random_baseline else None,
-               "trials": main, "random_trials": clean["random"], "plan": cfg.to_dict(),
+               "baseline_random": summaries.get("random"), "trials": main, "random_trials": clean.get("random", []),
+               "start_error_cm": starts, "goal_redraws": redraws, "plan": cfg.to_dict(),
                "trial_config": tcfg.__dict__, "out": str(out) if out else None,
                "precision": precision.active(device)}
+    if tcfg.oracle:
+        oms = [m for t in clean["oracle"] for m in t["replan_ms"]]
+        summary["oracle"] = {**summaries["oracle"], "samples": oracle_cfg.samples, "iters": oracle_cfg.iters,
+                             "replan_ms_mean": round(float(np.mean(oms)), 1) if oms else None}
+        summary["oracle_trials"] = clean["oracle"]
     summary["compare"] = [{"checkpoint": str(ck.path), "name": name, "model": ck.meta["model"]["model"],
-                           **_summary(clean[name])} for name, _, ck in methods]
+                           **summaries[name]} for name, _, ck in methods]
+    if out is not None:
+        _budget_plot(out / "success_by_budget.png", summaries)
+        summary["budget_plot"] = str(out / "success_by_budget.png")
     return summary

@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass
 @dataclass(frozen=True)
 class PlanConfig:
     optimizer: str = "cem"  # cem | mppi
-    horizon: int = 2  # pushes per planned sequence
+    horizon: int = 1  # pushes per planned sequence
     samples: int = 512  # sequences per iteration
     iters: int = 4
     elite_frac: float = 0.1  # CEM: the best 10% refit the sampling distribution
@@ -16,8 +16,12 @@ class PlanConfig:
     init_std: float = 0.25  # initial std of each push coordinate (the mean starts at the image centre)
     min_std: float = 0.02
     min_length: float = 0.03  # pushes shorter than this (normalised) are not worth a robot motion
+    max_length: float = 0.3  # nor longer than the collection's pushes (3-15 cm in contact: 0.05-0.33 of the image)
+    clear_start: bool = False  # a first push may not start on an object slot (within its radius): it lands on it
     arm_slot: str = "auto"  # the slot left out of the cost: auto (the one the push moves most), none, or an index
     arm_probes: int = 256  # auto: random pushes whose one-step predictions find the arm's slot
+    cost: str = "frames"  # slots: L_slot over every slot but the arm's; frames: the object slots' centres p_i only
+    proposals: float = 0.25  # share of the first iteration's samples whose first push is aimed at an object slot
     seed: int = 0
 
     def validate(self) -> None:
@@ -28,6 +32,10 @@ class PlanConfig:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if not 0 < self.elite_frac <= 1:
             raise ValueError(f"elite fraction must be in (0, 1], got {self.elite_frac}")
+        if self.cost not in ("slots", "frames"):
+            raise ValueError(f"--cost must be slots or frames, got {self.cost!r}")
+        if not 0 <= self.proposals < 1:
+            raise ValueError(f"--proposals must be in [0, 1), got {self.proposals}")
         if self.arm_slot not in ("auto", "none") and not self.arm_slot.isdigit():
             raise ValueError(f"--arm-slot must be auto, none or a slot index, got {self.arm_slot!r}")
 
@@ -43,10 +51,15 @@ class TrialConfig:
     success_cm: float = 2.0  # success: mean object error below this
     seed: int = 1_000  # trial i uses a seed derived from (seed, i); training data used seeds 0 and 1
     random_baseline: bool = True
+    min_start: float = 2.0  # a goal whose objects lie closer to the start than this x success_cm is drawn again
+    oracle: bool = False  # also plan with the simulator as the model: the task's and the optimiser's ceiling
+    oracle_samples: int = 32  # the oracle's sequences per iteration (each one is simulated: ~0.1 s a push)
 
     def validate(self) -> None:
-        for name in ("trials", "max_steps", "goal_pushes"):
+        for name in ("trials", "max_steps", "goal_pushes", "oracle_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
         if self.success_cm <= 0:
             raise ValueError(f"--success-cm must be positive, got {self.success_cm}")
+        if self.min_start < 0:
+            raise ValueError(f"--min-start must be >= 0, got {self.min_start}")

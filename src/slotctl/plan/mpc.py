@@ -21,21 +21,65 @@ def inside(points: torch.Tensor, polygon: torch.Tensor) -> torch.Tensor:
     return (cross >= 0).all(-1) | (cross <= 0).all(-1)
 
 
-def feasible(actions: torch.Tensor, workspace: torch.Tensor | None, min_length: float) -> torch.Tensor:
-    """Pushes (..., 4) whose both ends lie in the image and the workspace, and that are long enough: bool (...)."""
+def feasible(actions: torch.Tensor, workspace: torch.Tensor | None, min_length: float,
+             max_length: float = float("inf")) -> torch.Tensor:
+    """Pushes (..., 4) whose both ends lie in the image and the workspace, min_length <= length <= max_length: bool
+    (...)."""
     ends = actions.reshape(*actions.shape[:-1], 2, 2)
     ok = ((actions >= 0) & (actions <= 1)).all(-1)
-    ok &= (ends[..., 1, :] - ends[..., 0, :]).norm(dim=-1) >= min_length
+    length = (ends[..., 1, :] - ends[..., 0, :]).norm(dim=-1)
+    ok &= (length >= min_length) & (length <= max_length)
     if workspace is not None:
         ok &= inside(ends, workspace).all(-1)
     return ok
 
 
+OVERSAMPLE = 8  # each iteration draws this many times its samples and keeps the feasible ones first
+
+
+def draw(mean: torch.Tensor, std: torch.Tensor, n: int, g: torch.Generator, workspace: torch.Tensor | None,
+         min_length: float, max_length: float = float("inf")) -> tuple[torch.Tensor, torch.Tensor]:
+    """n sequences (n, h, 4) from N(mean, std) clamped to the image, feasible ones first (drawn OVERSAMPLE x n and
+    the first feasible n kept, in draw order), and which are feasible (n,); the current mean is the first one."""
+    x = (mean + std * torch.randn(OVERSAMPLE * n, *mean.shape, generator=g)).clamp(0, 1)
+    x[0] = mean.clamp(0, 1)  # keep the current mean among the candidates
+    ok = feasible(x, workspace, min_length, max_length).all(-1)
+    keep = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.argsort((~ok[1:]).to(torch.int8), stable=True)])[:n]
+    return x[keep], ok[keep]
+
+
+def aimed_pushes(z: torch.Tensor, z_goal: torch.Tensor, w: torch.Tensor, margin: float = 0.02) -> torch.Tensor:
+    """Pushes (M, 4) that carry each slot i with w_i > 0 from its centre p_i to its goal centre p^G_i, from the slot
+    frames (p in [y, x] of (-1, 1), spread s): start r_i + margin behind p_i on that line, end r_i short of p^G_i, with
+    the object's radius r_i (object_radius). Normalised (u, v)."""
+    p, pg = (z[:, -4:-2].flip(-1) + 1) / 2, (z_goal[:, -4:-2].flip(-1) + 1) / 2  # (K, 2) in the push's (u, v)
+    r = object_radius(z)[:, None]
+    d = pg - p
+    u = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    pushes = torch.cat([p - (r + margin) * u, pg - r * u], dim=-1)  # (K, 4)
+    return pushes[(w > 0).cpu() & (d.norm(dim=-1) > 0.02).cpu()]
+
+
+def object_radius(z: torch.Tensor) -> torch.Tensor:
+    """r_i = 1.5 mean(s_i) (K,), in (0, 1) image units: measured, an object's half-width is ~1.4x its slot's spread
+    s; a slot wider than an object (r > 0.12: the table, a slot spread over nothing) is not one."""
+    return 1.5 * z[:, -2:].mean(-1)
+
+
+def starts_on(z: torch.Tensor, w: torch.Tensor, margin: float = 0.01):
+    """The test `(N, h, 4) -> (N,) bool`: the sequence's first push starts within r_i + margin of the centre of a
+    slot with w_i > 0, where the pusher would come down on the object, not behind it."""
+    centre, r = ((z[:, -4:-2].flip(-1) + 1) / 2)[w > 0], (object_radius(z) + margin)[w > 0]
+    return lambda a: ((a[:, 0, None, :2] - centre).norm(dim=-1) < r).any(-1)
+
+
 def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, init_mean: torch.Tensor | None = None,
-             device="cpu") -> dict:
+             device="cpu", proposals: torch.Tensor | None = None) -> dict:
     """Minimise cost_fn(actions (N, h, 4)) -> (N,) over push sequences; returns the best sequence found and stats.
 
-    Infeasible samples (outside the image or workspace, or too short) are never chosen: their cost is +inf."""
+    Samples are drawn feasible where the distribution allows (see draw); infeasible ones (outside the image or
+    workspace, or too short) are never chosen: their cost is +inf. With `proposals` (M, 4), cfg.proposals of the
+    first iteration's samples start with one of them, jittered (std 0.02)."""
     g = torch.Generator(device="cpu").manual_seed(cfg.seed)
     h = cfg.horizon
     mean = torch.full((h, 4), 0.5) if init_mean is None else init_mean.clone().float()
@@ -43,10 +87,13 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
     n_elite = max(1, int(round(cfg.elite_frac * cfg.samples)))
     best, best_cost, history = None, float("inf"), []
     ws = workspace.cpu() if workspace is not None else None
-    for _ in range(cfg.iters):
-        x = (mean + std * torch.randn(cfg.samples, h, 4, generator=g)).clamp(0, 1)
-        x[0] = mean.clamp(0, 1)  # keep the current mean among the candidates
-        ok = feasible(x, ws, cfg.min_length).all(-1)
+    for it in range(cfg.iters):
+        x, ok = draw(mean, std, cfg.samples, g, ws, cfg.min_length, cfg.max_length)
+        m = int(cfg.proposals * cfg.samples) if proposals is not None and len(proposals) else 0
+        if it == 0 and m:
+            pick = proposals[torch.randint(len(proposals), (m,), generator=g)]
+            x[-m:, 0] = (pick + 0.02 * torch.randn(m, 4, generator=g)).clamp(0, 1)
+            ok = feasible(x, ws, cfg.min_length, cfg.max_length).all(-1)
         cost = torch.full((cfg.samples,), float("inf"))
         if ok.any():
             cost[ok] = cost_fn(x[ok].to(device)).float().cpu()
@@ -55,8 +102,8 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
             best, best_cost = x[i].clone(), float(cost[i])
         history.append(float(cost[i]))
         finite = torch.isfinite(cost)
-        if not finite.any():
-            std = std * 1.5
+        if not finite.any():  # nothing feasible near this mean (a warm start on an object): start over, wider
+            mean, std = torch.full((h, 4), 0.5), torch.full((h, 4), cfg.init_std) * 1.5 ** (it + 1)
             continue
         if cfg.optimizer == "cem":
             elite = x[cost.topk(min(n_elite, int(finite.sum())), largest=False).indices]
@@ -101,22 +148,51 @@ class SlotPlanner:
             return int(choice)
         g = torch.Generator(device="cpu").manual_seed(cfg.seed)
         a = torch.rand(cfg.arm_probes, 1, 4, generator=g)
-        a = a[feasible(a, self.workspace, cfg.min_length).all(-1)]
+        a = a[feasible(a, self.workspace, cfg.min_length, cfg.max_length).all(-1)]
         if len(a) < 2:
             return None
         return int(self.predict(z, a).var(dim=0).mean(dim=-1).argmax())
 
-    def weights(self, k: int, arm: int | None) -> torch.Tensor:
-        """Per-slot weights of the cost (K,): 1, and 0 for the arm's slot."""
+    def weights(self, k: int, arm: int | None, background: int | None = None) -> torch.Tensor:
+        """Per-slot weights of the cost (K,): 1, and 0 for the arm's slot (and the background's, when given)."""
         w = torch.ones(k, device=self.device)
-        if arm is not None:
-            w[arm] = 0
+        for i in (arm, background):
+            if i is not None:
+                w[i] = 0
         return w
+
+    @staticmethod
+    def background_slot(z: torch.Tensor) -> int:
+        """The slot spread widest over the image (its frame's mean s): the table and the wall, not an object."""
+        return int(z[:, -2:].mean(-1).argmax())
 
     @staticmethod
     def slot_cost(z: torch.Tensor, z_goal: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """L_slot = sum_i w_i mean_dims (z_i - z^G_i)^2 / sum_i w_i: (..., K, d) -> (...)."""
         return ((z.float() - z_goal) ** 2).mean(dim=-1) @ w / w.sum()
+
+    @staticmethod
+    def frame_cost(z: torch.Tensor, z_goal: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """sum_i w_i |p_i - p^G_i|^2 / sum_i w_i over the slots' centres p = z[-4:-2]: (..., K, d) -> (...)."""
+        return ((z[..., -4:-2].float() - z_goal[..., -4:-2]) ** 2).sum(dim=-1) @ w / w.sum()
+
+    def has_frames(self) -> bool:
+        return bool(getattr(self.world.transport.cfg, "slot_frames", False))
+
+    def setup(self, z: torch.Tensor, z_goal: torch.Tensor, cfg: PlanConfig) -> dict:
+        """What a replanning step needs from the slots: the arm's slot, the cost (pred, goal, w) -> (N,) and its slot
+        weights w, the aimed first pushes (or None) and the test of a first push starting on an object (or None).
+        Slots without frames (a SlotTransport from before them) have no centres: the slots cost, nothing aimed."""
+        arm = self.arm_slot(z, cfg)
+        frames = cfg.cost == "frames" and self.has_frames()
+        w = self.weights(z.shape[0], arm, self.background_slot(z) if frames else None)
+        objects = None
+        if self.has_frames():  # object slots: not the arm's, not the background's, and object-sized
+            objects = self.weights(z.shape[0], arm, self.background_slot(z)).cpu() * (object_radius(z.cpu()) <= 0.12)
+        props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if cfg.proposals > 0 and objects is not None else None
+        on_object = starts_on(z.cpu(), objects) if cfg.clear_start and objects is not None else None
+        return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props,
+                "on_object": on_object}
 
     @torch.no_grad()
     def predict(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -137,10 +213,19 @@ class SlotPlanner:
         """The best push sequence from slots z toward z_goal; its cost and the current one leave out the arm's slot."""
         cfg = self.cfg if seed is None else PlanConfig(**{**self.cfg.to_dict(), "seed": seed})
         t0 = time.perf_counter()
-        arm = self.arm_slot(z, cfg)
-        w = self.weights(z.shape[0], arm)
-        out = optimise(lambda a: self.rollout_cost(z, z_goal, a, w), cfg, self.workspace, init_mean, self.device)
+        s = self.setup(z, z_goal, cfg)
+        zg, cost, w, on_object = z_goal.to(self.device), s["cost"], s["w"], s["on_object"]
+
+        def score(a: torch.Tensor) -> torch.Tensor:  # first pushes that start on an object cost +inf, unrolled
+            c = torch.full((len(a),), float("inf"), device=self.device)
+            free = ~on_object(a.cpu()).to(self.device) if on_object else torch.ones(len(a), dtype=torch.bool,
+                                                                                     device=self.device)
+            free = free if free.any() else ~free  # every one starts on a slot (a weak model's wide slots): ignore it
+            c[free] = cost(self.predict(z, a[free]), zg, w)
+            return c
+
+        out = optimise(score, cfg, self.workspace, init_mean, self.device, s["proposals"])
         out["replan_ms"] = round(1000 * (time.perf_counter() - t0), 1)
-        out["start_cost"] = float(self.slot_cost(z.to(self.device), z_goal.to(self.device), w))
-        out["arm_slot"] = arm
+        out["start_cost"] = float(cost(z.to(self.device), zg, w))
+        out["arm_slot"] = s["arm"]
         return out
