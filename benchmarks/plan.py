@@ -1,6 +1,7 @@
-"""Speed of one replanning step: S samples x horizon h x I iterations of CEM through SlotGNN, and where time goes.
+"""Speed of one replanning step: S samples x horizon h x I iterations of CEM through SlotGNN, and where time goes
+(defaults: `slotctl plan`'s).
 
-    python benchmarks/plan.py [--samples 512] [--horizon 2] [--iters 4] [--cost slots] [--proposals 0]
+    python benchmarks/plan.py [--samples 512] [--horizon 1] [--iters 3] [--cost frames] [--proposals 0.25]
                               [--repeats 10] [--precision auto] [--json] [--save] [--name NAME]
 
 Uses a SlotGNN of train-gnn's defaults (K = 5 slots of 64 + 4 frame entries, hidden 128, the push in each slot's
@@ -28,9 +29,9 @@ from slotctl.plan.mpc import SlotPlanner
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--samples", type=int, default=512)
+    ap.add_argument("--samples", type=int, default=PlanConfig.samples)
     ap.add_argument("--horizon", type=int, default=PlanConfig.horizon)
-    ap.add_argument("--iters", type=int, default=4)
+    ap.add_argument("--iters", type=int, default=PlanConfig.iters)
     ap.add_argument("--model", default="gnn")
     ap.add_argument("--rounds", type=int, default=DynamicsConfig.rounds)
     ap.add_argument("--cost", default=PlanConfig.cost)

@@ -31,10 +31,11 @@ def stage_row(name: str, out: dict) -> dict:
     for ref in ("no_change", "ceiling"):  # a dynamics evaluation's references
         if isinstance(out.get(ref), dict):
             row[f"{ref}_mse_1step"], row[f"{ref}_miou_1step"] = out[ref]["mse_1step"], out[ref]["miou_1step"]
-    base = out.get("baseline_random")
-    if isinstance(base, dict):
-        row["random_success_rate"] = base.get("success_rate")
-        row["random_final_error_cm"] = base.get("mean_final_error_cm")
+    for ref in ("baseline_random", "oracle"):  # a planning run's references
+        base, name = out.get(ref), ref.replace("baseline_", "")
+        if isinstance(base, dict):
+            row[f"{name}_success_rate"] = base.get("success_rate")
+            row[f"{name}_final_error_cm"] = base.get("mean_final_error_cm")
     return row
 
 

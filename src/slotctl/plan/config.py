@@ -10,7 +10,7 @@ class PlanConfig:
     optimizer: str = "cem"  # cem | mppi
     horizon: int = 1  # pushes per planned sequence
     samples: int = 512  # sequences per iteration
-    iters: int = 4
+    iters: int = 3
     elite_frac: float = 0.1  # CEM: the best 10% refit the sampling distribution
     temperature: float = 0.1  # MPPI: weights exp(-(cost - min) / (temperature * cost spread))
     init_std: float = 0.25  # initial std of each push coordinate (the mean starts at the image centre)
