@@ -158,7 +158,8 @@ def test_the_chosen_push_moves_the_predicted_slots_toward_the_goal():
     planner = SlotPlanner(world, PlanConfig(horizon=1, samples=256, iters=4))
     res = planner.plan(z, z_goal)
     assert res["cost"] < 0.25 * res["start_cost"], res
-    other = planner.rollout_cost(z, z_goal, torch.tensor([[[0.7, 0.4, 0.3, 0.6]]]))  # the opposite push
+    s = planner.setup(z, z_goal, planner.cfg)  # the opposite push, costed as the planner costs its own
+    other = s["cost"](planner.predict(z, torch.tensor([[[0.7, 0.4, 0.3, 0.6]]])), z_goal, s["w"])
     assert res["cost"] < float(other)
 
 

@@ -10,6 +10,7 @@ max_steps. The error is the mean distance in the table plane between each object
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -129,7 +130,7 @@ def _oracle_chooser(scene, pusher, goal_xy: np.ndarray, cfg: PlanConfig, planner
     def choose(rgb: np.ndarray, step: int):
         t0 = time.perf_counter()
         init = warm_start(state["plan"])
-        step_cfg = PlanConfig(**{**cfg.to_dict(), "seed": seed * 1000 + step})
+        step_cfg = replace(cfg, seed=seed * 1000 + step)
         props = None
         if z_goal is not None:
             props = planner.setup(planner.encode(torch.from_numpy(rgb.copy())), z_goal, step_cfg)["proposals"]
@@ -189,7 +190,7 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     scene, pusher = rig(scene_meta)
     goal_sampler = PushSampler(scene, pusher, directed=1.0)
     random_sampler = PushSampler(scene, pusher, directed=scene_meta.get("directed", 0.8))
-    oracle_cfg = PlanConfig(**{**cfg.to_dict(), "samples": tcfg.oracle_samples})
+    oracle_cfg = replace(cfg, samples=tcfg.oracle_samples)
     methods = [(Path(ck.path).parent.name or str(ck.path), p, ck) for p, ck in planners]
     names = [m[0] for m in methods] + ["random"] * tcfg.random_baseline + ["oracle"] * tcfg.oracle
     if len(set(names)) < len(names):

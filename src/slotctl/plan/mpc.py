@@ -7,6 +7,7 @@ MPPI. Every sample of an iteration rolls through the dynamics in one batched cal
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import torch
 
@@ -52,12 +53,16 @@ def aimed_pushes(z: torch.Tensor, z_goal: torch.Tensor, w: torch.Tensor, margin:
     """Pushes (M, 4) that carry each slot i with w_i > 0 from its centre p_i to its goal centre p^G_i, from the slot
     frames (p in [y, x] of (-1, 1), spread s): start r_i + margin behind p_i on that line, end r_i short of p^G_i, with
     the object's radius r_i (object_radius). Normalised (u, v)."""
-    p, pg = (z[:, -4:-2].flip(-1) + 1) / 2, (z_goal[:, -4:-2].flip(-1) + 1) / 2  # (K, 2) in the push's (u, v)
-    r = object_radius(z)[:, None]
+    p, pg, r = centre_uv(z), centre_uv(z_goal), object_radius(z)[:, None]
     d = pg - p
     u = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     pushes = torch.cat([p - (r + margin) * u, pg - r * u], dim=-1)  # (K, 4)
     return pushes[(w > 0).cpu() & (d.norm(dim=-1) > 0.02).cpu()]
+
+
+def centre_uv(z: torch.Tensor) -> torch.Tensor:
+    """The slots' centres p = z[-4:-2] ([y, x] in (-1, 1)) as (u, v) in (0, 1), the pushes' coordinates: (K, 2)."""
+    return (z[:, -4:-2].flip(-1) + 1) / 2
 
 
 def object_radius(z: torch.Tensor) -> torch.Tensor:
@@ -69,7 +74,7 @@ def object_radius(z: torch.Tensor) -> torch.Tensor:
 def starts_on(z: torch.Tensor, w: torch.Tensor, margin: float = 0.01):
     """The test `(N, h, 4) -> (N,) bool`: the sequence's first push starts within r_i + margin of the centre of a
     slot with w_i > 0, where the pusher would come down on the object, not behind it."""
-    centre, r = ((z[:, -4:-2].flip(-1) + 1) / 2)[w > 0], (object_radius(z) + margin)[w > 0]
+    centre, r = centre_uv(z)[w > 0], (object_radius(z) + margin)[w > 0]
     return lambda a: ((a[:, 0, None, :2] - centre).norm(dim=-1) < r).any(-1)
 
 
@@ -177,18 +182,19 @@ class SlotPlanner:
         return ((z[..., -4:-2].float() - z_goal[..., -4:-2]) ** 2).sum(dim=-1) @ w / w.sum()
 
     def has_frames(self) -> bool:
-        return bool(getattr(self.world.transport.cfg, "slot_frames", False))
+        return self.world.transport.cfg.slot_frames
 
     def setup(self, z: torch.Tensor, z_goal: torch.Tensor, cfg: PlanConfig) -> dict:
         """What a replanning step needs from the slots: the arm's slot, the cost (pred, goal, w) -> (N,) and its slot
         weights w, the aimed first pushes (or None) and the test of a first push starting on an object (or None).
         Slots without frames (a SlotTransport from before them) have no centres: the slots cost, nothing aimed."""
-        arm = self.arm_slot(z, cfg)
-        frames = cfg.cost == "frames" and self.has_frames()
-        w = self.weights(z.shape[0], arm, self.background_slot(z) if frames else None)
+        arm, framed = self.arm_slot(z, cfg), self.has_frames()
+        background = self.background_slot(z) if framed else None
+        frames = cfg.cost == "frames" and framed
+        w = self.weights(z.shape[0], arm, background if frames else None)
         objects = None
-        if self.has_frames():  # object slots: not the arm's, not the background's, and object-sized
-            objects = self.weights(z.shape[0], arm, self.background_slot(z)).cpu() * (object_radius(z.cpu()) <= 0.12)
+        if framed:  # object slots: not the arm's, not the background's, and object-sized
+            objects = self.weights(z.shape[0], arm, background).cpu() * (object_radius(z.cpu()) <= 0.12)
         props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if cfg.proposals > 0 and objects is not None else None
         on_object = starts_on(z.cpu(), objects) if cfg.clear_start and objects is not None else None
         return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props,
@@ -201,17 +207,10 @@ class SlotPlanner:
             return self.world(z.to(self.device).expand(len(actions), *z.shape), actions.to(self.device))[:, -1].float()
 
     @torch.no_grad()
-    def rollout_cost(self, z: torch.Tensor, z_goal: torch.Tensor, actions: torch.Tensor,
-                     w: torch.Tensor | None = None) -> torch.Tensor:
-        """L_slot(z_hat^{t+h}, z^G) for every sequence, weighted per slot (w; default all 1): (N, h, 4) -> (N,)."""
-        w = self.weights(z.shape[0], None) if w is None else w
-        return self.slot_cost(self.predict(z, actions), z_goal.to(self.device), w)
-
-    @torch.no_grad()
     def plan(self, z: torch.Tensor, z_goal: torch.Tensor, seed: int | None = None,
              init_mean: torch.Tensor | None = None) -> dict:
         """The best push sequence from slots z toward z_goal; its cost and the current one leave out the arm's slot."""
-        cfg = self.cfg if seed is None else PlanConfig(**{**self.cfg.to_dict(), "seed": seed})
+        cfg = self.cfg if seed is None else replace(self.cfg, seed=seed)
         t0 = time.perf_counter()
         s = self.setup(z, z_goal, cfg)
         zg, cost, w, on_object = z_goal.to(self.device), s["cost"], s["w"], s["on_object"]

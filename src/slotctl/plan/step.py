@@ -49,8 +49,8 @@ def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: st
     result = {"checkpoint": str(ck.path), "action": seq[0].tolist(), "action_px": px(seq[0], size),
               "plan": seq.tolist(), "plan_px": px(seq, size), "predicted_cost": round(res["cost"], 6),
               "current_cost": round(res["start_cost"], 6), "arm_slot": res["arm_slot"], "replan_ms": res["replan_ms"],
-              "cost": cfg.cost, "optimizer": cfg.optimizer, "horizon": cfg.horizon, "samples": cfg.samples, "iters": cfg.iters,
-              "image_size": size, "precision": precision.active(device)}
+              "cost": cfg.cost, "optimizer": cfg.optimizer, "horizon": cfg.horizon, "samples": cfg.samples,
+              "iters": cfg.iters, "image_size": size, "precision": precision.active(device)}
     if out is not None:
         result["picture"] = str(plan_picture(planner, cur, tgt, z, res["actions"], out))
     return result
