@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test bench results clean demo-clean
+.PHONY: install demo baselines test bench results clean demo-clean
 
 install: $(STAMP)
 
@@ -37,6 +37,7 @@ B_MIN   ?= 3
 D_MIN   ?= 2
 TRIALS  ?= 4
 CACHE   := --cache-dir checkpoints/slot-cache
+BASELINES = $(patsubst checkpoints/demo-%/latest,%,$(wildcard checkpoints/demo-forwgnn/latest checkpoints/demo-kinet/latest))
 
 demo: install $(R)/eval-transport.json $(R)/eval-slot-attention.json $(R)/eval-dynamics.json $(R)/rollout.json \
       $(R)/plan.json
@@ -66,7 +67,14 @@ $(R)/train-gnn.json $(R)/train-mlp.json: $(R)/train-%.json: $(R)/train-transport
 $(R)/eval-dynamics.json: $(R)/train-gnn.json $(R)/train-mlp.json $(R)/collect-test.json
 	@$(STAGE) "evaluate SlotGNN beside SlotMLP (1-step and 10-step rollouts)" $@ -- \
 	  $(SC) evaluate checkpoints/demo-gnn $(TEST) --split all --compare checkpoints/demo-mlp \
-	  --out $(R)/rollout-error.png --json
+	  $(foreach b,$(BASELINES),--compare checkpoints/demo-$(b)) --out $(R)/rollout-error.png --json
+# Table II's baselines join the table once trained: `make baselines` trains them (D_MIN minutes each) and re-evaluates
+$(R)/train-forwgnn.json $(R)/train-kinet.json: $(R)/train-%.json: $(R)/collect-train.json
+	@$(STAGE) "train the $* baseline for $(D_MIN) minutes" $@ -- \
+	  $(SC) train-gnn $(TRAIN) --out checkpoints/demo-$* --model $* --time-limit $(D_MIN) --resume --json
+baselines: install $(R)/train-forwgnn.json $(R)/train-kinet.json
+	@rm -f $(R)/eval-dynamics.json
+	@$(MAKE) --no-print-directory demo
 $(R)/rollout.json: $(R)/train-gnn.json $(R)/collect-test.json
 	@$(STAGE) "roll SlotGNN out over 10 pushes of a held-out episode" $@ -- \
 	  $(SC) rollout checkpoints/demo-gnn --data $(TEST) --episode 0 --horizon 10 --out $(R)/rollout --json

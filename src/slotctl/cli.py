@@ -195,10 +195,14 @@ def train_transport(
 @app.command("train-gnn")
 def train_gnn(
     data: Path = typer.Argument(..., help="Dataset (.h5 file or folder of shards)."),
-    transport: Path = typer.Option(
-        ..., "--transport", help="Trained SlotTransport checkpoint or run directory (frozen)."),
+    transport: Optional[Path] = typer.Option(
+        None, "--transport", show_default=False, help="Trained SlotTransport checkpoint or run directory (frozen): "
+        "what gnn and mlp predict the slots of (forwgnn and kinet take none)."),
     out: Path = typer.Option(DynamicsRun.out, "--out", help="Run directory."),
-    model: str = typer.Option(DynamicsRun.model, help="gnn (SlotGNN) or mlp (SlotMLP ablation)."),
+    model: str = typer.Option(DynamicsRun.model, help="gnn (SlotGNN), mlp (SlotMLP ablation), or Table II's "
+                              "baselines: forwgnn (ForwGNN: nodes from each object's ground-truth mask and pose, "
+                              "needed in the dataset for training and at every evaluated frame), kinet (KINet: "
+                              "unsupervised keypoints, then their dynamics)."),
     rounds: int = typer.Option(DynamicsRun.rounds, help="Message-passing rounds (gnn)."),
     hidden: int = typer.Option(DynamicsRun.hidden, help="Width of f_edge/f_node (and of SlotMLP, x4)."),
     action_frame: Optional[bool] = typer.Option(
@@ -229,9 +233,14 @@ def train_gnn(
     ckpt_every: int = _CKPT_EVERY,
     cache_dir: Optional[Path] = typer.Option(DynamicsRun.cache_dir, "--cache-dir", help="Slot cache folder (default "
                                              "$SLOTCTL_CACHE or ~/.cache/slotctl)."),
+    keypoints: int = typer.Option(DynamicsRun.keypoints, help="kinet: keypoints K."),
+    keypoint_fraction: float = typer.Option(
+        DynamicsRun.keypoint_fraction, "--keypoint-fraction", help="kinet: this first fraction of the run's planned "
+        "steps trains the keypoint detector and renderer; the rest, with them fixed, the graph network."),
     json_out: bool = _JSON,
 ):
-    """Train SlotGNN (or SlotMLP) on slots of a frozen SlotTransport: predict z_t+1 from z_t and the push a_t."""
+    """Train SlotGNN (or SlotMLP) on slots of a frozen SlotTransport: predict z_t+1 from z_t and the push a_t.
+    With --model forwgnn or kinet, Table II's baselines, trained from the frames alone (no --transport)."""
     flags = dict(locals())
     with guarded():
         from slotctl.train.run import train_gnn as run

@@ -20,11 +20,14 @@ PAPER = {
     "SlotAttention": {"mse": 0.0043, "lpips": 0.0479, "miou": 0.505},
     "SlotGNN": {"mse_1step": 0.0014, "miou_1step": 0.869},
     "SlotMLP": {"mse_1step": 0.0032, "miou_1step": 0.726},
+    "ForwGNN": {"mse_1step": 0.0050},  # mIoU N.A. in the paper: its masks come from the ground truth
+    "KINet": {"mse_1step": 0.0186},  # keypoints have no masks
 }
 STAGES = [("collect-train", "collect training episodes"), ("collect-test", "collect held-out episodes"),
           ("train-transport", "train SlotTransport"), ("train-slot-attention", "train Slot Attention baseline"),
           ("eval-transport", "evaluate SlotTransport"), ("eval-slot-attention", "evaluate Slot Attention"),
-          ("train-gnn", "train SlotGNN"), ("train-mlp", "train SlotMLP"), ("eval-dynamics", "evaluate dynamics"),
+          ("train-gnn", "train SlotGNN"), ("train-mlp", "train SlotMLP"), ("train-forwgnn", "train ForwGNN (make baselines)"),
+          ("train-kinet", "train KINet (make baselines)"), ("eval-dynamics", "evaluate dynamics"),
           ("rollout", "one rollout"), ("plan", "simulated planning trials")]
 
 
@@ -62,7 +65,8 @@ def gather(folder: str | os.PathLike) -> dict:
     dyn = s["eval-dynamics"]
     for r in (dyn.get("compare") or [dyn]) if dyn else []:
         for m in ("mse_1step", "miou_1step", "miou_1step_consistent"):
-            rows.append(("II", r["name"], m, r.get(m), PAPER[r["name"]].get(m)))
+            if r.get(m) is not None or m == "mse_1step":
+                rows.append(("II", r["name"], m, r.get(m), PAPER[r["name"]].get(m)))
         rows.append(("II", r["name"], "rollout_mse@H", r["rollout_mse"][-1], None))
     plan = s["plan"]
     if plan:

@@ -9,8 +9,7 @@ import numpy as np
 import torch
 
 from slotctl import episodes, precision
-from slotctl.loaders import decode_images, load_world
-from slotctl.slotcache import encode_frames
+from slotctl.loaders import decode_images, encode_states, load_world, take
 
 
 def read_actions(path: Path) -> np.ndarray:
@@ -40,15 +39,15 @@ def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, i
             actions: Path | None = None, horizon: int | None = None, device: str = "cpu",
             precision_choice: str = "auto") -> dict:
     """Predict, write frames, masks, a strip, a GIF and rollout.json; returns the summary."""
-    from slotctl.viz import colour, draw_push, grid, load_image, save_gif, save_png, to_uint8
+    from slotctl.viz import colour, draw_points, draw_push, grid, load_image, save_gif, save_png, to_uint8
 
     precision.check_device(device)
     if horizon is not None and horizon < 1:
         raise ValueError(f"--horizon must be at least 1, got {horizon}")
     precision.use(precision_choice)
     world, ck = load_world(ckpt)
-    size = world.transport.cfg.image_size
-    truth = None
+    size = world.image_size
+    truth = gt = None
     if data is not None:
         if image is not None or actions is not None:
             raise ValueError("give either --data/--episode or --image/--actions, not both")
@@ -64,7 +63,18 @@ def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, i
         if horizon:
             acts = acts[:horizon]
         first, truth = frames[0], frames[1:len(acts) + 1]
+        if world.needs_gt:
+            from slotctl.eval.dynamics import GT_ARRAYS
+
+            try:
+                gt = {name: torch.from_numpy(ds.read(eps[episode], name, slice(0, 1)))
+                      for name in ("masks", *GT_ARRAYS)}
+            except KeyError:
+                raise ValueError(f"{data}: has no ground truth (masks, poses), which {ck.path} (ForwGNN) encodes from")
     else:
+        if world.needs_gt:
+            raise ValueError(f"{ck.path} is a ForwGNN: it encodes a frame from its ground truth (masks, poses), which "
+                             "an image lacks; roll it out with --data DATA --episode I")
         if image is None or actions is None:
             raise ValueError("give --data DATA --episode I, or --image I0.png --actions actions.json")
         first = load_image(image)
@@ -76,20 +86,27 @@ def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, i
             acts = acts[:horizon]
     dev = torch.device(device)
     world.to(dev)
-    z0 = encode_frames(world.transport, torch.from_numpy(first[None].copy()), dev)
+    z0, ctx = encode_states(world, torch.from_numpy(first[None].copy()), dev, gt)
     with torch.no_grad(), precision.autocast(dev):
         zs = world(z0.to(dev), torch.from_numpy(acts)[None].to(dev)).float().cpu()[0]  # (h, K, d)
-    pred, labels = decode_images(world, torch.cat([z0, zs]), dev)
+    steps = len(acts) + 1  # every frame is drawn with frame 0's features (KINet)
+    pred, labels = decode_images(world, torch.cat([z0, zs]), dev, ctx=take(ctx, torch.zeros(steps, dtype=torch.long)))
     pred = to_uint8(pred.permute(0, 2, 3, 1).numpy())
-    labels = labels.numpy()
+    labels = labels.numpy() if labels is not None else None
     out.mkdir(parents=True, exist_ok=True)
     for t in range(len(pred)):
         save_png(out / f"pred_{t:03d}.png", pred[t])
-        save_png(out / f"masks_{t:03d}.png", colour(labels[t]))
+        if labels is not None:
+            save_png(out / f"masks_{t:03d}.png", colour(labels[t]))
     top = [draw_push(first, acts[0])] + ([draw_push(truth[t], acts[t + 1]) if t + 1 < len(acts) else truth[t]
                                           for t in range(len(acts))] if truth is not None else [])
     mid = [draw_push(pred[t], acts[t]) if t < len(acts) else pred[t] for t in range(len(pred))]
-    rows = ([top] if truth is not None else []) + [mid, [colour(x) for x in labels]]
+    if labels is not None:
+        last = [colour(x) for x in labels]
+    else:  # keypoints (KINet): each one's predicted place on the predicted frame
+        uv = ((torch.cat([z0, zs])[..., -4:-2].flip(-1) + 1) / 2).numpy()
+        last = [draw_points(pred[t], uv[t]) for t in range(len(pred))]
+    rows = ([top] if truth is not None else []) + [mid, last]
     save_png(out / "strip.png", grid(rows))
     frames_gif = [grid([[top[t], mid[t]]] if truth is not None else [[mid[t]]], scale=3) for t in range(len(pred))]
     save_gif(out / "rollout.gif", frames_gif)

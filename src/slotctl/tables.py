@@ -101,14 +101,16 @@ def print_dynamics_eval(r: dict) -> None:
     for col in ("model", "run", "1-step MSE (x1e-2)", "1-step mIoU %", "consistent %",
                 f"rollout MSE @1 / @{min(5, r['horizon'])} / @{r['horizon']} (x1e-2)"):
         t.add_column(col, justify="right")
+    pct = lambda v: "n/a" if v is None else f"{100 * v:.1f}"  # noqa: E731  KINet has no masks
     for x in rows:
         t.add_row(x["name"], Path(x["checkpoint"]).parent.name, f"{100 * x['mse_1step']:.3f}",
-                  f"{100 * x['miou_1step']:.1f}", f"{100 * x['miou_1step_consistent']:.1f}",
+                  pct(x["miou_1step"]), pct(x["miou_1step_consistent"]),
                   " / ".join(f"{100 * x['rollout_mse'][i]:.3f}" for i in (0, min(5, len(x["rollout_mse"])) - 1, -1)))
-    if "no_change" in r:  # the references, on the first checkpoint's slots
+    if "no_change" in r:  # the references, on the first checkpoint's state (each row's own are in --json)
         t.add_section()
         for label, key in (("no change", "no_change"), ("ceiling", "ceiling")):
-            t.add_row(label, "", f"{100 * r[key]['mse_1step']:.3f}", f"{100 * r[key]['miou_1step']:.1f}", "", "")
+            t.add_row(f"{label} ({r['name']})" if len(rows) > 1 else label, "", f"{100 * r[key]['mse_1step']:.3f}",
+                      pct(r[key]["miou_1step"]), "", "")
     err.print(t)
     if r.get("by_push"):
         s = Table(title="1-step MSE (x1e-2), pushes that moved an object or not", title_justify="left")

@@ -69,6 +69,17 @@ def draw_push(img: np.ndarray, action, colour_rgb=(255, 200, 0)) -> np.ndarray:
     return out
 
 
+def draw_points(img: np.ndarray, points) -> np.ndarray:
+    """A copy of uint8 (H, W, 3) with points (K, 2) (normalised (u, v)) drawn as dots in the palette's colours."""
+    import cv2
+
+    h, w = img.shape[:2]
+    out = np.ascontiguousarray(img).copy()
+    for k, (u, v) in enumerate(np.asarray(points, dtype=np.float64)):
+        cv2.circle(out, (int(u * w), int(v * h)), 2, PALETTE[(k + 2) % len(PALETTE)].tolist(), -1, cv2.LINE_AA)
+    return out
+
+
 def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = "", size=(640, 400)) -> np.ndarray:
     """A plain line chart (uint8 RGB) of named series against 1..n, axes with tick labels, a legend."""
     import cv2

@@ -10,11 +10,10 @@ import torch
 from slotctl import checkpoint, episodes, precision
 from slotctl.data import Frames, to_float
 from slotctl.eval import metrics
-from slotctl.loaders import decode_images, load_world
+from slotctl.loaders import decode_images, encode_states, load_world, take
 from slotctl.models.config import MODEL_NAMES
-from slotctl.models.dynamics import WorldModel
-from slotctl.slotcache import encode_frames
 
+GT_ARRAYS = ("object_pos", "object_quat", "eef_pos")  # with the masks: what ForwGNN encodes a frame from
 MOVED_M = 0.005  # a push moved an object when one of them moved more than this in the table plane (metres)
 
 
@@ -36,62 +35,80 @@ def moved_objects(poses: list[np.ndarray]) -> np.ndarray:
 
 
 @torch.no_grad()
-def evaluate_one(world: WorldModel, ck: checkpoint.Checkpoint, frames: Frames, actions: list[np.ndarray],
+def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list[np.ndarray],
                  num_entities: int, device, horizon: int = 10, disp: np.ndarray | None = None,
-                 legend: dict[int, str] | None = None) -> dict:
+                 legend: dict[int, str] | None = None, gt: dict | None = None) -> dict:
     """Metrics of one dynamics model on every (I_t, a_t, I_t+1) of the frames' episodes and H-step rollouts, beside
     two references on the same tuples: `no_change` (z^{t+1} = z^t, decoded alike: a model that learned nothing)
-    and `ceiling` (I_t+1 decoded from its own slots: the best any dynamics over these slots can do). With the
-    objects' displacements `disp` (tuples, objects): the 1-step error of each split by whether the push moved an
-    object, and `slot_error`, where in z the error is."""
+    and `ceiling` (I_t+1 decoded from its own state: the best any dynamics over this state can do; for KINet the
+    keypoints of I_t+1 drawn with I_t's features). With the objects' displacements `disp` (tuples, objects): the
+    1-step error of each split by whether the push moved an object, and `slot_error`, where in z the error is.
+    `gt` (per frame: masks, object_pos, object_quat, eef_pos) is what ForwGNN encodes from. mIoU is None for a
+    world without masks (KINet)."""
     dev = torch.device(device)
-    z = encode_frames(world.transport, frames.images, dev)
+    z, ctx = encode_states(world, frames.images, dev, gt)
     n, off = frames.lengths, frames.offsets
     t_idx = np.concatenate([o + np.arange(k - 1) for o, k in zip(off, n)])  # every frame that has a next frame
+    t_sel = torch.from_numpy(t_idx)
+    ctx_t = take(ctx, t_sel)  # each prediction is drawn with its source frame's features (KINet)
     acts = torch.from_numpy(np.concatenate(actions)).float()
     with precision.autocast(dev):
         z1 = torch.cat([world.dynamics(z[t_idx[i:i + 512]].to(dev), acts[i:i + 512].to(dev)).float().cpu()
                         for i in range(0, len(t_idx), 512)])
-    img1, lab1 = decode_images(world, z1, dev)
+    img1, lab1 = decode_images(world, z1, dev, ctx=ctx_t)
     nxt = torch.from_numpy(t_idx + 1)
     truth = to_float(frames.images[nxt], "cpu", channels_last=False)
     ep_of = np.repeat(np.arange(len(n)), n - 1)
-    k = world.cfg.num_slots
-    mse1 = metrics.mse(img1, truth)
-    miou1 = metrics.miou(lab1, frames.masks[nxt], k, num_entities)
-    miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities)
+    k = z.shape[1]
+    masks = world.has_masks
+    miou = (lambda lab: metrics.miou(lab, frames.masks[nxt], k, num_entities)) if masks else (lambda lab: None)
+    mse1, miou1 = metrics.mse(img1, truth), miou(lab1)
+    miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities) if masks else None
     refs, own_labels = {}, None
-    for name, zs in (("no_change", z[torch.from_numpy(t_idx)]), ("ceiling", z[nxt])):
-        img, lab = decode_images(world, zs, dev)
-        refs[name] = (metrics.mse(img, truth), metrics.miou(lab, frames.masks[nxt], k, num_entities))
+    for name, zs in (("no_change", z[t_sel]), ("ceiling", z[nxt])):
+        img, lab = decode_images(world, zs, dev, ctx=ctx_t)
+        refs[name] = (metrics.mse(img, truth), miou(lab))
         own_labels = lab
     moved = None if disp is None else any_moved(disp)
-    slot_error = _slot_error(z[torch.from_numpy(t_idx)], z1, z[nxt], own_labels, frames.masks[nxt], disp,
-                             world.transport.cfg.slot_dim, num_entities, legend or {})
+    slot_error = _slot_error(z[t_sel], z1, z[nxt], own_labels, frames.masks[nxt], disp, world.appearance_dim,
+                             num_entities, legend or {}) if masks else {}
     h = int(min(horizon, (n - 1).min()))
     a0 = torch.from_numpy(np.stack([a[:h] for a in actions])).float()
+    start = torch.from_numpy(off)
     with precision.autocast(dev):
-        zh = world(z[torch.from_numpy(off)].to(dev), a0.to(dev)).float().cpu()  # (E, h, K, d)
-    imgh, _ = decode_images(world, zh.flatten(0, 1), dev)
+        zh = world(z[start].to(dev), a0.to(dev)).float().cpu()  # (E, h, K, d)
+    ctx_h = take(take(ctx, start), torch.arange(len(n)).repeat_interleave(h))  # rollouts keep frame 0's features
+    imgh, _ = decode_images(world, zh.flatten(0, 1), dev, ctx=ctx_h)
     truth_h = to_float(frames.images[torch.from_numpy(off[:, None] + np.arange(1, h + 1)).flatten()], "cpu",
                        channels_last=False)
     roll = metrics.mse(imgh, truth_h).reshape(len(n), h).mean(0)
+    mean_iou = lambda v: None if v is None else round(float(v.mean()), 4)  # noqa: E731
     by_push = {}
     for name, sel in (("moved", moved), ("still", None if moved is None else ~moved)):
         if sel is not None and sel.any():
             s = torch.from_numpy(sel)
             by_push[name] = {"n": int(sel.sum()), "mse_1step": round(float(mse1[s].mean()), 6),
-                             "miou_1step": round(float(miou1[sel].mean()), 4),
+                             "miou_1step": mean_iou(None if miou1 is None else miou1[sel]),
                              **{f"{r}_mse": round(float(refs[r][0][s].mean()), 6) for r in refs}}
-    return {"kind": "dynamics", "checkpoint": str(ck.path), "model": ck.meta["model"]["model"],
-            "name": MODEL_NAMES[ck.meta["model"]["model"]], "step": ck.meta["step"],
-            "mse_1step": round(float(mse1.mean()), 6), "miou_1step": round(float(miou1.mean()), 4),
-            "miou_1step_consistent": round(float(miou1c.mean()), 4),
+    model = ck.meta["model"]["model"]
+    return {"kind": "dynamics", "checkpoint": str(ck.path), "model": model, "name": MODEL_NAMES[model],
+            "step": ck.meta["step"], "mse_1step": round(float(mse1.mean()), 6), "miou_1step": mean_iou(miou1),
+            "miou_1step_consistent": mean_iou(miou1c),
             "rollout_mse": [round(float(v), 6) for v in roll], "horizon": h,
-            **{r: {"mse_1step": round(float(e.mean()), 6), "miou_1step": round(float(m.mean()), 4)}
+            **{r: {"mse_1step": round(float(e.mean()), 6), "miou_1step": mean_iou(m)}
                for r, (e, m) in refs.items()},
             "by_push": by_push, "slot_error": slot_error,
             "n_tuples": int(len(t_idx)), "n_episodes": int(len(n))}
+
+
+def ground_truth(ds: episodes.Dataset, frames: Frames) -> dict | None:
+    """Per frame of `frames`: masks, object_pos, object_quat and eef_pos (ForwGNN's input), None if any is absent."""
+    try:
+        arrays = {name: torch.from_numpy(np.concatenate([ds.read(e, name) for e in frames.episodes]))
+                  for name in GT_ARRAYS}
+    except KeyError:
+        return None
+    return {**arrays, "masks": frames.masks}
 
 
 def _slot_error(z0: torch.Tensor, z1: torch.Tensor, z_true: torch.Tensor, own_labels: torch.Tensor, gt: torch.Tensor,
@@ -127,15 +144,26 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
     ds = episodes.Dataset.open(data)
     frames = Frames(ds, split, "memory", with_masks=True)
     actions = [ds.read(e, "actions") for e in frames.episodes]
-    disp = displacements([ds.read(e, "object_pos") for e in frames.episodes])
-    results = []
+    try:
+        disp = displacements([ds.read(e, "object_pos") for e in frames.episodes])
+    except KeyError:  # no object poses in this file: no moved / still split
+        disp = None
+    results, gt = [], None
     for c in ckpts:
         world, ck = load_world(c)
-        if ds.size != world.transport.cfg.image_size:
-            raise ValueError(f"{data}: images are {ds.size}px but {ck.path} works on "
-                             f"{world.transport.cfg.image_size}px")
+        if ds.size != world.image_size:
+            raise ValueError(f"{data}: images are {ds.size}px but {ck.path} works on {world.image_size}px")
+        if world.needs_gt:
+            gt = gt or ground_truth(ds, frames)
+            if gt is None:
+                raise ValueError(f"{data}: has no ground truth (masks, poses), which {ck.path} (ForwGNN) encodes "
+                                 "every frame from")
+            if world.cfg.num_slots != len(ds.legend):
+                raise ValueError(f"{data}: has {len(ds.legend)} entities but {ck.path} (ForwGNN) has a node for each "
+                                 f"of {world.cfg.num_slots}")
         world.to(device)
-        results.append(evaluate_one(world, ck, frames, actions, len(ds.legend), device, horizon, disp, ds.legend))
+        results.append(evaluate_one(world, ck, frames, actions, len(ds.legend), device, horizon, disp, ds.legend,
+                                    gt if world.needs_gt else None))
     out = {**results[0], "data": str(data), "split": split, "plot": str(plot) if plot else None,
            "precision": precision.active(device)}
     if len(results) > 1:
@@ -149,19 +177,21 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
 
 
 @torch.no_grad()
-def step_picture(world, z: torch.Tensor, a: torch.Tensor, nxt: torch.Tensor, device, path: Path) -> None:
-    """Rows: I_t reconstructed, true I_t+1, predicted I_t+1, predicted slot masks (with the push drawn)."""
+def step_picture(world, z: torch.Tensor, a: torch.Tensor, nxt: torch.Tensor, device, path: Path, ctx=None) -> None:
+    """Rows: I_t reconstructed, true I_t+1, predicted I_t+1 and, where the world has them, its masks (with the push
+    drawn); ctx: the frames' context (KINet)."""
+    from slotctl.loaders import to
     from slotctl.viz import colour, draw_push, grid, save_png, to_uint8
 
     world.eval()
     dev = torch.device(device)
-    z = z.to(dev)
+    z, ctx = z.to(dev), to(ctx, dev)
     with precision.autocast(dev):
-        now = world.decode(z)["recon"].float().clamp(0, 1)
-        out = world.decode(world.dynamics(z, a.to(dev)))
+        now = world.decode(z, ctx)["recon"].float().clamp(0, 1)
+        out = world.decode(world.dynamics(z, a.to(dev)), ctx)
     pred = out["recon"].float().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
-    labels = out["masks"][:, :, 0].float().argmax(1).cpu().numpy()
+    labels = out["masks"][:, :, 0].float().argmax(1).cpu().numpy() if "masks" in out else None
     now = now.permute(0, 2, 3, 1).cpu().numpy()
-    rows = [[draw_push(to_uint8(now[i]), a[i].tolist()), nxt[i].numpy(), to_uint8(pred[i]), colour(labels[i])]
-            for i in range(len(z))]
+    rows = [[draw_push(to_uint8(now[i]), a[i].tolist()), nxt[i].numpy(), to_uint8(pred[i])] +
+            ([colour(labels[i])] if labels is not None else []) for i in range(len(z))]
     save_png(path, grid(rows))

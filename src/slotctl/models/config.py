@@ -48,7 +48,9 @@ class TransportConfig:
             raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
 
 
-MODEL_NAMES = {"gnn": "SlotGNN", "mlp": "SlotMLP"}  # a dynamics checkpoint's model key -> its name in tables
+# a dynamics checkpoint's model key -> its name in tables
+MODEL_NAMES = {"gnn": "SlotGNN", "mlp": "SlotMLP", "forwgnn": "ForwGNN", "kinet": "KINet"}
+BASELINES = ("forwgnn", "kinet")  # Table II's dynamics models that train from the images, with no SlotTransport
 
 
 @dataclass(frozen=True)
@@ -68,8 +70,60 @@ class DynamicsConfig:
 
     def validate(self) -> None:
         if self.model not in ("gnn", "mlp"):
-            raise ValueError(f"--model must be gnn or mlp, got {self.model!r}")
+            raise ValueError(f"a slot dynamics model is gnn or mlp, got {self.model!r}")
         if self.rounds < 1:
             raise ValueError(f"--rounds must be at least 1, got {self.rounds}")
         if self.action_frame and self.model != "gnn":
             raise ValueError("--action-frame is for --model gnn (SlotMLP sees every slot at once)")
+
+
+@dataclass(frozen=True)
+class ForwGNNConfig:
+    """ForwGNN (Ye et al. 2020): one node per ground-truth entity (background, robot, objects), z_i = [f_app(I, M_i),
+    pose_i (7), p_i, s_i] with the frame [p, s] of its mask M_i; SlotGNN's graph over them; f_dec/f_rec render."""
+
+    image_size: int
+    num_slots: int  # the dataset's entities, in legend order: node i is entity i
+    model: str = "forwgnn"
+    app_dim: int = 32  # f_app's appearance vector per node
+    hidden: int = 128
+    rounds: int = 1
+    enc_channels: int = 32
+    dec_channels: int = 32
+    feat_dim: int = 8
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def z_dim(self) -> int:
+        return self.app_dim + 7 + 4  # appearance, pose (position x 3, quaternion x 4), frame [p, s]
+
+
+@dataclass(frozen=True)
+class KINetConfig:
+    """KINet (Rezazadeh et al. 2023): K unsupervised keypoints z_k = [f_k, p_k, s] (the source features under its
+    Gaussian, its position, the Gaussian's width), a graph network over them predicting each p_k's displacement,
+    and the next image rendered by transporting the source features to the predicted keypoints."""
+
+    image_size: int
+    num_slots: int = 6  # K keypoints
+    model: str = "kinet"
+    feat_dim: int = 32  # channels of the feature map Phi (image_size / 4 on a side)
+    channels: int = 32
+    sigma: float = 0.1  # the keypoints' Gaussian std, in the (-1, 1) frame of the image
+    hidden: int = 128
+    rounds: int = 1
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def z_dim(self) -> int:
+        return self.feat_dim + 4
+
+    def validate(self) -> None:
+        if self.num_slots < 2:
+            raise ValueError(f"--keypoints must be at least 2, got {self.num_slots}")
+        if self.image_size % 4:
+            raise ValueError(f"KINet needs an image size that is a multiple of 4, got {self.image_size}")

@@ -116,7 +116,14 @@ def build(cfg: DynamicsConfig) -> nn.Module:
 
 
 class WorldModel(nn.Module):
-    """A frozen SlotTransport (encode an image to slots, decode slots to an image) around a trainable dynamics model."""
+    """A frozen SlotTransport (encode an image to slots, decode slots to an image) around a trainable dynamics model.
+
+    Every dynamics checkpoint loads as a world with this interface (ForwGNN and KINet too): encode(img, gt) -> state
+    z (B, K, d) whose last four entries are a frame [p, s]; context(img) -> what decode needs beside z (None here);
+    decode(z, ctx) -> {"recon", "masks" where it has them}; dynamics(z, a) one step; forward(z, pushes) a rollout."""
+
+    needs_gt = False  # encode reads the frame's ground truth (ForwGNN)
+    has_masks = True  # decode returns per-node masks (mIoU is defined)
 
     def __init__(self, transport: nn.Module, cfg: DynamicsConfig):
         super().__init__()
@@ -129,16 +136,40 @@ class WorldModel(nn.Module):
         self.transport.eval()  # frozen, whatever the loop asks
         return self
 
-    def encode(self, img: torch.Tensor) -> torch.Tensor:
+    @property
+    def image_size(self) -> int:
+        return self.transport.cfg.image_size
+
+    @property
+    def appearance_dim(self) -> int:
+        """Entries of z before the frame [p, s] (all of them for slots without frames)."""
+        return self.transport.cfg.slot_dim
+
+    @property
+    def has_frames(self) -> bool:
+        return self.transport.cfg.slot_frames
+
+    def encode(self, img: torch.Tensor, gt: dict | None = None) -> torch.Tensor:
         return self.transport.slots(img)
 
-    def decode(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
+    def context(self, img: torch.Tensor):
+        return None
+
+    def decode(self, z: torch.Tensor, ctx=None) -> dict[str, torch.Tensor]:
         return self.transport.decode(z)
 
+    def background(self, z: torch.Tensor) -> int | None:
+        """The slot spread widest over the image (its frame's mean s): the table and the wall, not an object."""
+        return int(z[:, -2:].mean(-1).argmax()) if self.has_frames else None
+
     def forward(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """z^0 (B, K, d), pushes (B, H, 4) -> predicted slots z^1..z^H (B, H, K, d), each step fed the last prediction."""
-        out = []
-        for t in range(actions.shape[1]):  # the horizon is sequential by nature; everything else is batched
-            z = self.dynamics(z, actions[:, t])
-            out.append(z)
-        return torch.stack(out, dim=1)
+        return rollout(self.dynamics, z, actions)
+
+
+def rollout(step, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """z^0 (B, K, d), pushes (B, H, 4) -> predicted z^1..z^H (B, H, K, d), each step fed the last prediction."""
+    out = []
+    for t in range(actions.shape[1]):  # the horizon is sequential by nature; everything else is batched
+        z = step(z, actions[:, t])
+        out.append(z)
+    return torch.stack(out, dim=1)

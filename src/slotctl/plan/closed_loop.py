@@ -27,8 +27,9 @@ def object_error_cm(scene, goal_xy: np.ndarray) -> float:
     return float(100 * np.linalg.norm(scene.object_pose()[0][:, :2] - goal_xy, axis=1).mean())
 
 
-def draw_goal(scene, pusher, sampler, rng, start: np.ndarray, tcfg: TrialConfig) -> tuple[np.ndarray, np.ndarray, int]:
-    """Goal object positions, goal image and the number of goals redrawn: goal_pushes object-directed pushes from
+def draw_goal(scene, pusher, sampler, rng, start: np.ndarray, tcfg: TrialConfig):
+    """Goal object positions, goal image, the number of goals redrawn and the goal view's truth (what ForwGNN
+    encodes): goal_pushes object-directed pushes from
     `start`, drawn again while the objects end less than min_start x success_cm from where they began (a trial won
     before its first push tests nothing). The scene is left in the goal state."""
     scene.set_state(start)
@@ -45,7 +46,8 @@ def draw_goal(scene, pusher, sampler, rng, start: np.ndarray, tcfg: TrialConfig)
         if dist >= tcfg.min_start * tcfg.success_cm:
             break
     scene.set_state(best[2])
-    return best[1], scene.render_with_arm_of(start), redraws  # the goal shows objects, not where the arm last rested
+    img, gt = scene.render_with_arm_of(start, truth=True)  # the goal shows objects, not where the arm last rested
+    return best[1], img, redraws, gt
 
 
 def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
@@ -81,22 +83,25 @@ def warm_start(prev: torch.Tensor | None) -> torch.Tensor | None:
     return torch.cat([prev[1:], prev[-1:]])
 
 
-def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int):
+def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int, scene=None, goal_gt: dict | None = None):
+    """MPC with the planner's model; a ForwGNN encodes each view from the simulator's truth (goal_gt, scene.truth())."""
     from slotctl.loaders import decode_images
     from slotctl.viz import to_uint8
 
-    z_goal = planner.encode(torch.from_numpy(goal_img.copy()))
+    needs = planner.world.needs_gt
+    z_goal = planner.encode(torch.from_numpy(goal_img.copy()), goal_gt if needs else None)
     state = {"plan": None}
 
     def choose(rgb: np.ndarray, step: int):
-        z = planner.encode(torch.from_numpy(rgb.copy()))
+        z = planner.encode(torch.from_numpy(rgb.copy()), scene.truth() if needs else None)
         res = planner.plan(z, z_goal, seed=seed * 1000 + step, init_mean=warm_start(state["plan"]))
         state["plan"] = res["actions"]
         if res["cost"] >= res["start_cost"]:
             return None, None, res["replan_ms"], res["arm_slot"]
         with torch.no_grad():
             z1 = planner.world.dynamics(z[None].to(planner.device), res["actions"][:1].to(planner.device))
-        pred, _ = decode_images(planner.world, z1, planner.device)
+        ctx = planner.context(torch.from_numpy(rgb.copy()))  # KINet draws it with this frame's features
+        pred, _ = decode_images(planner.world, z1, planner.device, ctx=ctx)
         return res["actions"][0].numpy(), to_uint8(pred[0].permute(1, 2, 0).numpy()), res["replan_ms"], res["arm_slot"]
 
     return choose
@@ -120,11 +125,12 @@ def simulated_cost(scene, pusher, goal_xy: np.ndarray):
 
 
 def _oracle_chooser(scene, pusher, goal_xy: np.ndarray, cfg: PlanConfig, planner: SlotPlanner,
-                    goal_img: np.ndarray, seed: int):
+                    goal_img: np.ndarray, seed: int, goal_gt: dict | None = None):
     """The same optimiser, horizon and proposals (from the main model's slots), every candidate sequence scored by
     the simulator (simulated_cost)."""
     state = {"plan": None}
-    z_goal = planner.encode(torch.from_numpy(goal_img.copy())) if cfg.proposals > 0 else None
+    needs = planner.world.needs_gt
+    z_goal = planner.encode(torch.from_numpy(goal_img.copy()), goal_gt if needs else None) if cfg.proposals > 0 else None
     cost = simulated_cost(scene, pusher, goal_xy)
 
     def choose(rgb: np.ndarray, step: int):
@@ -133,7 +139,8 @@ def _oracle_chooser(scene, pusher, goal_xy: np.ndarray, cfg: PlanConfig, planner
         step_cfg = replace(cfg, seed=seed * 1000 + step)
         props = None
         if z_goal is not None:
-            props = planner.setup(planner.encode(torch.from_numpy(rgb.copy())), z_goal, step_cfg)["proposals"]
+            z = planner.encode(torch.from_numpy(rgb.copy()), scene.truth() if needs else None)
+            props = planner.setup(z, z_goal, step_cfg)["proposals"]
         res = optimise(cost, step_cfg, planner.workspace, init, proposals=props)
         state["plan"] = res["actions"]
         ms = round(1000 * (time.perf_counter() - t0), 1)
@@ -182,7 +189,7 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
 
     cfg.validate()
     tcfg.validate()
-    planners = [load_planner(c, cfg, device, precision_choice) for c in ckpts]
+    planners = [load_planner(c, cfg, device, precision_choice, truth=True) for c in ckpts]
     scene_meta = planners[0][1].meta["dataset"]["scene"]
     for _, ck in planners[1:]:
         if ck.meta["dataset"]["scene"] != scene_meta:
@@ -206,15 +213,16 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
         rng = np.random.default_rng(seed)
         scene.reset(rng)
         start = scene.get_state()
-        goal_xy, goal_img, n_redrawn = draw_goal(scene, pusher, goal_sampler, rng, start, tcfg)
+        goal_xy, goal_img, n_redrawn, goal_gt = draw_goal(scene, pusher, goal_sampler, rng, start, tcfg)
         redraws.append(n_redrawn)
-        choosers = [(name, _mpc_chooser(planner, goal_img, seed % 100_000)) for name, planner, _ in methods]
+        choosers = [(name, _mpc_chooser(planner, goal_img, seed % 100_000, scene, goal_gt))
+                    for name, planner, _ in methods]
         if tcfg.random_baseline:
             rrng = np.random.default_rng([seed, 1])
             choosers.append(("random", lambda rgb, step, rrng=rrng: (random_sampler.sample(rrng), None, 0.0, None)))
         if tcfg.oracle:
             choosers.append(("oracle", _oracle_chooser(scene, pusher, goal_xy, oracle_cfg, planners[0][0], goal_img,
-                                                       seed % 100_000)))
+                                                       seed % 100_000, goal_gt)))
         for name, choose in choosers:
             scene.set_state(start)
             run = _run(scene, pusher, choose, goal_xy, tcfg)

@@ -133,11 +133,20 @@ class SlotPlanner:
         self.workspace = torch.tensor(workspace_uv, dtype=torch.float32) if workspace_uv else None
 
     @torch.no_grad()
-    def encode(self, image_uint8: torch.Tensor) -> torch.Tensor:
-        """uint8 (H, W, 3) -> slots (K, d)."""
-        from slotctl.slotcache import encode_frames
+    def encode(self, image_uint8: torch.Tensor, gt: dict | None = None) -> torch.Tensor:
+        """uint8 (H, W, 3) -> slots (K, d); gt: the view's truth, as Scene.truth gives it (ForwGNN)."""
+        from slotctl.loaders import encode_states
 
-        return encode_frames(self.world.transport, image_uint8[None], self.device)[0]
+        gt = None if gt is None else {k: torch.as_tensor(v)[None] for k, v in gt.items()}
+        return encode_states(self.world, image_uint8[None], self.device, gt)[0][0]
+
+    @torch.no_grad()
+    def context(self, image_uint8: torch.Tensor):
+        """What drawing a prediction from this image needs beside its slots (None but for KINet: its features)."""
+        from slotctl.data import to_float
+
+        ctx = self.world.context(to_float(image_uint8[None], self.device))
+        return None if ctx is None else tuple(v.float().cpu() for v in ctx)
 
     @torch.no_grad()
     def arm_slot(self, z: torch.Tensor, cfg: PlanConfig | None = None) -> int | None:
@@ -167,11 +176,6 @@ class SlotPlanner:
         return w
 
     @staticmethod
-    def background_slot(z: torch.Tensor) -> int:
-        """The slot spread widest over the image (its frame's mean s): the table and the wall, not an object."""
-        return int(z[:, -2:].mean(-1).argmax())
-
-    @staticmethod
     def slot_cost(z: torch.Tensor, z_goal: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """L_slot = sum_i w_i mean_dims (z_i - z^G_i)^2 / sum_i w_i: (..., K, d) -> (...)."""
         return ((z.float() - z_goal) ** 2).mean(dim=-1) @ w / w.sum()
@@ -182,14 +186,14 @@ class SlotPlanner:
         return ((z[..., -4:-2].float() - z_goal[..., -4:-2]) ** 2).sum(dim=-1) @ w / w.sum()
 
     def has_frames(self) -> bool:
-        return self.world.transport.cfg.slot_frames
+        return self.world.has_frames
 
     def setup(self, z: torch.Tensor, z_goal: torch.Tensor, cfg: PlanConfig) -> dict:
         """What a replanning step needs from the slots: the arm's slot, the cost (pred, goal, w) -> (N,) and its slot
         weights w, the aimed first pushes (or None) and the test of a first push starting on an object (or None).
         Slots without frames (a SlotTransport from before them) have no centres: the slots cost, nothing aimed."""
         arm, framed = self.arm_slot(z, cfg), self.has_frames()
-        background = self.background_slot(z) if framed else None
+        background = self.world.background(z) if framed else None
         frames = cfg.cost == "frames" and framed
         w = self.weights(z.shape[0], arm, background if frames else None)
         objects = None

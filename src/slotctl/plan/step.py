@@ -12,12 +12,17 @@ from slotctl.plan.config import PlanConfig
 from slotctl.plan.mpc import SlotPlanner
 
 
-def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", precision_choice: str = "auto"):
-    """The planner of a dynamics checkpoint on `device`, its models run at `precision_choice` (auto | bf16 | fp32)."""
+def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", precision_choice: str = "auto",
+                 truth: bool = False):
+    """The planner of a dynamics checkpoint on `device`, its models run at `precision_choice` (auto | bf16 | fp32).
+    A ForwGNN needs each view's ground truth: only where the caller has it (`truth`: the simulator)."""
     from slotctl.loaders import load_world
 
     precision.use(precision_choice)
     world, ck = load_world(ckpt)
+    if world.needs_gt and not truth:
+        raise ValueError(f"{ck.path} is a ForwGNN: it encodes every frame from its ground truth (masks, poses), which "
+                         "images lack; plan it with --sim, or plan with a SlotGNN, SlotMLP or KINet checkpoint")
     return SlotPlanner(world.to(device), cfg, ck.meta.get("workspace_uv"), device), ck
 
 
@@ -41,7 +46,7 @@ def px(actions: np.ndarray, size: int) -> list:
 def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: str = "cpu", out: Path | None = None,
                 warn=None, precision_choice: str = "auto") -> dict:
     planner, ck = load_planner(ckpt, cfg, device, precision_choice)
-    size = planner.world.transport.cfg.image_size
+    size = planner.world.image_size
     cur, tgt = read_image(image, size, warn), read_image(goal, size, warn)
     z, zg = planner.encode(torch.from_numpy(cur.copy())), planner.encode(torch.from_numpy(tgt.copy()))
     res = planner.plan(z, zg)
@@ -60,12 +65,13 @@ def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: st
 def plan_picture(planner: SlotPlanner, cur: np.ndarray, goal: np.ndarray, z: torch.Tensor, actions: torch.Tensor,
                  path: Path) -> Path:
     """current (with the first push drawn), goal, and the predicted image after each planned push."""
-    from slotctl.loaders import decode_images
+    from slotctl.loaders import decode_images, take
     from slotctl.viz import draw_push, grid, save_png, to_uint8
 
     world = planner.world
     zs = world(z[None].to(planner.device), actions[None].to(planner.device))[0]
-    pred, _ = decode_images(world, zs, planner.device)
+    ctx = take(planner.context(torch.from_numpy(cur.copy())), torch.zeros(len(zs), dtype=torch.long))
+    pred, _ = decode_images(world, zs, planner.device, ctx=ctx)
     pred = to_uint8(pred.permute(0, 2, 3, 1).numpy())
     row = [draw_push(cur, actions[0].tolist()), goal] + [
         draw_push(pred[t], actions[t + 1].tolist()) if t + 1 < len(actions) else pred[t] for t in range(len(pred))]

@@ -98,8 +98,14 @@ class Scene:
         mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
 
-    def render_with_arm_of(self, state: np.ndarray) -> np.ndarray:
-        """RGB of the scene as it is, but with the arm posed as in `state` (no physics step: nothing else moves)."""
+    def truth(self) -> dict[str, np.ndarray]:
+        """What the camera sees now, as the episode format stores it: entity masks, object poses, the eef position."""
+        pos, quat = self.object_pose()
+        return {"masks": self.render()[1], "object_pos": pos, "object_quat": quat, "eef_pos": self.eef_pos()}
+
+    def render_with_arm_of(self, state: np.ndarray, truth: bool = False):
+        """RGB of the scene as it is, but with the arm posed as in `state` (no physics step: nothing else moves);
+        with `truth`, (RGB, the truth of that view)."""
         now = self.get_state()
         self.set_state(state)
         arm_q = self.data.qpos[self.arm_qpos_adr].copy()
@@ -107,8 +113,9 @@ class Scene:
         self.data.qpos[self.arm_qpos_adr] = arm_q
         mujoco.mj_forward(self.model, self.data)
         rgb = self.render()[0]
+        gt = self.truth() if truth else None
         self.set_state(now)
-        return rgb
+        return (rgb, gt) if truth else rgb
 
     def reset(self, rng: np.random.Generator) -> None:
         self.env.place_objects(rng)

@@ -104,7 +104,7 @@ class DynamicsRun:
     """What train-gnn trains, beside its loop: the data, the frozen transport, the model's flags and the loss."""
 
     data: Path
-    transport: Path  # the frozen SlotTransport checkpoint or run directory
+    transport: Path | None = None  # the frozen SlotTransport checkpoint or run directory (gnn, mlp)
     out: Path = Path("checkpoints/gnn")
     model: str = DynamicsConfig.model
     rounds: int = DynamicsConfig.rounds
@@ -115,6 +115,8 @@ class DynamicsRun:
     image_batch: int = 4  # the image MSE decodes only this many windows (x rollout_steps images) of a batch; 0: all
     frame_weight: float = 10.0  # the slots' frames [p, s] weigh this much in the slot MSE (appearance: 1)
     cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl
+    keypoints: int = 6  # kinet: K
+    keypoint_fraction: float = 0.5  # kinet: the first fraction of the planned steps trains the keypoints
 
     LOSS = ("rollout_steps", "image_weight", "frame_weight", "image_batch")  # DynamicsTask's loss settings
     LEGACY_LOSS = {"frame_weight": 1.0, "image_batch": 0}  # what a run from before a loss flag was trained with
@@ -127,6 +129,18 @@ class DynamicsRun:
         return self.action_frame if self.action_frame is not None else self.model == "gnn" and slot_frames
 
     def validate(self) -> None:
+        from slotctl.models.config import BASELINES, MODEL_NAMES
+
+        if self.model not in MODEL_NAMES:
+            raise ValueError(f"--model must be gnn or mlp (SlotGNN, SlotMLP), or forwgnn or kinet (Table II's "
+                             f"baselines), got {self.model!r}")
+        if self.model in BASELINES and self.transport is not None:
+            raise ValueError(f"--transport is for --model gnn and mlp; {self.model} learns its own perception from "
+                             "the frames")
+        if self.model not in BASELINES and self.transport is None:
+            raise ValueError(f"--model {self.model} predicts the slots of a SlotTransport: pass --transport")
+        if not 0 < self.keypoint_fraction < 1:
+            raise ValueError(f"--keypoint-fraction must be in (0, 1), got {self.keypoint_fraction}")
         if self.rollout_steps < 1:
             raise ValueError(f"--rollout-steps must be at least 1, got {self.rollout_steps}")
         if self.image_weight < 0:

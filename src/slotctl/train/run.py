@@ -7,6 +7,7 @@ from pathlib import Path
 
 from slotctl import episodes
 from slotctl.precision import use as use_precision
+from slotctl.models.config import BASELINES
 from slotctl.train.config import DYNAMICS_LOOP, SCHEDULES, TRANSPORT_LOOP, DynamicsRun, LoopConfig, TransportRun
 from slotctl.train.loop import train
 
@@ -94,6 +95,8 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
     use_precision(loop.precision)  # before any parallel work, and the slot cache is encoded under it too
     _refuse_existing(run.out, loop)
     run.validate()
+    if run.model in BASELINES:
+        return _train_baseline(run, loop, progress)
     parent = checkpoint.load(run.transport, kind="transport")
     tcfg = checkpoint.model_config(TransportConfig, parent)
     cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim, model=run.model, hidden=run.hidden,
@@ -122,5 +125,34 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
     result["rank"] = int(os.environ.get("RANK", "0"))
     result["model"] = cfg.to_dict()
     result["slot_cache"] = {"path": str(task.table.path), "hit": task.table.hit}
+    result["samples_per_s"] = result["img_per_s"]
+    return result
+
+
+def _train_baseline(run: DynamicsRun, loop: LoopConfig, progress=None) -> dict:
+    """ForwGNN or KINet, end to end from the frames (no SlotTransport); resume exactly."""
+    from slotctl import checkpoint
+    from slotctl.models.config import ForwGNNConfig, KINetConfig
+    from slotctl.train.baselines import BaselineTask
+
+    meta = episodes.Dataset.open(run.data).meta
+    size = meta["scene"]["size"]
+    if run.model == "forwgnn":
+        cfg = ForwGNNConfig(image_size=size, num_slots=len(meta["legend"]), hidden=run.hidden, rounds=run.rounds)
+    else:
+        cfg = KINetConfig(image_size=size, num_slots=run.keypoints, hidden=run.hidden, rounds=run.rounds)
+        cfg.validate()
+    loop.validate()
+    flags = {**run.loss_flags(), "keypoint_fraction": run.keypoint_fraction}
+    if loop.resume and (run.out / "latest").exists():
+        old = checkpoint.load(run.out, kind="dynamics")
+        if old.meta["model"] != cfg.to_dict():
+            raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); "
+                             "pass the same --model/--rounds/--hidden/--keypoints to resume")
+        _refuse_changed(run.out, {**old.meta["train"], **old.meta["loss"]}, {**_loop_flags(loop), **flags})
+    task = BaselineTask(data=run.data, model_cfg=cfg.to_dict(), batch=loop.batch, seed=loop.seed, **flags)
+    result = train(task, loop, run.out, progress)
+    result["rank"] = int(os.environ.get("RANK", "0"))
+    result["model"] = cfg.to_dict()
     result["samples_per_s"] = result["img_per_s"]
     return result
