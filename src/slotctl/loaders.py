@@ -56,25 +56,24 @@ def load_world(ckpt: str | Path, transport: str | Path | None = None):
     return world.eval(), ck
 
 
-def take(x, idx):
-    """x[idx] for a tensor, a dict or tuple of them (ground truth, a KINet context), or None."""
+def _each(fn, x):
+    """fn over a tensor, or over each tensor of a dict or tuple of them (ground truth, a KINet context); None stays."""
     if x is None:
         return None
     if isinstance(x, dict):
-        return {k: v[idx] for k, v in x.items()}
+        return {k: fn(v) for k, v in x.items()}
     if isinstance(x, (tuple, list)):
-        return tuple(v[idx] for v in x)
-    return x[idx]
+        return tuple(fn(v) for v in x)
+    return fn(x)
+
+
+def take(x, idx):
+    """x[idx] for a tensor, a dict or tuple of them, or None."""
+    return _each(lambda v: v[idx], x)
 
 
 def to(x, device):
-    if x is None:
-        return None
-    if isinstance(x, dict):
-        return {k: v.to(device) for k, v in x.items()}
-    if isinstance(x, (tuple, list)):
-        return tuple(v.to(device) for v in x)
-    return x.to(device)
+    return _each(lambda v: v.to(device), x)
 
 
 @torch.no_grad()
