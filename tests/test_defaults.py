@@ -12,6 +12,7 @@ from slotctl.cli import _shard, app
 from slotctl.eval import evaluate
 from slotctl.models.config import DynamicsConfig
 from slotctl.plan.config import PlanConfig, TrialConfig
+from slotctl.recorded import ImportConfig
 from slotctl.sim.config import CollectConfig
 from slotctl.train.config import DYNAMICS_LOOP, TRANSPORT_LOOP, DynamicsRun, TransportRun
 
@@ -19,6 +20,7 @@ from slotctl.train.config import DYNAMICS_LOOP, TRANSPORT_LOOP, DynamicsRun, Tra
 # its values), and the options whose name is the opposite of a library flag
 LIBRARY = {
     "collect": [CollectConfig],
+    "import": [ImportConfig],
     "train-transport": [TransportRun, TRANSPORT_LOOP],
     "train-gnn": [DynamicsRun, DYNAMICS_LOOP],
     "plan": [PlanConfig, TrialConfig],
@@ -52,7 +54,7 @@ def test_cli_defaults_are_the_library_defaults(command):
         if name in lib:
             assert shown == lib[name], f"{command} --{name.replace('_', '-')} shows {shown!r}, the library {lib[name]!r}"
             compared += 1
-    assert compared >= 8, f"{command}: only {compared} options compared"
+    assert compared >= (4 if command == "import" else 8), f"{command}: only {compared} options compared"
 
 
 def test_the_dynamics_model_shape_defaults_are_the_models():

@@ -13,6 +13,7 @@ from slotctl import __version__
 from slotctl.console import EXIT_USAGE, EpisodeProgress, TrainProgress, emit_json, err, fail, guarded
 from slotctl.models.config import TransportConfig
 from slotctl.plan.config import PlanConfig, TrialConfig
+from slotctl.recorded import ImportConfig
 from slotctl.sim.config import CollectConfig
 from slotctl.train.config import DYNAMICS_LOOP, SCHEDULES, TRANSPORT_LOOP, DynamicsRun, LoopConfig, TransportRun
 
@@ -65,6 +66,8 @@ _PRECISION = typer.Option(LoopConfig.precision, help="auto (bf16 where the hardw
 _RESUME = typer.Option(False, help="Continue the run in --out from its latest checkpoint.")
 _CKPT_EVERY = typer.Option(LoopConfig.ckpt_every, help="Checkpoint every N steps.")
 _JSON = typer.Option(False, "--json", help="Print one JSON summary on stdout.")
+_INIT = typer.Option(None, "--init", metavar="<ckpt>", help="Start from this trained checkpoint's weights (the same "
+                     "model; a fine-tune, e.g. on imported recordings), with a fresh optimiser; recorded in the run.")
 
 
 def _trained(result: dict, out: Path, what: str, unit: str, json_out: bool) -> None:
@@ -118,6 +121,44 @@ def collect(
             emit_json(result)
 
 
+@app.command("import")
+def import_(
+    src: Path = typer.Argument(..., help="Folder of recorded episodes: SRC/<episode>/frame_0000.png ... (or "
+                               "episode.mp4) beside SRC/<episode>/actions.csv (header u0,v0,u1,v1)."),
+    out: Path = typer.Option(..., "--out", help="Dataset file to write (.h5)."),
+    size: Optional[int] = typer.Option(ImportConfig.size, help="Resize frames to SIZE x SIZE (area interpolation); "
+                                       "needed when they are not square."),
+    objects: int = typer.Option(ImportConfig.objects, help="Objects in the recorded scene (train-transport's "
+                                "default K is this + 2)."),
+    seed: int = typer.Option(ImportConfig.seed, help="Seed of the train/valid split, as collect's."),
+    overwrite: bool = typer.Option(ImportConfig.overwrite, help="Replace an existing file at --out."),
+    json_out: bool = _JSON,
+):
+    """Import recorded episodes (a real robot's) into an episode file without ground truth, for training and plan."""
+    flags = dict(locals())
+    with guarded():
+        from slotctl.recorded import import_episodes
+
+        progress = EpisodeProgress("import", unit="episodes")
+
+        def tick(done: int, total: int, pushes: int) -> None:
+            if done == 0:
+                progress.start(total=total, completed=0, steps=0)
+            else:
+                progress.advance(done, pushes)
+
+        try:
+            result = import_episodes(from_flags(ImportConfig, flags), tick)
+        finally:
+            progress.stop()
+        for note in result["notes"]:
+            err.print(f"note: {note}")
+        err.print(f"[green]imported[/] {result['episodes']} episodes ({result['pushes']} pushes, "
+                  f"{result['image_size']}px, no ground truth) -> {result['path']}")
+        if json_out:
+            emit_json(result)
+
+
 @app.command("train-transport")
 def train_transport(
     data: Path = typer.Argument(..., help="Dataset (.h5 file or folder of shards)."),
@@ -151,13 +192,14 @@ def train_transport(
         f"{'on' if TransportConfig.bilevel else 'off'}; with --resume, the run's own)."),
     transport_warmup: Optional[float] = typer.Option(
         TransportRun.transport_warmup, help="Fraction of the run trained without the transport (plain slot "
-        f"attention), then as much to fade it in (default {SCHEDULES['transport_warmup']}; with --resume, the run's "
-        "own)."),
+        f"attention), then as much to fade it in (default {SCHEDULES['transport_warmup']}; with --init 0; with "
+        "--resume, the run's own)."),
     key_fade: Optional[float] = typer.Option(
         TransportRun.key_fade, help="Fraction of the run whose slot-attention keys see the position (it breaks the "
-        f"slots' symmetry), then as much to fade it out (default {SCHEDULES['key_fade']}; 0: never; with --resume, "
-        "the run's own)."),
+        f"slots' symmetry), then as much to fade it out (default {SCHEDULES['key_fade']}; 0: never; with --init 0; "
+        "with --resume, the run's own)."),
     resume: bool = _RESUME,
+    init: Optional[Path] = _INIT,
     max_gap: Optional[int] = typer.Option(
         TransportRun.max_gap, help="Most frames between source and target (default: any)."),
     eval_every: int = typer.Option(TRANSPORT_LOOP.eval_every, help="Held-out MSE and mIoU every N steps (0: never)."),
@@ -166,7 +208,7 @@ def train_transport(
         TRANSPORT_LOOP.workers, help="DataLoader worker processes (0 reads in the training process)."),
     restarts: int = typer.Option(
         TRANSPORT_LOOP.restarts, help="Fresh initialisations (new seed) allowed when the slot masks are still stuck "
-        "(explain under 8% of the images' colour variance) at --restart-check (0: never)."),
+        "(explain under 8% of the images' colour variance) at --restart-check (0: never; with --init always 0)."),
     restart_check: float = typer.Option(
         TRANSPORT_LOOP.restart_check, help="Fraction of the run after an initialisation at which the stuck check "
         "runs ..."),
@@ -219,6 +261,7 @@ def train_gnn(
     device: str = _TRAIN_DEVICE,
     precision: str = _PRECISION,
     resume: bool = _RESUME,
+    init: Optional[Path] = _INIT,
     rollout_steps: int = typer.Option(
         DynamicsRun.rollout_steps, "--rollout-steps", help="Train through k-step rollouts fed their own "
         "predictions (1: the paper's single step)."),

@@ -65,12 +65,13 @@ class EpisodeProgress:
         self.bar.start()
         self.task = self.bar.add_task(self.label, total=total, completed=completed, rate="")
 
-    def advance(self, new: int) -> None:
+    def advance(self, new: int, pushes: int | None = None) -> None:
+        """`new` episodes done since start; `pushes` among them where episodes differ in length (else new x steps)."""
         import time
 
         if self.bar is None:
             return
-        rate = new * self.steps / max(time.perf_counter() - self.t0, 1e-9)
+        rate = (new * self.steps if pushes is None else pushes) / max(time.perf_counter() - self.t0, 1e-9)
         self.bar.update(self.task, completed=self.base + new, rate=f"{rate:.1f} pushes/s")
 
     def stop(self) -> None:

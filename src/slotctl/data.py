@@ -29,7 +29,7 @@ class Frames:
         self.images = self.masks = None
         if self.cached:
             self.images = torch.from_numpy(np.concatenate([ds.read(e, "images") for e in self.episodes]))
-            if with_masks:
+            if with_masks and ds.has_ground_truth:  # imported recordings have none: masks stay None
                 self.masks = torch.from_numpy(np.concatenate([ds.read(e, "masks") for e in self.episodes]))
         ds.close()  # lazy readers reopen per process (DataLoader workers)
 

@@ -28,6 +28,7 @@ ARRAYS = {  # name: (dtype, per-frame shape from (H, W, N), frames offset: T+1 -
     "object_quat": (np.float32, lambda h, w, n: (n, 4), 1),
     "eef_pos": (np.float32, lambda h, w, n: (3,), 1),
 }
+GROUND_TRUTH = ("masks", "object_pos", "object_quat", "eef_pos")  # absent from files with ground_truth = false
 JSON_ATTRS = ("scene", "camera", "legend", "env_args", "versions")
 _DEMO = re.compile(r"^demo_(\d+)$")
 
@@ -126,6 +127,30 @@ def merge(path: Path, meta: dict, sources: dict[int, Path]) -> None:
                 src.copy(src[f"data/{demo_key(i)}"], data, name=demo_key(i))
         data.attrs["total"] = len(sources)
         _write_masks(f, list(sources), meta)
+
+
+def write_recorded(path: Path, meta: dict, episodes) -> int:
+    """A complete dataset without ground truth (`ground_truth = false`) from an iterable of (images (T+1, S, S, 3)
+    uint8, actions (T, 4) float32, attrs) per episode, meta["episodes_total"] of them, written atomically: an error
+    raised while the iterable runs leaves nothing at path. Returns the number of episodes written."""
+    with _atomic_h5(path) as f:
+        _set_root_attrs(f, {**meta, "ground_truth": False}, complete=True)
+        data = f.create_group("data")
+        n = 0
+        for n, (images, actions, attrs) in enumerate(episodes, start=1):
+            g = data.create_group(demo_key(n - 1))
+            for name, a in (("images", images), ("actions", actions)):
+                a = np.ascontiguousarray(a, dtype=ARRAYS[name][0])
+                g.create_dataset(name, data=a, chunks=(1, *a.shape[1:]), compression="gzip", compression_opts=4)
+            g.attrs["episode_index"] = n - 1
+            g.attrs["num_samples"] = len(actions)
+            for k, v in attrs.items():
+                g.attrs[k] = v
+        if n == 0:
+            raise DatasetError(f"{path}: no episodes to write")
+        data.attrs["total"] = n
+        _write_masks(f, list(range(n)), meta)
+    return n
 
 
 def remove_parts(path: Path) -> None:
@@ -263,6 +288,11 @@ class Dataset:
         return [e for e in self.episodes if e.split == name]
 
     @property
+    def has_ground_truth(self) -> bool:
+        """Masks and poses are stored (collect's files); imported recordings have `ground_truth = false`."""
+        return bool(self.meta.get("ground_truth", True))
+
+    @property
     def size(self) -> int:
         return int(self.meta["scene"]["size"])
 
@@ -279,7 +309,8 @@ class Dataset:
             g = self._group(ep)
             h.update(ep.key.encode())
             for name in ARRAYS:
-                h.update(np.ascontiguousarray(g[name][-1]).tobytes())
+                if name in g:
+                    h.update(np.ascontiguousarray(g[name][-1]).tobytes())
         return h.hexdigest()[:16]
 
     def close(self) -> None:
@@ -316,6 +347,7 @@ def summary(path: str | os.PathLike) -> dict:
         "objects": ds.meta["legend"], "object_set": scene["object_set"], "camera": scene["camera"],
         "image_size": scene["size"], "seed": scene["seed"], "directed": scene["directed"],
         "retract": bool(scene.get("retract", False)), "shard": ds.meta.get("shard"),
+        "ground_truth": ds.has_ground_truth, "source": ds.meta.get("source"),
         "versions": ds.meta.get("versions"), "size_bytes": on_disk,
     }
     ds.close()
@@ -331,21 +363,25 @@ def check(path: str | os.PathLike) -> list[str]:
     problems = []
     size, n_obj = ds.size, ds.meta["scene"]["objects"]
     legend_max = max(ds.legend)
+    absent = () if ds.has_ground_truth else GROUND_TRUTH
     for ep in ds.episodes:
         try:
-            problems += _check_episode(ds._group(ep), ep.key, size, n_obj, legend_max)
+            problems += _check_episode(ds._group(ep), ep.key, size, n_obj, legend_max, absent)
         except (OSError, KeyError, RuntimeError) as exc:
             problems.append(f"{ep.key}: unreadable ({str(exc).splitlines()[0][:100]})")
     ds.close()
     return problems
 
 
-def _check_episode(g: h5py.Group, key: str, size: int, n_obj: int, legend_max: int) -> list[str]:
+def _check_episode(g: h5py.Group, key: str, size: int, n_obj: int, legend_max: int,
+                   absent: tuple[str, ...] = ()) -> list[str]:
     if "actions" not in g:
         return [f"{key}: missing 'actions'"]
     t = g["actions"].shape[0]
     problems, arrays = [], {}
     for name, (dtype, shape, extra) in ARRAYS.items():
+        if name in absent:
+            continue
         if name not in g:
             problems.append(f"{key}: missing '{name}'")
             continue

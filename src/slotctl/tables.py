@@ -31,6 +31,8 @@ def print_dataset_summary(s: dict) -> None:
         ("objects", f"{s['object_set']}: " + ", ".join(f"{k}={v}" for k, v in s["objects"].items())),
         ("camera / size", f"{s['camera']}, {s['image_size']}x{s['image_size']}"),
         ("seed / directed", f"{s['seed']} / {s['directed']}" + (", arm retracted" if s.get("retract") else "")),
+        ("ground truth", "masks, object poses, pusher position" if s.get("ground_truth", True) else
+         f"none (imported from {s.get('source')}): evaluate reports MSE, not mIoU; no --sim"),
         ("versions", ", ".join(f"{k} {v}" for k, v in (s.get("versions") or {}).items())),
         ("size on disk", _bytes(s["size_bytes"])),
     ]
@@ -48,20 +50,21 @@ def print_eval(r: dict) -> None:
         t.add_column(col, justify="right")
     lp = "n/a" if r["lpips"] is None else f"{100 * r['lpips']:.2f}"
     name = "SlotTransport" if r.get("transport", True) else "SlotAttention"
-    t.add_row(name, f"{100 * r['mse']:.3f}", lp, f"{100 * r['miou']:.1f}", f"{100 * r['miou_consistent']:.1f}")
+    pct = lambda x: "n/a" if x is None else f"{100 * x:.1f}"  # noqa: E731
+    t.add_row(name, f"{100 * r['mse']:.3f}", lp, pct(r["miou"]), pct(r["miou_consistent"]))
     err.print(t)
     if r.get("entities"):
         t = Table(title="per entity, slots held per episode", title_justify="left")
         for col in ("entity", "IoU %", "wrong pixels at its edge %"):
             t.add_column(col, justify="right")
-        pct = lambda x: "n/a" if x is None else f"{100 * x:.1f}"  # noqa: E731
         for e in r["entities"]:
             t.add_row(e["name"], pct(e["iou"]), pct(e["edge_share"]))
         err.print(t)
-    if r.get("lpips_error"):
-        err.print(f"[yellow]note:[/] {r['lpips_error']}")
+    for key in ("miou_error", "lpips_error"):
+        if r.get(key):
+            err.print(f"[yellow]note:[/] {r[key]}")
     if r.get("picture"):
-        err.print(f"slot masks beside ground truth: {r['picture']}")
+        err.print(f"slot masks{' beside ground truth' if r.get('miou') is not None else ''}: {r['picture']}")
 
 
 def _plan(s: dict) -> str:
@@ -85,6 +88,13 @@ def print_checkpoint(s: dict) -> None:
             ("dataset", f"{ds.get('path')} (fingerprint {ds.get('fingerprint')})"),
             ("metrics", ", ".join(f"{k}={v}" for k, v in (s.get("metrics") or {}).items())),
             ("size on disk", _bytes(s["size_bytes"]))]
+    if s.get("parent"):  # a SlotGNN/SlotMLP's frozen SlotTransport
+        p = s["parent"]
+        rows.insert(-2, ("transport", f"{p['path']} (fingerprint {p['fingerprint']}, step {p['step']})"))
+    if s.get("init_from"):  # --init: the checkpoint this run started from
+        p = s["init_from"]
+        rows.insert(-2, ("started from", f"{p['path']} (fingerprint {p['fingerprint']}, step {p['step']}, trained on "
+                                         f"{p.get('dataset')})"))
     init = s.get("init") or {}
     if init.get("restarts"):
         rows.insert(2, ("restarts", f"{init['restarts']}, this initialisation from step {init['origin']} "
@@ -138,6 +148,8 @@ def print_dynamics_eval(r: dict) -> None:
         for entity, row in r["slot_error"].items():
             s.add_row(entity, *cells(row.get("all")), *cells(row.get("moved")))
         err.print(s)
+    if r.get("miou_error"):
+        err.print(f"[yellow]note:[/] {r['miou_error']}")
     if r.get("plot"):
         err.print(f"error against horizon: {r['plot']}")
 

@@ -60,7 +60,7 @@ def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list
     truth = to_float(frames.images[nxt], "cpu", channels_last=False)
     ep_of = np.repeat(np.arange(len(n)), n - 1)
     k = z.shape[1]
-    masks = world.has_masks
+    masks = world.has_masks and frames.masks is not None  # KINet has none; imported recordings have no truth
     miou = (lambda lab: metrics.miou(lab, frames.masks[nxt], k, num_entities)) if masks else (lambda lab: None)
     mse1, miou1 = metrics.mse(img1, truth), miou(lab1)
     miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities) if masks else None
@@ -166,6 +166,10 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
                                     gt if world.needs_gt else None))
     out = {**results[0], "data": str(data), "split": split, "plot": str(plot) if plot else None,
            "precision": precision.active(device)}
+    if frames.masks is None:
+        from slotctl.eval.transport import NO_MASKS
+
+        out["miou_error"] = NO_MASKS.format(data=data)
     if len(results) > 1:
         out["compare"] = results
     if plot is not None:

@@ -12,6 +12,8 @@ from slotctl.data import Frames, to_float
 from slotctl.eval import metrics
 from slotctl.loaders import load_transport
 
+NO_MASKS = ("mIoU needs ground-truth masks, which {data} lacks (imported recordings have none): the reconstruction "
+            "error is measured alone")
 LPIPS_HELP = ("the lpips AlexNet backbone needs torchvision's alexnet-owt-7be5be79.pth; put it in "
               "$TORCH_HOME/hub/checkpoints/ (default ~/.cache/torch/hub/checkpoints/) on a machine without network")
 
@@ -35,7 +37,8 @@ def lpips_model():
 @torch.no_grad()
 def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_entities: int, device,
                  batch: int = 64, lpips_net=None) -> dict:
-    """Metrics over uint8 frames (N, H, W, 3) with ground-truth masks (N, H, W) and episode ids (N,)."""
+    """Metrics over uint8 frames (N, H, W, 3) with ground-truth masks (N, H, W) and episode ids (N,); without
+    masks (None) the reconstruction's alone, mIoU None."""
     errs, lp, preds = [], [], []
     for i in range(0, len(images), batch):
         x = to_float(images[i:i + batch], device)
@@ -46,10 +49,11 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
         preds.append(out["masks"][:, :, 0].float().argmax(1).cpu())
         if lpips_net is not None:
             lp.append(lpips_net(recon.contiguous() * 2 - 1, x.contiguous() * 2 - 1).flatten().cpu())
-    pred = torch.cat(preds)
-    scores = metrics.slot_scores(pred, gt, episode, model.cfg.num_slots, num_entities)
-    return {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None,
-            "miou": float(scores["miou"].mean()), "miou_consistent": float(scores["miou_consistent"].mean()),
+    out = {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None}
+    if gt is None:
+        return {**out, "miou": None, "miou_consistent": None, "entity_iou": None, "edge_share": None}
+    scores = metrics.slot_scores(torch.cat(preds), gt, episode, model.cfg.num_slots, num_entities)
+    return {**out, "miou": float(scores["miou"].mean()), "miou_consistent": float(scores["miou_consistent"].mean()),
             "entity_iou": scores["entity_iou"], "edge_share": scores["edge_share"]}
 
 
@@ -68,18 +72,20 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net)
     if picture is not None:
         _picture(model, frames, dev, picture)
+    masks = frames.masks is not None
     return {"kind": "transport", "checkpoint": str(ck.path), "data": str(data), "split": split,
             "precision": precision.active(dev),
             "transport": model.cfg.transport, "step": ck.meta["step"], "mse": round(m["mse"], 6),
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
-            "miou": round(m["miou"], 4), "miou_consistent": round(m["miou_consistent"], 4),
+            "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
+            "miou_error": None if masks else NO_MASKS.format(data=data),
             "entities": [{"name": ds.legend.get(e, str(e)), "iou": _round(m["entity_iou"][e]),
-                          "edge_share": _round(m["edge_share"][e])} for e in range(len(ds.legend))],
+                          "edge_share": _round(m["edge_share"][e])} for e in range(len(ds.legend))] if masks else [],
             "n_images": len(frames), "n_episodes": len(frames.lengths), "picture": str(picture) if picture else None}
 
 
-def _round(x: float) -> float | None:
-    return None if np.isnan(x) else round(float(x), 4)
+def _round(x: float | None) -> float | None:
+    return None if x is None or np.isnan(x) else round(float(x), 4)
 
 
 @torch.no_grad()
@@ -100,4 +106,4 @@ def slot_picture(model, images: torch.Tensor, device, path: Path, gt_masks: torc
 def _picture(model, frames: Frames, device, path: Path, n: int = 6) -> None:
     """Frames spread evenly over the split, with their ground truth."""
     idx = torch.from_numpy(frames.spread(n)[0])
-    slot_picture(model, frames.images[idx], device, path, frames.masks[idx])
+    slot_picture(model, frames.images[idx], device, path, None if frames.masks is None else frames.masks[idx])

@@ -191,6 +191,10 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     tcfg.validate()
     planners = [load_planner(c, cfg, device, precision_choice, truth=True) for c in ckpts]
     scene_meta = planners[0][1].meta["dataset"]["scene"]
+    for _, ck in planners:
+        if ck.meta["dataset"]["scene"].get("object_set") == "recorded":
+            raise ValueError(f"{ck.path} was trained on recorded episodes ({ck.meta['dataset']['path']}): there is "
+                             "no simulated scene to run --sim in; plan from images with --image and --goal")
     for _, ck in planners[1:]:
         if ck.meta["dataset"]["scene"] != scene_meta:
             raise ValueError(f"{ck.path}: trained on another scene config than {planners[0][1].path}")

@@ -87,6 +87,7 @@ class TransportRun:
     transport_warmup: float | None = None
     key_fade: float | None = None
     max_gap: int | None = None  # most frames between a pair's source and target; None: any
+    init: Path | None = None  # start from this trained checkpoint's weights (same model), new optimiser state
 
     def schedules(self) -> dict:
         return {"transport_warmup": self.transport_warmup, "key_fade": self.key_fade}
@@ -117,6 +118,7 @@ class DynamicsRun:
     cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl
     keypoints: int = 6  # kinet: K
     keypoint_fraction: float = 0.5  # kinet: the first fraction of the planned steps trains the keypoints
+    init: Path | None = None  # start from this trained dynamics checkpoint's weights (same model), new optimiser state
 
     LOSS = ("rollout_steps", "image_weight", "frame_weight", "image_batch")  # DynamicsTask's loss settings
     LEGACY_LOSS = {"frame_weight": 1.0, "image_batch": 0}  # what a run from before a loss flag was trained with

@@ -189,8 +189,9 @@ def _resume(task: Task, cfg: LoopConfig, out: Path, model: nn.Module, opt) -> tu
     return ck.meta["step"], ck.meta.get("init", init), ck.meta.get("planned_steps") or planned
 
 
-def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
-    """Run the loop; returns the --json summary. Ctrl-C checkpoints the current step before it propagates."""
+def train(task: Task, cfg: LoopConfig, out: Path, progress=None, lineage: dict | None = None) -> dict:
+    """Run the loop; returns the --json summary. Ctrl-C checkpoints the current step before it propagates.
+    `lineage` goes into every checkpoint's metadata as it is (--init's parent)."""
     cfg.validate()
     dist = setup(cfg)
     precision.use(cfg.precision)  # the task's checks and pictures run under it too
@@ -213,7 +214,8 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None) -> dict:
     def save(step: int, metrics: dict) -> Path | None:
         if not dist.main:
             return None
-        meta = {**task.meta(), "train": {**asdict(cfg), "world_size": dist.world}, "metrics": metrics, "init": init,
+        meta = {**task.meta(), **(lineage or {}), "train": {**asdict(cfg), "world_size": dist.world},
+                "metrics": metrics, "init": init,
                 "planned_steps": planned, "precision": precision.active(dist.device)}
         state = {"optimizer": opt.state_dict(), "rng": torch.get_rng_state()}
         return checkpoint.save(out, task.kind, step, meta, model.state_dict(), state)

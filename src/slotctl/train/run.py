@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 from slotctl import episodes
@@ -38,6 +39,34 @@ def _refuse_existing(out: Path, loop: LoopConfig) -> None:
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
 
 
+def _init_weights(model, init: Path | None, kind: str, cfg: dict, old_meta: dict | None, prefix: str = "") -> dict:
+    """--init: load a trained checkpoint's weights under `prefix` into `model` (its config must be `cfg`); returns
+    the lineage the run's checkpoints record ({"init_from": {path, fingerprint, step, dataset}}). A resumed run
+    keeps the one it has."""
+    from slotctl import checkpoint
+
+    if old_meta is not None:
+        stored = old_meta.get("init_from")
+        if init is not None and (stored is None or stored["fingerprint"] != checkpoint.load(init).fingerprint):
+            raise ValueError(f"--init {init}: the run being resumed started from "
+                             f"{stored['path'] if stored else 'a fresh initialisation'}; pass the same --init or none")
+        return {"init_from": stored} if stored else {}
+    if init is None:
+        return {}
+    ck = checkpoint.load(init, kind=kind)
+    theirs = ck.meta.get("model") or {}
+    diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items() if theirs.get(k, v) != v]
+    if diff:
+        raise ValueError(f"--init {ck.path}: another model shape than this run's: {', '.join(diff)}; pass the flags "
+                         "it was trained with")
+    try:
+        model.load_state_dict({k[len(prefix):]: v for k, v in ck.model.items() if k.startswith(prefix)})
+    except RuntimeError as exc:
+        raise ValueError(f"--init {ck.path}: its weights do not fit this run's model ({str(exc).splitlines()[0][:120]})")
+    return {"init_from": {"path": str(ck.path), "fingerprint": ck.fingerprint, "step": ck.meta["step"],
+                          "dataset": (ck.meta.get("dataset") or {}).get("path")}}
+
+
 def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progress=None) -> dict:
     """Train SlotTransport (or plain Slot Attention) as `run` says, with `loop`'s schedule; resume exactly."""
     from slotctl import checkpoint
@@ -58,6 +87,13 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
         _refuse_step_schedules(run.out, old.meta)
         old_cfg = checkpoint.model_config(TransportConfig, old)
         own = {name: getattr(old_cfg, name) if v is None else v for name, v in own.items()}
+    elif run.init is not None:  # a fine-tune keeps its parent's decoder and attention unless told otherwise
+        parent_cfg = checkpoint.model_config(TransportConfig, checkpoint.load(run.init, kind="transport"))
+        own = {name: getattr(parent_cfg, name) if v is None else v for name, v in own.items()}
+    # a fine-tune starts from slots that already bind: no stuck restarts (they would discard them)
+    fine_tune = run.init is not None or (old is not None and "init_from" in old.meta)
+    if fine_tune:
+        loop = replace(loop, restarts=0)
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=run.transport,
                           key_position=run.key_position, **{name: v for name, v in own.items() if v is not None})
     cfg.validate()
@@ -71,11 +107,13 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
         _refuse_changed(run.out, stored, {**_loop_flags(loop), **schedules, "max_gap": run.max_gap,
                                           "restarts": loop.restarts, "restart_check": loop.restart_check,
                                           "restart_after": loop.restart_after})
-    schedules = {name: SCHEDULES[name] if v is None else v for name, v in schedules.items()}
+    # ... and no transport warm-up or key fade unless given
+    schedules = {name: (0.0 if fine_tune else SCHEDULES[name]) if v is None else v for name, v in schedules.items()}
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=run.max_gap,
                          **schedules)
+    lineage = _init_weights(task.model, run.init, "transport", cfg.to_dict(), old.meta if old else None)
     rank = int(os.environ.get("RANK", "0"))
-    result = train(task, loop, run.out, progress)
+    result = train(task, loop, run.out, progress, lineage)
     if run.transport and progress is not None and rank == 0 and result["metrics"].get("transport_mix") == 0:
         progress.note(f"note: the run stopped at step {result['steps']}, before the transport faded in "
                       f"(--transport-warmup {schedules['transport_warmup']:g} of "
@@ -105,6 +143,7 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
     if cfg.action_frame and not tcfg.slot_frames:
         raise ValueError(f"--action-frame needs slots that carry their frames; {parent.path} has none")
     loop.validate()
+    old = None
     if loop.resume and (run.out / "latest").exists():
         old = checkpoint.load(run.out, kind="dynamics")
         _refuse_step_schedules(run.out, old.meta)
@@ -119,9 +158,12 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
                         {**_loop_flags(loop), **run.loss_flags()})
     task = DynamicsTask(data=run.data, transport_ckpt=run.transport, model_cfg=cfg, batch=loop.batch, seed=loop.seed,
                         cache_dir=run.cache_dir, **run.loss_flags())
+    # the dynamics alone: this run's (perhaps fine-tuned) SlotTransport stays
+    lineage = _init_weights(task.model.dynamics, run.init, "dynamics", cfg.to_dict(), old.meta if old else None,
+                            prefix="dynamics.")
     if progress is not None:
         progress.note(f"slot cache {'hit' if task.table.hit else 'built'}: {task.table.path}")
-    result = train(task, loop, run.out, progress)
+    result = train(task, loop, run.out, progress, lineage)
     result["rank"] = int(os.environ.get("RANK", "0"))
     result["model"] = cfg.to_dict()
     result["slot_cache"] = {"path": str(task.table.path), "hit": task.table.hit}
@@ -144,6 +186,7 @@ def _train_baseline(run: DynamicsRun, loop: LoopConfig, progress=None) -> dict:
         cfg.validate()
     loop.validate()
     flags = {**run.loss_flags(), "keypoint_fraction": run.keypoint_fraction}
+    old = None
     if loop.resume and (run.out / "latest").exists():
         old = checkpoint.load(run.out, kind="dynamics")
         if old.meta["model"] != cfg.to_dict():
@@ -151,7 +194,8 @@ def _train_baseline(run: DynamicsRun, loop: LoopConfig, progress=None) -> dict:
                              "pass the same --model/--rounds/--hidden/--keypoints to resume")
         _refuse_changed(run.out, {**old.meta["train"], **old.meta["loss"]}, {**_loop_flags(loop), **flags})
     task = BaselineTask(data=run.data, model_cfg=cfg.to_dict(), batch=loop.batch, seed=loop.seed, **flags)
-    result = train(task, loop, run.out, progress)
+    lineage = _init_weights(task.model, run.init, "dynamics", cfg.to_dict(), old.meta if old else None)
+    result = train(task, loop, run.out, progress, lineage)
     result["rank"] = int(os.environ.get("RANK", "0"))
     result["model"] = cfg.to_dict()
     result["samples_per_s"] = result["img_per_s"]

@@ -66,7 +66,8 @@ class TransportTask:
         self.frames = Frames(self.ds, "train", self.cache)
         self._valid = None
         self.fingerprint = self.ds.fingerprint()
-        self.steps = {"transport_warmup": None, "key_fade": None}  # N of each schedule, once the run is planned
+        # N of each schedule, once the run is planned; a schedule that is off (0) is off from the first step
+        self.steps = {name: 0 if getattr(self, name) == 0 else None for name in ("transport_warmup", "key_fade")}
 
     def plan(self, planned: int) -> None:
         """Place the transport warm-up and the key fade on the run's planned steps."""
@@ -118,15 +119,16 @@ class TransportTask:
 
     @torch.no_grad()
     def evaluate(self, model, device) -> dict:
-        """Quick held-out check during training: MSE and per-image mIoU on up to 256 valid frames."""
+        """Quick held-out check during training: MSE and per-image mIoU (with masks) on up to 256 valid frames."""
         from slotctl.eval.transport import slot_metrics
 
         v = self.valid_frames()
         idx, ep = v.spread(256)
         idx = torch.from_numpy(idx)
         model.eval()
-        m = slot_metrics(model, v.images[idx], v.masks[idx], ep, len(self.ds.legend), device, batch=64)
-        return {"mse": m["mse"], "miou": m["miou"], "miou_consistent": m["miou_consistent"]}
+        gt = None if v.masks is None else v.masks[idx]  # imported recordings: the MSE alone
+        m = slot_metrics(model, v.images[idx], gt, ep, len(self.ds.legend), device, batch=64)
+        return {k: m[k] for k in ("mse", "miou", "miou_consistent") if m[k] is not None}
 
     def picture(self, model, batch, device, path: Path) -> None:
         from slotctl.eval.transport import slot_picture
