@@ -25,21 +25,25 @@ if [ ! -f "$OUT/real.h5" ]; then
   "$BIN/python" benchmarks/as_recordings.py "$OUT/household.h5" "$OUT/recordings"
   "$S" import "$OUT/recordings" --out "$OUT/real.h5" --json > "$OUT/import.json"
 fi
+EXTRA=${EXTRA:-}  # more train-transport flags for the fine-tune, e.g. --lr 3e-4
 tt() { run=$1; shift; [ -f "$OUT/$run/latest" ] || "$S" train-transport "$OUT/real.h5" --out "$OUT/$run" \
   --time-limit "$MINUTES" "$@" --json > "$OUT/train_$run.json"; }
 tg() { run=$1; shift; [ -f "$OUT/$run/latest" ] || "$S" train-gnn "$OUT/real.h5" --out "$OUT/$run" \
   --time-limit "$MINUTES" --eval-every 1000 "$@" --json > "$OUT/train_$run.json"; }
-tt transport-init --init "$BASE_TRANSPORT"
+tt transport-init --init "$BASE_TRANSPORT" $EXTRA
 tt transport-scratch
-"$S" evaluate "$OUT/transport-init" "$OUT/test.h5" --split all --json > "$OUT/eval_transport_init.json"
-"$S" evaluate "$OUT/transport-scratch" "$OUT/test.h5" --split all --json > "$OUT/eval_transport_scratch.json"
-"$S" evaluate "$BASE_TRANSPORT" "$OUT/test.h5" --split all --json > "$OUT/eval_transport_base.json"
+for run in init scratch base; do  # base: the default scene's model on the household scenes, not fine-tuned
+  ck=$([ $run = base ] && echo "$BASE_TRANSPORT" || echo "$OUT/transport-$run")
+  "$S" evaluate "$ck" "$OUT/test.h5" --split all --out "$OUT/eval_transport_$run.png" --json \
+    > "$OUT/eval_transport_$run.json"
+done
 tg gnn-init --transport "$OUT/transport-init" --init "$BASE_GNN"
 tg gnn-scratch --transport "$OUT/transport-scratch"
 tg gnn-scratch-on-init --transport "$OUT/transport-init"
-"$S" evaluate "$OUT/gnn-init" "$OUT/test.h5" --split all --compare "$OUT/gnn-scratch-on-init" --json \
-  > "$OUT/eval_dynamics_init.json"
-"$S" evaluate "$OUT/gnn-scratch" "$OUT/test.h5" --split all --json > "$OUT/eval_dynamics_scratch.json"
+"$S" evaluate "$OUT/gnn-init" "$OUT/test.h5" --split all --compare "$OUT/gnn-scratch-on-init" \
+  --out "$OUT/rollout_error_init.png" --json > "$OUT/eval_dynamics_init.json"
+"$S" evaluate "$OUT/gnn-scratch" "$OUT/test.h5" --split all --out "$OUT/rollout_error_scratch.png" --json \
+  > "$OUT/eval_dynamics_scratch.json"
 "$BIN/python" - "$OUT" <<'PY'
 import json, sys
 out = sys.argv[1]

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # SlotTransport quality target (issue 3): train on 100 episodes x 20 pushes (seed 0) for MINUTES each, with and
-# without the transport, for each training seed in SEEDS (whether the slots leave the one-slot state in time
-# varies from seed to seed, so one seed says little), then evaluate all on 10 held-out episodes of another seed.
+# without the transport, and the original Slot Attention (--recipe locatello2020, the paper's Table I baseline), for
+# each training seed in SEEDS (whether the slots leave the one-slot state in time varies from seed to seed, so one
+# seed says little), then evaluate all on 10 held-out episodes of another seed. MODELS picks among the three.
 #   bash benchmarks/transport_quality.sh                      # default scene, 30 minutes per run, seeds 0 and 1
-#   CAMERA=top OBJECTS=5 OUT=results/top5 bash benchmarks/transport_quality.sh   # the paper's discovery setting
+#   CAMERA=top OBJECTS=5 OUT=results/top5 bash benchmarks/transport_quality.sh   # top camera, 5 primitives
+#   CAMERA=top OBJECTS=5 OBJECT_SET=household SEEDS=0 OUT=results/table1 bash benchmarks/transport_quality.sh  # Table I
 #   WARMUP=0 SEEDS=0 bash benchmarks/transport_quality.sh    # SlotTransport with the transport from step 0
 #   PRECISION=fp32 SEEDS=0 bash benchmarks/transport_quality.sh   # as a CPU without fast bf16 runs it
 #   EXTRA=--key-position OUT=results/key-position SEEDS=1 bash benchmarks/transport_quality.sh  # keys see position
@@ -21,25 +23,31 @@ PRECISION=${PRECISION:-auto}
 SEEDS=${SEEDS:-0 1}
 EXTRA=${EXTRA:-}  # more train-transport flags for both models, e.g. --key-position
 COLLECT=${COLLECT:-}  # more collect flags, e.g. --retract (the arm out of view in every frame)
+OBJECT_SET=${OBJECT_SET:-primitives}
+MODELS=${MODELS:-transport slot-attention locatello}
 BIN=${BIN:-.venv/bin}
-scene=(--camera "$CAMERA" --objects "$OBJECTS" --steps 20 --workers 2 --resume $COLLECT)
+scene=(--camera "$CAMERA" --objects "$OBJECTS" --object-set "$OBJECT_SET" --steps 20 --workers 2 --resume $COLLECT)
 "$BIN/slotctl" collect --out "$OUT/train.h5" --episodes 100 --seed 0 "${scene[@]}"
 "$BIN/slotctl" collect --out "$OUT/test.h5" --episodes 10 --seed 1 "${scene[@]}"
 for seed in $SEEDS; do
-  "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/transport-s$seed" --seed "$seed" --time-limit "$MINUTES" \
-    --transport-warmup "$WARMUP" --precision "$PRECISION" --eval-every 1000 $EXTRA --json \
-    > "$OUT/train_transport-s$seed.json"
-  "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/slot-attention-s$seed" --no-transport --seed "$seed" \
-    --time-limit "$MINUTES" --precision "$PRECISION" --eval-every 1000 $EXTRA --json \
-    > "$OUT/train_slot-attention-s$seed.json"
-  for run in transport-s$seed slot-attention-s$seed; do
-    "$BIN/slotctl" evaluate "$OUT/$run" "$OUT/test.h5" --split all --precision "$PRECISION" --out "$OUT/eval_$run.png" --json \
-      > "$OUT/eval_$run.json"
+  for model in $MODELS; do
+    case $model in
+      transport) flags=(--transport-warmup "$WARMUP") ;;
+      slot-attention) flags=(--no-transport) ;;
+      locatello) flags=(--recipe locatello2020) ;;
+      *) echo "unknown model $model (transport, slot-attention, locatello)" >&2; exit 2 ;;
+    esac
+    run=$model-s$seed
+    "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/$run" --seed "$seed" --time-limit "$MINUTES" \
+      "${flags[@]}" --precision "$PRECISION" --eval-every 1000 $([ "$model" = locatello ] || echo "$EXTRA") --json \
+      > "$OUT/train_$run.json"
+    "$BIN/slotctl" evaluate "$OUT/$run" "$OUT/test.h5" --split all --precision "$PRECISION" --out "$OUT/eval_$run.png" \
+      --json > "$OUT/eval_$run.json"
   done
 done
 cat "$OUT"/eval_*.json
 if [ -n "${SAVE:-}" ]; then
   "$BIN/python" benchmarks/record.py "$OUT" --name "$SAVE" \
-    --what "SlotTransport and Slot Attention, $MINUTES minutes each, camera $CAMERA, $OBJECTS objects, seeds $SEEDS; held out: 10 episodes of seed 1" \
-    --command "OUT=$OUT MINUTES=$MINUTES CAMERA=$CAMERA OBJECTS=$OBJECTS WARMUP=$WARMUP PRECISION=$PRECISION SEEDS='$SEEDS' EXTRA='$EXTRA' COLLECT='$COLLECT' bash benchmarks/transport_quality.sh"
+    --what "$MODELS, $MINUTES minutes each, camera $CAMERA, $OBJECTS $OBJECT_SET objects, seeds $SEEDS; held out: 10 episodes of seed 1" \
+    --command "OUT=$OUT MINUTES=$MINUTES CAMERA=$CAMERA OBJECTS=$OBJECTS OBJECT_SET=$OBJECT_SET WARMUP=$WARMUP PRECISION=$PRECISION SEEDS='$SEEDS' MODELS='$MODELS' EXTRA='$EXTRA' COLLECT='$COLLECT' bash benchmarks/transport_quality.sh"
 fi

@@ -174,6 +174,9 @@ def train_transport(
     seed: int = _SEED,
     device: str = _TRAIN_DEVICE,
     precision: str = _PRECISION,
+    recipe: str = typer.Option(TransportRun.recipe, help="slotctl (today's defaults) or locatello2020: the original "
+                               "Slot Attention autoencoder, the paper's Table I baseline (sampled initial slots, "
+                               "position in the keys, no slot frames, no bi-level iterations, no transport)."),
     no_transport: bool = typer.Option(
         not TransportRun.transport, "--no-transport", help="Plain Slot Attention baseline."),
     key_position: bool = typer.Option(TransportRun.key_position, "--key-position", help="Slot attention's keys see the "

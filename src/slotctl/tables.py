@@ -54,11 +54,16 @@ def print_eval(r: dict) -> None:
     t.add_row(name, f"{100 * r['mse']:.3f}", lp, pct(r["miou"]), pct(r["miou_consistent"]))
     err.print(t)
     if r.get("entities"):
-        t = Table(title="per entity, slots held per episode", title_justify="left")
-        for col in ("entity", "IoU %", "wrong pixels at its edge %"):
+        t = Table(title="per entity, slots held per episode (IoU % where it is in view / partly hidden; out of view: "
+                        "the image % its slot still claims; frames in brackets)", title_justify="left")
+        for col in ("entity", "IoU %", "wrong pixels at its edge %", "in view", "partly hidden", "out of view"):
             t.add_column(col, justify="right")
-        for e in r["entities"]:
-            t.add_row(e["name"], pct(e["iou"]), pct(e["edge_share"]))
+        seen = lambda e, k: "" if e.get(f"n_{k}") in (None, 0) else f"{pct(e[key_of[k]])} ({e[f'n_{k}']})"  # noqa: E731
+        key_of = {"in_view": "iou_in_view", "hidden": "iou_hidden", "out_of_view": "claim_out_of_view"}
+        for e in [*r["entities"], {"name": "all", "iou": r.get("miou_consistent"), "edge_share": None,
+                                   **(r.get("visibility") or {})}]:
+            t.add_row(e["name"], pct(e["iou"]), "" if e["edge_share"] is None else pct(e["edge_share"]),
+                      *(seen(e, k) for k in key_of))
         err.print(t)
     for key in ("miou_error", "lpips_error"):
         if r.get(key):

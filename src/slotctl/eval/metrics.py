@@ -9,6 +9,10 @@
 - per entity (diagnostics, not a target): each entity's IoU under the consistent assignment, averaged over the
   images it is in, and the share of its wrong pixels (its slot's pixels outside it, or its pixels outside its slot)
   that lie within one pixel of its ground-truth boundary: near 1 means its slot has the entity but not its outline.
+- visibility (diagnostics, the transport's claim is about it): each entity in each frame is in view (its mask at least
+  HIDDEN of its largest in the episode), partly hidden (fewer pixels) or out of view (none, though in view elsewhere
+  in the episode); the IoU under the consistent assignment split by the first two, and for the third the share of
+  the image its slot still claims (0 is right: the slot waits for its object).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+HIDDEN = 0.8  # partly hidden: the entity's mask has under this share of its largest area in the episode
 MAX_PERMUTATIONS = 50_000  # above this many slot->entity maps, fall back to per-image Hungarian
 
 
@@ -100,16 +105,50 @@ def consistent_assignment(iou: np.ndarray, present: np.ndarray, episode: np.ndar
     return best_assignment(summed, ever)[inverse]
 
 
+IN_VIEW, PART_HIDDEN, OUT_OF_VIEW, NEVER = 0, 1, 2, -1
+
+
+def visibility(gt: torch.Tensor, episode: np.ndarray, num_entities: int, hidden: float = HIDDEN) -> np.ndarray:
+    """(N, E) per frame and entity: IN_VIEW (mask area >= hidden x its largest in the episode), PART_HIDDEN (fewer
+    pixels), OUT_OF_VIEW (none, though in view elsewhere in the episode) or NEVER (in no frame of the episode)."""
+    area = torch.nn.functional.one_hot(gt.long().flatten(1), num_entities).sum(1).numpy()  # (N, E)
+    _, inverse = np.unique(episode, return_inverse=True)
+    peak = np.zeros((inverse.max() + 1, num_entities), dtype=area.dtype)
+    np.maximum.at(peak, inverse, area)
+    peak = peak[inverse]
+    vis = np.where(area >= hidden * peak, IN_VIEW, PART_HIDDEN)
+    vis = np.where(area == 0, OUT_OF_VIEW, vis)
+    return np.where(peak == 0, NEVER, vis)
+
+
+def by_visibility(pred: torch.Tensor, iou: np.ndarray, assign: np.ndarray, vis: np.ndarray, num_slots: int) -> dict:
+    """Per entity (E,) and over all (entity, frame) pairs: the consistent assignment's IoU where the entity is in
+    view and where it is partly hidden, and where it is out of view the share of the image its slot claims; the
+    counts of each. NaN where a set is empty."""
+    vals = _assigned_values(iou, assign)  # (N, E)
+    share = torch.nn.functional.one_hot(pred.long().flatten(1), num_slots).float().mean(1).numpy()  # (N, K)
+    claim = np.where(assign >= 0, np.take_along_axis(share, np.clip(assign, 0, num_slots - 1), axis=1), 0.0)
+    out = {}
+    for name, code, x in (("in_view", IN_VIEW, vals), ("hidden", PART_HIDDEN, vals), ("out_of_view", OUT_OF_VIEW, claim)):
+        sel = vis == code
+        n = sel.sum(0)
+        out[name] = {"n": n, "value": np.where(n > 0, (x * sel).sum(0) / np.maximum(n, 1), np.nan),
+                     "n_all": int(sel.sum()), "all": float((x * sel).sum() / sel.sum()) if sel.any() else float("nan")}
+    return out
+
+
 def slot_scores(pred: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_slots: int,
                 num_entities: int) -> dict[str, np.ndarray]:
-    """miou and miou_consistent per image (N,), and per entity (E,) entity_iou and edge_share (module docstring),
-    from one IoU matrix and one per-episode assignment."""
+    """miou and miou_consistent per image (N,), per entity (E,) entity_iou and edge_share, and the split by
+    visibility (module docstring), from one IoU matrix and one per-episode assignment."""
     iou = iou_matrix(pred, gt, num_slots, num_entities).numpy()
     present = _present(gt, num_entities)
     assign = consistent_assignment(iou, present, episode)
     entity_iou, edge_share = _entity_breakdown(pred, gt, iou, present, assign)
+    vis = visibility(gt, episode, num_entities)
     return {"miou": assigned_iou(iou, best_assignment(iou, present), present),
-            "miou_consistent": assigned_iou(iou, assign, present), "entity_iou": entity_iou, "edge_share": edge_share}
+            "miou_consistent": assigned_iou(iou, assign, present), "entity_iou": entity_iou, "edge_share": edge_share,
+            "visibility": by_visibility(pred, iou, assign, vis, num_slots)}
 
 
 def _entity_breakdown(pred: torch.Tensor, gt: torch.Tensor, iou: np.ndarray, present: np.ndarray,

@@ -51,10 +51,11 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
             lp.append(lpips_net(recon.contiguous() * 2 - 1, x.contiguous() * 2 - 1).flatten().cpu())
     out = {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None}
     if gt is None:
-        return {**out, "miou": None, "miou_consistent": None, "entity_iou": None, "edge_share": None}
+        return {**out, "miou": None, "miou_consistent": None, "entity_iou": None, "edge_share": None,
+                "visibility": None}
     scores = metrics.slot_scores(torch.cat(preds), gt, episode, model.cfg.num_slots, num_entities)
     return {**out, "miou": float(scores["miou"].mean()), "miou_consistent": float(scores["miou_consistent"].mean()),
-            "entity_iou": scores["entity_iou"], "edge_share": scores["edge_share"]}
+            "entity_iou": scores["entity_iou"], "edge_share": scores["edge_share"], "visibility": scores["visibility"]}
 
 
 def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: str = "cpu",
@@ -69,6 +70,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)
     net, why = lpips_model()
     dev = torch.device(device)
+    torch.manual_seed(0)  # --recipe locatello2020 samples its initial slots: the same draws at every evaluation
     m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net)
     if picture is not None:
         _picture(model, frames, dev, picture)
@@ -79,9 +81,22 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
             "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
             "miou_error": None if masks else NO_MASKS.format(data=data),
+            "visibility": _visibility(m["visibility"]) if masks else None,
             "entities": [{"name": ds.legend.get(e, str(e)), "iou": _round(m["entity_iou"][e]),
-                          "edge_share": _round(m["edge_share"][e])} for e in range(len(ds.legend))] if masks else [],
+                          "edge_share": _round(m["edge_share"][e]), **_visibility(m["visibility"], e)}
+                         for e in range(len(ds.legend))] if masks else [],
             "n_images": len(frames), "n_episodes": len(frames.lengths), "picture": str(picture) if picture else None}
+
+
+def _visibility(v: dict, e: int | None = None) -> dict:
+    """metrics.by_visibility's figures, overall (e None) or of entity e, as JSON: IoU in view and partly hidden,
+    and the share its slot claims while it is out of view, each with its count of frames."""
+    pick = (lambda x: (x["n_all"], x["all"])) if e is None else (lambda x: (int(x["n"][e]), x["value"][e]))  # noqa: E731
+    out = {}
+    for name, key in (("in_view", "iou_in_view"), ("hidden", "iou_hidden"), ("out_of_view", "claim_out_of_view")):
+        n, value = pick(v[name])
+        out[key], out[f"n_{name}"] = _round(value), n
+    return out
 
 
 def _round(x: float | None) -> float | None:

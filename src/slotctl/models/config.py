@@ -23,6 +23,7 @@ class TransportConfig:
     bilevel: bool = True  # gradients skip all but slot attention's last iteration, which passes them to the init
     dec_refine: bool = False  # f_dec ends in a 16-channel layer and a 3x3 conv at full resolution (2.7x its cost)
     rec_kernel: int = 1  # f_rec's first kernel: 1 per pixel, 3 with a 3x3 context
+    sampled_init: bool = False  # slots drawn per image from one learned Gaussian (Locatello et al.); False: K vectors
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
@@ -46,6 +47,9 @@ class TransportConfig:
             raise ValueError(f"f_rec's kernel must be 1 or 3, got {self.rec_kernel}")
         if self.num_slots < 2:
             raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
+        if self.sampled_init and self.transport:
+            raise ValueError("sampled initial slots come in a new order each time, so slot i of one frame is not slot "
+                             "i of the next: the transport needs learned initial slots")
 
 
 # a dynamics checkpoint's model key -> its name in tables

@@ -54,14 +54,20 @@ class SlotAttention(nn.Module):
     """z_{1:K} from inputs x (B, N, c): attn = softmax over slots of q(z) k(x)^T / sqrt(d); z <- GRU(attn-mean of v(x), z) + MLP.
 
     Slots start from K learned vectors (one per slot, not one shared Gaussian sample), so an image always yields
-    the same slots in the same order and slot i tends to bind the same entity in every frame.
+    the same slots in the same order and slot i tends to bind the same entity in every frame. sampled=True is the
+    original recipe: z_i ~ N(mu, diag(sigma^2)) drawn per image from torch's generator, one learned mu and sigma.
     """
 
     def __init__(self, num_slots: int, dim: int, in_dim: int, iters: int = 3, hidden: int = 128, eps: float = 1e-8,
-                 bilevel: bool = False):
+                 bilevel: bool = False, sampled: bool = False):
         super().__init__()
         self.num_slots, self.dim, self.iters, self.eps, self.bilevel = num_slots, dim, iters, eps, bilevel
-        self.init = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, num_slots, dim)))
+        self.sampled = sampled
+        if sampled:
+            self.mu = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, 1, dim)))
+            self.log_sigma = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, 1, dim)))
+        else:
+            self.init = nn.Parameter(nn.init.xavier_uniform_(torch.empty(1, num_slots, dim)))
         self.norm_in = nn.LayerNorm(in_dim)
         self.norm_slots = nn.LayerNorm(dim)
         self.norm_mlp = nn.LayerNorm(dim)
@@ -77,7 +83,11 @@ class SlotAttention(nn.Module):
         b = x.shape[0]
         x = self.norm_in(x)
         k, v = self.to_k(x if keys is None else self.norm_in(keys)), self.to_v(x)
-        init = self.init.expand(b, -1, -1)
+        if self.sampled:
+            noise = torch.randn(b, self.num_slots, self.dim, device=x.device, dtype=self.mu.dtype)
+            init = self.mu + self.log_sigma.exp() * noise
+        else:
+            init = self.init.expand(b, -1, -1)
         slots = init
         for i in range(self.iters):
             if self.bilevel and i == self.iters - 1:  # z <- sg(z) + init - sg(init): BO-QSA's straight-through step

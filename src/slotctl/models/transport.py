@@ -141,7 +141,8 @@ class SlotTransport(nn.Module):
         cfg.validate()
         self.cfg = cfg
         self.f_enc = Encoder(cfg)
-        self.f_slot = SlotAttention(cfg.num_slots, cfg.slot_dim, cfg.enc_channels, iters=cfg.iters, bilevel=cfg.bilevel)
+        self.f_slot = SlotAttention(cfg.num_slots, cfg.slot_dim, cfg.enc_channels, iters=cfg.iters, bilevel=cfg.bilevel,
+                                    sampled=cfg.sampled_init)
         self.f_dec = Decoder(cfg)
         self.f_rec = Reconstructor(cfg)
         self.apply(_glorot)

@@ -71,6 +71,17 @@ TRANSPORT_LOOP = LoopConfig(batch=8, restarts=1)
 DYNAMICS_LOOP = LoopConfig(batch=32)
 
 
+# --recipe: the model flags each recipe fixes (the sizes stay today's, so a comparison is of the method). slotctl is
+# today's defaults; locatello2020 the original Slot Attention autoencoder (Locatello et al. 2020), the paper's Table I
+# baseline: slots sampled per image from a learned Gaussian, position in the keys, no slot frames, no bi-level
+# iterations, no transport, and no stuck restarts (docs/architecture.md, SlotTransport, "Recipes").
+RECIPES = {
+    "slotctl": {},
+    "locatello2020": {"transport": False, "key_position": True, "slot_frames": False, "bilevel": False,
+                      "sampled_init": True},
+}
+
+
 @dataclass(frozen=True)
 class TransportRun:
     """What train-transport trains, beside its loop: the data, the model's flags and the schedules. None means the
@@ -88,11 +99,20 @@ class TransportRun:
     key_fade: float | None = None
     max_gap: int | None = None  # most frames between a pair's source and target; None: any
     init: Path | None = None  # start from this trained checkpoint's weights (same model), new optimiser state
+    recipe: str = "slotctl"  # slotctl (today's defaults) or locatello2020 (the original Slot Attention, RECIPES)
 
     def schedules(self) -> dict:
         return {"transport_warmup": self.transport_warmup, "key_fade": self.key_fade}
 
     def validate(self) -> None:
+        if self.recipe not in RECIPES:
+            raise ValueError(f"--recipe must be one of {', '.join(RECIPES)}, got {self.recipe!r}")
+        for name, want in RECIPES[self.recipe].items():  # --no-transport and --key-position only agree with it
+            given = getattr(self, name, None)
+            if name in ("dec_upsamples", "slot_frames", "bilevel") and given is not None and given != want:
+                raise ValueError(f"--recipe {self.recipe} has {name.replace('_', '-')} {want}; drop that flag")
+        if self.recipe != "slotctl" and any(v is not None for v in self.schedules().values()):
+            raise ValueError(f"--recipe {self.recipe} has no transport warm-up or key fade; drop those flags")
         if self.max_gap is not None and self.max_gap < 0:
             raise ValueError(f"--max-gap must be >= 0, got {self.max_gap}")
         for name, value in self.schedules().items():

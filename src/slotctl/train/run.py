@@ -9,7 +9,8 @@ from pathlib import Path
 from slotctl import episodes
 from slotctl.precision import use as use_precision
 from slotctl.models.config import BASELINES
-from slotctl.train.config import DYNAMICS_LOOP, SCHEDULES, TRANSPORT_LOOP, DynamicsRun, LoopConfig, TransportRun
+from slotctl.train.config import (DYNAMICS_LOOP, RECIPES, SCHEDULES, TRANSPORT_LOOP, DynamicsRun, LoopConfig,
+                                  TransportRun)
 from slotctl.train.loop import train
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
@@ -79,8 +80,16 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     run.validate()
     loop.validate()
     k = run.slots if run.slots is not None else meta["scene"]["objects"] + 2
+    recipe = RECIPES[run.recipe]
     own = {"dec_upsamples": run.dec_upsamples, "slot_frames": run.slot_frames, "bilevel": run.bilevel}
-    schedules = run.schedules()
+    own = {name: recipe.get(name, v) for name, v in own.items()}
+    if run.recipe != "slotctl":  # the original recipe: neither schedule applies, no stuck restarts
+        run = replace(run, transport=recipe["transport"], key_position=recipe["key_position"])
+        schedules_fixed = {"transport_warmup": 0.0, "key_fade": 0.0}
+        loop = replace(loop, restarts=0)
+    else:
+        schedules_fixed = {}
+    schedules = {**run.schedules(), **schedules_fixed}
     old = old_cfg = None
     if loop.resume and (run.out / "latest").exists():
         old = checkpoint.load(run.out, kind="transport")
@@ -95,7 +104,8 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     if fine_tune:
         loop = replace(loop, restarts=0)
     cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=run.transport,
-                          key_position=run.key_position, **{name: v for name, v in own.items() if v is not None})
+                          key_position=run.key_position, sampled_init=recipe.get("sampled_init", False),
+                          **{name: v for name, v in own.items() if v is not None})
     cfg.validate()
     if old is not None:
         if old_cfg.to_dict() != cfg.to_dict():
@@ -113,7 +123,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
                          **schedules)
     lineage = _init_weights(task.model, run.init, "transport", cfg.to_dict(), old.meta if old else None)
     rank = int(os.environ.get("RANK", "0"))
-    result = train(task, loop, run.out, progress, lineage)
+    result = train(task, loop, run.out, progress, {**lineage, "recipe": run.recipe})
     if run.transport and progress is not None and rank == 0 and result["metrics"].get("transport_mix") == 0:
         progress.note(f"note: the run stopped at step {result['steps']}, before the transport faded in "
                       f"(--transport-warmup {schedules['transport_warmup']:g} of "
@@ -121,6 +131,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
                       "--resume it to go on")
     result["rank"] = rank
     result["model"] = cfg.to_dict()
+    result["recipe"] = run.recipe
     return result
 
 
