@@ -92,17 +92,23 @@ def _write_masks(f: h5py.File, indices: list[int], meta: dict) -> None:
         f.create_dataset(f"mask/{name}", data=np.array(keys, dtype="S"))
 
 
+def _write_episode(g: h5py.Group, index: int, arrays: dict[str, np.ndarray], attrs: dict) -> None:
+    """One episode's arrays (in ARRAYS order, one frame per gzip chunk) and attributes into group g."""
+    for name, (dtype, _, _) in ARRAYS.items():
+        if name in arrays:
+            a = np.ascontiguousarray(arrays[name], dtype=dtype)
+            g.create_dataset(name, data=a, chunks=(1, *a.shape[1:]), compression="gzip", compression_opts=4)
+    g.attrs["episode_index"] = index
+    g.attrs["num_samples"] = len(arrays["actions"])
+    for k, v in attrs.items():
+        g.attrs[k] = v
+
+
 def write_part(path: Path, index: int, arrays: dict[str, np.ndarray], attrs: dict) -> None:
     """Write one finished episode as a self-contained part file (atomic)."""
     with _atomic_h5(path) as f:
-        g = f.create_group(f"data/{demo_key(index)}")
-        for name, (dtype, _, _) in ARRAYS.items():
-            a = np.ascontiguousarray(arrays[name], dtype=dtype)
-            g.create_dataset(name, data=a, chunks=(1, *a.shape[1:]), compression="gzip", compression_opts=4)
-        g.attrs["episode_index"] = index
-        g.attrs["num_samples"] = len(arrays["actions"])
-        g.attrs["seed"] = attrs["seed"]
-        g.attrs["object_names"] = json.dumps(attrs["object_names"])
+        _write_episode(f.create_group(f"data/{demo_key(index)}"), index, {name: arrays[name] for name in ARRAYS},
+                       {"seed": attrs["seed"], "object_names": json.dumps(attrs["object_names"])})
 
 
 def write_index(path: Path, meta: dict, sources: dict[int, Path]) -> None:
@@ -138,14 +144,7 @@ def write_recorded(path: Path, meta: dict, episodes) -> int:
         data = f.create_group("data")
         n = 0
         for n, (images, actions, attrs) in enumerate(episodes, start=1):
-            g = data.create_group(demo_key(n - 1))
-            for name, a in (("images", images), ("actions", actions)):
-                a = np.ascontiguousarray(a, dtype=ARRAYS[name][0])
-                g.create_dataset(name, data=a, chunks=(1, *a.shape[1:]), compression="gzip", compression_opts=4)
-            g.attrs["episode_index"] = n - 1
-            g.attrs["num_samples"] = len(actions)
-            for k, v in attrs.items():
-                g.attrs[k] = v
+            _write_episode(data.create_group(demo_key(n - 1)), n - 1, {"images": images, "actions": actions}, attrs)
         if n == 0:
             raise DatasetError(f"{path}: no episodes to write")
         data.attrs["total"] = n

@@ -145,8 +145,7 @@ def _fit(frames: list[np.ndarray], where: Path, size: int | None) -> np.ndarray:
             raise RecordingError(f"{where}: frames are {w}x{h}; the format holds square frames: pass --size N")
         if not SIZES[0] <= h <= SIZES[1]:
             raise RecordingError(f"{where}: frames are {w}x{h}; pass --size N (N in {SIZES[0]}..{SIZES[1]})")
-        return np.stack(frames).astype(np.uint8)
-    if (h, w) == (size, size):
+    if size is None or (h, w) == (size, size):
         return np.stack(frames).astype(np.uint8)
     return np.stack([cv2.resize(np.ascontiguousarray(f), (size, size), interpolation=cv2.INTER_AREA)
                      for f in frames]).astype(np.uint8)

@@ -64,11 +64,9 @@ def rollout(ckpt: Path, out: Path, data: Path | None = None, episode: int = 0, i
             acts = acts[:horizon]
         first, truth = frames[0], frames[1:len(acts) + 1]
         if world.needs_gt:
-            from slotctl.eval.dynamics import GT_ARRAYS
-
             try:
                 gt = {name: torch.from_numpy(ds.read(eps[episode], name, slice(0, 1)))
-                      for name in ("masks", *GT_ARRAYS)}
+                      for name in episodes.GROUND_TRUTH}
             except KeyError:
                 raise ValueError(f"{data}: has no ground truth (masks, poses), which {ck.path} (ForwGNN) encodes from")
     else:

@@ -58,8 +58,8 @@ def print_eval(r: dict) -> None:
                         "the image % its slot still claims; frames in brackets)", title_justify="left")
         for col in ("entity", "IoU %", "wrong pixels at its edge %", "in view", "partly hidden", "out of view"):
             t.add_column(col, justify="right")
-        seen = lambda e, k: "" if e.get(f"n_{k}") in (None, 0) else f"{pct(e[key_of[k]])} ({e[f'n_{k}']})"  # noqa: E731
         key_of = {"in_view": "iou_in_view", "hidden": "iou_hidden", "out_of_view": "claim_out_of_view"}
+        seen = lambda e, k: "" if e.get(f"n_{k}") in (None, 0) else f"{pct(e[key_of[k]])} ({e[f'n_{k}']})"  # noqa: E731
         for e in [*r["entities"], {"name": "all", "iou": r.get("miou_consistent"), "edge_share": None,
                                    **(r.get("visibility") or {})}]:
             t.add_row(e["name"], pct(e["iou"]), "" if e["edge_share"] is None else pct(e["edge_share"]),

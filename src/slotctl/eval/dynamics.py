@@ -13,7 +13,7 @@ from slotctl.eval import metrics
 from slotctl.loaders import decode_images, encode_states, load_world, take
 from slotctl.models.config import MODEL_NAMES
 
-GT_ARRAYS = ("object_pos", "object_quat", "eef_pos")  # with the masks: what ForwGNN encodes a frame from
+GT_ARRAYS = tuple(n for n in episodes.GROUND_TRUTH if n != "masks")  # the poses; with the masks, ForwGNN's input
 MOVED_M = 0.005  # a push moved an object when one of them moved more than this in the table plane (metres)
 
 

@@ -11,7 +11,6 @@ import torch
 
 from slotctl import episodes, precision
 from slotctl.data import WindowBatches, to_float
-from slotctl.eval.dynamics import GT_ARRAYS
 from slotctl.loaders import build_world, take, to
 from slotctl.sim.workspace import workspace_uv
 
@@ -92,7 +91,7 @@ class BaselineTask:
 
     def _require_truth(self) -> None:
         try:
-            for name in ("masks", *GT_ARRAYS):
+            for name in episodes.GROUND_TRUTH:
                 self.ds.read(self.ds.episodes[0], name, slice(0, 1))
         except KeyError:
             raise ValueError(f"{self.data}: has no ground truth (masks, object poses, eef_pos); ForwGNN trains "
@@ -103,7 +102,7 @@ class BaselineTask:
         eps = self.ds.split(split)
         read = lambda name: np.concatenate([self.ds.read(e, name) for e in eps])  # noqa: E731
         images = torch.from_numpy(read("images"))
-        gt = {name: torch.from_numpy(read(name)) for name in ("masks", *GT_ARRAYS)} if self.needs_gt else None
+        gt = {name: torch.from_numpy(read(name)) for name in episodes.GROUND_TRUTH} if self.needs_gt else None
         lengths = np.array([self.ds.length(e) + 1 for e in eps])
         actions = torch.from_numpy(read("actions")).float()
         self.ds.close()

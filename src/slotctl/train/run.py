@@ -40,21 +40,18 @@ def _refuse_existing(out: Path, loop: LoopConfig) -> None:
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
 
 
-def _init_weights(model, init: Path | None, kind: str, cfg: dict, old_meta: dict | None, prefix: str = "") -> dict:
-    """--init: load a trained checkpoint's weights under `prefix` into `model` (its config must be `cfg`); returns
-    the lineage the run's checkpoints record ({"init_from": {path, fingerprint, step, dataset}}). A resumed run
-    keeps the one it has."""
-    from slotctl import checkpoint
-
+def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "") -> dict:
+    """--init: load the trained checkpoint ck's weights under `prefix` into `model` (its config must be `cfg`);
+    returns the lineage the run's checkpoints record ({"init_from": {path, fingerprint, step, dataset}}). A resumed
+    run keeps the one it has."""
     if old_meta is not None:
         stored = old_meta.get("init_from")
-        if init is not None and (stored is None or stored["fingerprint"] != checkpoint.load(init).fingerprint):
-            raise ValueError(f"--init {init}: the run being resumed started from "
+        if ck is not None and (stored is None or stored["fingerprint"] != ck.fingerprint):
+            raise ValueError(f"--init {ck.path}: the run being resumed started from "
                              f"{stored['path'] if stored else 'a fresh initialisation'}; pass the same --init or none")
         return {"init_from": stored} if stored else {}
-    if init is None:
+    if ck is None:
         return {}
-    ck = checkpoint.load(init, kind=kind)
     theirs = ck.meta.get("model") or {}
     diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items() if theirs.get(k, v) != v]
     if diff:
@@ -80,6 +77,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     run.validate()
     loop.validate()
     k = run.slots if run.slots is not None else meta["scene"]["objects"] + 2
+    init = checkpoint.load(run.init, kind="transport") if run.init is not None else None
     recipe = RECIPES[run.recipe]
     own = {"dec_upsamples": run.dec_upsamples, "slot_frames": run.slot_frames, "bilevel": run.bilevel}
     own = {name: recipe.get(name, v) for name, v in own.items()}
@@ -96,8 +94,8 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
         _refuse_step_schedules(run.out, old.meta)
         old_cfg = checkpoint.model_config(TransportConfig, old)
         own = {name: getattr(old_cfg, name) if v is None else v for name, v in own.items()}
-    elif run.init is not None:  # a fine-tune keeps its parent's decoder and attention unless told otherwise
-        parent_cfg = checkpoint.model_config(TransportConfig, checkpoint.load(run.init, kind="transport"))
+    elif init is not None:  # a fine-tune keeps its parent's decoder and attention unless told otherwise
+        parent_cfg = checkpoint.model_config(TransportConfig, init)
         own = {name: getattr(parent_cfg, name) if v is None else v for name, v in own.items()}
     # a fine-tune starts from slots that already bind: no stuck restarts (they would discard them)
     fine_tune = run.init is not None or (old is not None and "init_from" in old.meta)
@@ -121,7 +119,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     schedules = {name: (0.0 if fine_tune else SCHEDULES[name]) if v is None else v for name, v in schedules.items()}
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=run.max_gap,
                          **schedules)
-    lineage = _init_weights(task.model, run.init, "transport", cfg.to_dict(), old.meta if old else None)
+    lineage = _init_weights(task.model, init, cfg.to_dict(), old.meta if old else None)
     rank = int(os.environ.get("RANK", "0"))
     result = train(task, loop, run.out, progress, {**lineage, "recipe": run.recipe})
     if run.transport and progress is not None and rank == 0 and result["metrics"].get("transport_mix") == 0:
@@ -170,8 +168,8 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
     task = DynamicsTask(data=run.data, transport_ckpt=run.transport, model_cfg=cfg, batch=loop.batch, seed=loop.seed,
                         cache_dir=run.cache_dir, **run.loss_flags())
     # the dynamics alone: this run's (perhaps fine-tuned) SlotTransport stays
-    lineage = _init_weights(task.model.dynamics, run.init, "dynamics", cfg.to_dict(), old.meta if old else None,
-                            prefix="dynamics.")
+    init = checkpoint.load(run.init, kind="dynamics") if run.init is not None else None
+    lineage = _init_weights(task.model.dynamics, init, cfg.to_dict(), old.meta if old else None, prefix="dynamics.")
     if progress is not None:
         progress.note(f"slot cache {'hit' if task.table.hit else 'built'}: {task.table.path}")
     result = train(task, loop, run.out, progress, lineage)
@@ -205,7 +203,8 @@ def _train_baseline(run: DynamicsRun, loop: LoopConfig, progress=None) -> dict:
                              "pass the same --model/--rounds/--hidden/--keypoints to resume")
         _refuse_changed(run.out, {**old.meta["train"], **old.meta["loss"]}, {**_loop_flags(loop), **flags})
     task = BaselineTask(data=run.data, model_cfg=cfg.to_dict(), batch=loop.batch, seed=loop.seed, **flags)
-    lineage = _init_weights(task.model, run.init, "dynamics", cfg.to_dict(), old.meta if old else None)
+    init = checkpoint.load(run.init, kind="dynamics") if run.init is not None else None
+    lineage = _init_weights(task.model, init, cfg.to_dict(), old.meta if old else None)
     result = train(task, loop, run.out, progress, lineage)
     result["rank"] = int(os.environ.get("RANK", "0"))
     result["model"] = cfg.to_dict()
