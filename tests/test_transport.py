@@ -13,7 +13,8 @@ import pytest
 import torch
 
 from conftest import slotctl, slotctl_json
-from slotctl import checkpoint
+from slotctl import checkpoint, episodes
+from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport, transport
 from slotctl.train.transport import colour_explained
@@ -269,7 +270,7 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
     for changed in (["--transport-warmup", "0.1"], ["--key-fade", "0.1"], ["--lr", "0.01"], ["--batch", "2"],
-                    ["--max-gap", "1"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
+                    ["--max-gap", "1"], ["--flip"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)
@@ -285,6 +286,15 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     for k in a.model:
         diff = float((a.model[k] - b.model[k]).abs().max())
         assert torch.allclose(a.model[k], b.model[k], rtol=1e-6, atol=1e-9), (k, diff)
+
+
+def test_flip_mirrors_both_images_of_half_the_pairs(small_dataset):
+    frames = Frames(episodes.Dataset.open(small_dataset[0]), "train", "memory")
+    (s0, t0), (s1, t1) = PairBatches(frames, 64, 0)[3], PairBatches(frames, 64, 0, flip=True)[3]
+    mirrored = ~(s0 == s1).flatten(1).all(1)  # the same pairs; these ones changed
+    assert 16 < int(mirrored.sum()) < 48
+    m = mirrored[:, None, None, None]
+    assert torch.equal(s1, torch.where(m, s0.flip(2), s0)) and torch.equal(t1, torch.where(m, t0.flip(2), t0))
 
 
 def test_resume_keeps_the_runs_decoder(small_dataset, tmp_path):

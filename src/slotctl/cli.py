@@ -205,6 +205,10 @@ def train_transport(
     init: Optional[Path] = _INIT,
     max_gap: Optional[int] = typer.Option(
         TransportRun.max_gap, help="Most frames between source and target (default: any)."),
+    flip: Optional[bool] = typer.Option(
+        TransportRun.flip, "--flip/--no-flip", show_default=False, help="Mirror a random half of the pairs "
+        "left-right, both images alike: twice the scenes from few episodes (default off; with --resume, the run's "
+        "own)."),
     eval_every: int = typer.Option(TRANSPORT_LOOP.eval_every, help="Held-out MSE and mIoU every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
     workers: int = typer.Option(

@@ -50,10 +50,13 @@ class Frames:
 
 
 class PairBatches(torch.utils.data.Dataset):
-    """Item `step` -> (src, tgt) uint8 (B, H, W, 3): B random frame pairs, each from one episode, |s - t| <= max_gap."""
+    """Item `step` -> (src, tgt) uint8 (B, H, W, 3): B random frame pairs, each from one episode, |s - t| <= max_gap;
+    with flip, a random half of the pairs mirrored left-right (both images of a pair alike)."""
 
-    def __init__(self, frames: Frames, batch: int, seed: int, rank: int = 0, max_gap: int | None = None):
+    def __init__(self, frames: Frames, batch: int, seed: int, rank: int = 0, max_gap: int | None = None,
+                 flip: bool = False):
         self.frames, self.batch, self.seed, self.rank, self.max_gap = frames, batch, seed, rank, max_gap
+        self.flip = flip
 
     def __len__(self) -> int:
         return 2 ** 62
@@ -70,7 +73,12 @@ class PairBatches(torch.utils.data.Dataset):
 
     def __getitem__(self, step: int) -> tuple[torch.Tensor, torch.Tensor]:
         ep, s, t = self.indices(step)
-        return self.frames.get(ep, s), self.frames.get(ep, t)
+        src, tgt = self.frames.get(ep, s), self.frames.get(ep, t)
+        if not self.flip:
+            return src, tgt
+        mirror = torch.from_numpy(np.random.default_rng([self.seed, step, self.rank, 1]).random(self.batch) < 0.5)
+        mirror = mirror[:, None, None, None]
+        return torch.where(mirror, src.flip(2), src), torch.where(mirror, tgt.flip(2), tgt)
 
 
 def to_float(images: torch.Tensor, device, channels_last: bool = True) -> torch.Tensor:

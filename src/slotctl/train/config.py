@@ -98,6 +98,7 @@ class TransportRun:
     transport_warmup: float | None = None
     key_fade: float | None = None
     max_gap: int | None = None  # most frames between a pair's source and target; None: any
+    flip: bool | None = None  # mirror a random half of the pairs left-right; None: the resumed run's own, else off
     init: Path | None = None  # start from this trained checkpoint's weights (same model), new optimiser state
     recipe: str = "slotctl"  # slotctl (today's defaults) or locatello2020 (the original Slot Attention, RECIPES)
 

@@ -110,15 +110,17 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
             raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); pass the "
                              "same --slots/--no-transport/--key-position/--dec-upsamples/--slot-frames/--bilevel to "
                              "resume")
-        stored = {**old.meta["train"], **old.meta["schedules"], "max_gap": old.meta.get("max_gap", run.max_gap)}
+        stored = {**old.meta["train"], **old.meta["schedules"], "max_gap": old.meta.get("max_gap", run.max_gap),
+                  "flip": old.meta.get("flip", False)}
+        run = replace(run, flip=stored["flip"] if run.flip is None else run.flip)
         schedules = {name: stored[name] if v is None else v for name, v in schedules.items()}
-        _refuse_changed(run.out, stored, {**_loop_flags(loop), **schedules, "max_gap": run.max_gap,
+        _refuse_changed(run.out, stored, {**_loop_flags(loop), **schedules, "max_gap": run.max_gap, "flip": run.flip,
                                           "restarts": loop.restarts, "restart_check": loop.restart_check,
                                           "restart_after": loop.restart_after})
     # ... and no transport warm-up or key fade unless given
     schedules = {name: (0.0 if fine_tune else SCHEDULES[name]) if v is None else v for name, v in schedules.items()}
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=run.max_gap,
-                         **schedules)
+                          flip=bool(run.flip), **schedules)
     lineage = _init_weights(task.model, init, cfg.to_dict(), old.meta if old else None)
     rank = int(os.environ.get("RANK", "0"))
     result = train(task, loop, run.out, progress, {**lineage, "recipe": run.recipe})

@@ -51,6 +51,7 @@ class TransportTask:
     batch: int
     seed: int
     max_gap: int | None = None
+    flip: bool = False  # mirror a random half of the pairs left-right
     cache: str = "auto"
     transport_warmup: float = 0.0  # fraction of the run without transport, then as much to fade it in
     key_fade: float = 0.0  # fraction of the run with position in the keys, then as much to fade it out
@@ -74,7 +75,7 @@ class TransportTask:
         self.steps = {name: schedule_steps(getattr(self, name), planned) for name in self.steps}
 
     def batches(self, rank: int) -> PairBatches:
-        return PairBatches(self.frames, self.batch, self.seed, rank, self.max_gap)
+        return PairBatches(self.frames, self.batch, self.seed, rank, self.max_gap, self.flip)
 
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
@@ -138,6 +139,6 @@ class TransportTask:
     def meta(self) -> dict:
         return {"model": self.model_cfg.to_dict(), "schedules": {"transport_warmup": self.transport_warmup,
                                                                   "key_fade": self.key_fade},
-                "schedule_steps": self.steps, "max_gap": self.max_gap,
+                "schedule_steps": self.steps, "max_gap": self.max_gap, "flip": self.flip,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
                             "legend": self.ds.meta["legend"]}}
