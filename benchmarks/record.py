@@ -28,6 +28,9 @@ def stage_row(name: str, out: dict) -> dict:
     row = {"stage": name, **{k: out[k] for k in KEEP if isinstance(out.get(k), (int, float, str, bool))}}
     if isinstance(out.get("rollout_mse"), list) and out["rollout_mse"]:
         row["rollout_mse_1"], row["rollout_mse_last"] = out["rollout_mse"][0], out["rollout_mse"][-1]
+    for k, v in (out.get("visibility") or {}).items():  # a transport evaluation's split by visibility
+        if k.startswith(("iou_", "claim_")):
+            row[k] = v
     for ref in ("no_change", "ceiling"):  # a dynamics evaluation's references
         if isinstance(out.get(ref), dict):
             row[f"{ref}_mse_1step"], row[f"{ref}_miou_1step"] = out[ref]["mse_1step"], out[ref]["miou_1step"]
@@ -54,7 +57,7 @@ def gather(folder: Path) -> dict:
             runs.append(stage_row(f"{path.stem} / {c.get('model', 'compare')}", c))
         for e in out.get("entities") or []:
             entities.append({"stage": path.stem, "entity": e.get("name"), "iou": e.get("iou"),
-                             "edge_share": e.get("edge_share")})
+                             "edge_share": e.get("edge_share"), "iou_hidden": e.get("iou_hidden")})
     if not runs:
         raise ValueError(f"{folder}: no stage JSON files to record")
     record = {"runs": runs}
