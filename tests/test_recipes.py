@@ -77,3 +77,17 @@ def test_locatello_recipe_trains_round_trips_and_evaluates(small_dataset, tmp_pa
         args = ["train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "1"]
         proc = slotctl(*args, *(["--recipe", "locatello2020"] if bad[0] != "--recipe" else []), *bad, check=False)
         assert proc.returncode == 2 and says in proc.stderr, proc.stderr
+
+
+def test_refine_variant_trains_round_trips_and_evaluates(small_dataset, tmp_path):
+    run = tmp_path / "refine"
+    slotctl_json("train-transport", small_dataset[0], "--transport-variant", "refine", "--out", run, "--steps", "3",
+                 "--batch", "4", "--precision", "fp32")
+    assert checkpoint.model_config(TransportConfig, checkpoint.load(run)).transport_variant == "refine"
+    out = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
+    assert out["mse"] > 0 and 0 <= out["miou"] <= 1
+    for bad, says in ((["--transport-variant", "sideways"], "must be one of"),
+                      (["--transport-variant", "refine", "--no-transport"], "needs the transport")):
+        proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "1", *bad,
+                       check=False)
+        assert proc.returncode == 2 and says in proc.stderr, proc.stderr

@@ -199,6 +199,28 @@ def test_transport_fades_in_from_the_plain_decode():
     assert torch.allclose(transport(phi_s, m_s, phi_t, m_t, 0.3), lerp, atol=1e-6)
 
 
+def test_transport_variants_compose_as_their_equations():
+    """source-masks: I_hat_T = sum_i M_S^i f_rec(Phi_{T<-S}^i); refine: I_hat_T = f_rec(sum_i M_T^i Phi_{T<-S}^i),
+    and at inference f_rec(sum_i M^i Phi^i). Both fade in from the plain decode."""
+    torch.manual_seed(0)
+    src, tgt = torch.rand(2, 3, 32, 32), torch.rand(2, 3, 32, 32)
+    for variant in ("source-masks", "refine"):
+        model = SlotTransport(TransportConfig(image_size=32, num_slots=3, transport_variant=variant))
+        d_s, d_t = model.decode(model.slots(src)), model.decode(model.slots(tgt))
+        phi = transport(d_s["phi"], d_s["masks"], d_t["phi"], d_t["masks"])  # Phi_{T<-S}
+        if variant == "source-masks":
+            want = (d_s["masks"] * model.f_rec(phi)).sum(1)
+        else:
+            want = model.f_rec((d_t["masks"] * phi).sum(1, keepdim=True))[:, 0]
+            assert torch.allclose(d_t["recon"], model.f_rec((d_t["masks"] * d_t["phi"]).sum(1, keepdim=True))[:, 0])
+        assert torch.allclose(model.pair(src, tgt)["recon_t"], want, atol=1e-5), variant
+        assert torch.allclose(model.pair(src, tgt, 0.0)["recon_t"], d_t["recon"], atol=1e-5), variant
+    with pytest.raises(ValueError, match="needs the transport"):
+        TransportConfig(transport=False, transport_variant="refine").validate()
+    with pytest.raises(ValueError, match="must be one of"):
+        TransportConfig(transport_variant="sideways").validate()
+
+
 def test_compiled_forward_follows_the_schedules():
     """torch.compile (`train-transport --compile`) computes what eager does, and sees each step's transport weight
     and the key_pos buffer the loop sets in place (not the values it was compiled with)."""
@@ -298,15 +320,15 @@ def test_flip_mirrors_both_images_of_half_the_pairs(small_dataset):
 
 
 def test_resume_keeps_the_runs_decoder(small_dataset, tmp_path):
-    """Without --dec-upsamples / --slot-frames / --bilevel a resumed run keeps its own model, whatever today's
-    default is."""
+    """Without --dec-upsamples / --slot-frames / --bilevel / --transport-variant a resumed run keeps its own model,
+    whatever today's default is."""
     run = tmp_path / "run"
     slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "1", "--dec-upsamples", "1",
-            "--no-slot-frames", "--no-bilevel", *FAST)
+            "--no-slot-frames", "--no-bilevel", "--transport-variant", "source-masks", *FAST)
     slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "2", "--resume", *FAST)
     ck = checkpoint.load(run)
     assert ck.meta["step"] == 2 and ck.meta["model"]["dec_upsamples"] == 1 and ck.meta["model"]["slot_frames"] is False
-    assert ck.meta["model"]["bilevel"] is False
+    assert ck.meta["model"]["bilevel"] is False and ck.meta["model"]["transport_variant"] == "source-masks"
 
 
 def test_colour_explained_by_the_masks():

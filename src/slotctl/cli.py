@@ -193,6 +193,10 @@ def train_transport(
         TransportRun.bilevel, "--bilevel/--no-bilevel", help="Train only slot attention's last iteration, whose "
         "gradient goes straight to the learned slot init (BO-QSA; default "
         f"{'on' if TransportConfig.bilevel else 'off'}; with --resume, the run's own)."),
+    transport_variant: Optional[str] = typer.Option(
+        TransportRun.transport_variant, help="How the target is rebuilt from the transported maps: target-masks "
+        "(sum_i M_T^i f_rec(Phi^i)), source-masks (sum_i M_S^i f_rec(Phi^i)) or refine (one f_rec over "
+        f"sum_i M_T^i Phi^i) (default {TransportConfig.transport_variant}; with --resume or --init, the run's own)."),
     transport_warmup: Optional[float] = typer.Option(
         TransportRun.transport_warmup, help="Fraction of the run trained without the transport (plain slot "
         f"attention), then as much to fade it in (default {SCHEDULES['transport_warmup']}; with --init 0; with "

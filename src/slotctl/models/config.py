@@ -5,6 +5,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 
+# I_hat_T from the transported maps Phi_{T<-S}^i: target-masks sum_i M_T^i f_rec(Phi^i) (the paper's, as read in
+# issue 3); source-masks sum_i M_S^i f_rec(Phi^i); refine f_rec(sum_i M_T^i Phi^i), one f_rec over the composed map
+TRANSPORT_VARIANTS = ("target-masks", "source-masks", "refine")
+
+
 @dataclass(frozen=True)
 class TransportConfig:
     """Shapes of SlotTransport. image_size must be a multiple of 2^dec_upsamples (f_dec's broadcast grid side)."""
@@ -24,6 +29,7 @@ class TransportConfig:
     dec_refine: bool = False  # f_dec ends in a 16-channel layer and a 3x3 conv at full resolution (2.7x its cost)
     rec_kernel: int = 1  # f_rec's first kernel: 1 per pixel, 3 with a 3x3 context
     sampled_init: bool = False  # slots drawn per image from one learned Gaussian (Locatello et al.); False: K vectors
+    transport_variant: str = "target-masks"  # how I_hat_T is made from the transported maps (TRANSPORT_VARIANTS)
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
@@ -47,6 +53,11 @@ class TransportConfig:
             raise ValueError(f"f_rec's kernel must be 1 or 3, got {self.rec_kernel}")
         if self.num_slots < 2:
             raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
+        if self.transport_variant not in TRANSPORT_VARIANTS:
+            raise ValueError(f"--transport-variant must be one of {', '.join(TRANSPORT_VARIANTS)}, "
+                             f"got {self.transport_variant!r}")
+        if self.transport_variant != "target-masks" and not self.transport:
+            raise ValueError(f"--transport-variant {self.transport_variant} needs the transport (drop --no-transport)")
         if self.sampled_init and self.transport:
             raise ValueError("sampled initial slots come in a new order each time, so slot i of one frame is not slot "
                              "i of the next: the transport needs learned initial slots")

@@ -163,8 +163,14 @@ class SlotTransport(nn.Module):
         """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W)."""
         phi, logits = self.f_dec(slots)
         masks = slot_masks(logits)
-        rgb = self.f_rec(phi)
-        return {"masks": masks, "rgb": rgb, "recon": compose(rgb, masks), "phi": phi}
+        rgb = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
+        return {"masks": masks, "rgb": rgb, "recon": self._render(phi, masks), "phi": phi}
+
+    def _render(self, phi: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        """I_hat from maps Phi^i and composing masks M^i: sum_i M^i f_rec(Phi^i), or (refine) f_rec(sum_i M^i Phi^i)."""
+        if self.cfg.transport_variant == "refine":
+            return self.f_rec((masks * phi).sum(dim=1, keepdim=True))[:, 0]
+        return compose(self.f_rec(phi), masks)
 
     def forward(self, img: torch.Tensor, tgt: torch.Tensor | None = None, mix: float = 1.0) -> dict[str, torch.Tensor]:
         """One image (B, 3, H, W) in [0, 1]: its slots and own reconstruction (inference). With tgt: `pair`."""
@@ -176,14 +182,18 @@ class SlotTransport(nn.Module):
     def pair(self, src: torch.Tensor, tgt: torch.Tensor, mix: float = 1.0) -> dict[str, torch.Tensor]:
         """Both images of a pair (B, 3, H, W) encoded in one batch; each reconstructed from the other's transported
         features (or from its own slots when cfg.transport is off). mix in [0, 1] fades the transport in:
-        Phi = Phi_own + mix (Phi_transported - Phi_own). Returns recon_s, recon_t and the masks."""
+        Phi = Phi_own + mix (Phi_transported - Phi_own), and with source-masks the composing masks alike.
+        Returns recon_s, recon_t and the masks."""
         b = src.shape[0]
         z = self.slots(torch.cat([src, tgt]))
         phi, logits = self.f_dec(z)
         masks = slot_masks(logits)
+        comp = masks  # the masks each image's reconstruction is composed with
         if self.cfg.transport and mix > 0:
             phi_s, phi_t, m_s, m_t = phi[:b], phi[b:], masks[:b], masks[b:]
             mix = min(mix, 1.0)
             phi = torch.cat([transport(phi_t, m_t, phi_s, m_s, mix), transport(phi_s, m_s, phi_t, m_t, mix)])
-        recon = compose(self.f_rec(phi), masks)
+            if self.cfg.transport_variant == "source-masks":  # I_hat_T = sum_i M_S^i f_rec(Phi_{T<-S}^i), faded in
+                comp = masks + mix * (torch.cat([m_t, m_s]) - masks)
+        recon = self._render(phi, comp)
         return {"recon_s": recon[:b], "recon_t": recon[b:], "masks": masks, "slots": z}

@@ -95,6 +95,7 @@ class TransportRun:
     dec_upsamples: int | None = None
     slot_frames: bool | None = None
     bilevel: bool | None = None
+    transport_variant: str | None = None  # TRANSPORT_VARIANTS; None: the resumed run's or parent's own, else the default
     transport_warmup: float | None = None
     key_fade: float | None = None
     max_gap: int | None = None  # most frames between a pair's source and target; None: any

@@ -79,7 +79,8 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     k = run.slots if run.slots is not None else meta["scene"]["objects"] + 2
     init = checkpoint.load(run.init, kind="transport") if run.init is not None else None
     recipe = RECIPES[run.recipe]
-    own = {"dec_upsamples": run.dec_upsamples, "slot_frames": run.slot_frames, "bilevel": run.bilevel}
+    own = {"dec_upsamples": run.dec_upsamples, "slot_frames": run.slot_frames, "bilevel": run.bilevel,
+           "transport_variant": run.transport_variant}
     own = {name: recipe.get(name, v) for name, v in own.items()}
     if run.recipe != "slotctl":  # the original recipe: neither schedule applies, no stuck restarts
         run = replace(run, transport=recipe["transport"], key_position=recipe["key_position"])
@@ -108,8 +109,8 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     if old is not None:
         if old_cfg.to_dict() != cfg.to_dict():
             raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); pass the "
-                             "same --slots/--no-transport/--key-position/--dec-upsamples/--slot-frames/--bilevel to "
-                             "resume")
+                             "same --slots/--no-transport/--key-position/--dec-upsamples/--slot-frames/--bilevel/"
+                             "--transport-variant to resume")
         stored = {**old.meta["train"], **old.meta["schedules"], "max_gap": old.meta.get("max_gap", run.max_gap),
                   "flip": old.meta.get("flip", False)}
         run = replace(run, flip=stored["flip"] if run.flip is None else run.flip)
