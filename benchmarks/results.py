@@ -27,8 +27,10 @@ TITLES = {
     "plan-fp32": "One replanning step, fp32 (`benchmarks/plan.py`)",
     "plan-bf16": "One replanning step, bf16 (`benchmarks/plan.py`)",
     "transport-quality-fp32": "SlotTransport quality, 30 minutes in fp32 (`benchmarks/transport_quality.sh`)",
-    "table1-household-top-avx2": "Table I's setting: top camera, five household objects, the arm in view, three models "
-                                 "(`benchmarks/transport_quality.sh`, AVX2)",
+    "table1-household-top-avx2": "Table I's setting: top camera, five household objects, the arm in view; the three "
+                                 "`--transport-variant`s, 15 minutes each (AVX2)",
+    "finetune-household-avx2-routes": "Fine-tuning on 20 imported household episodes: the routes, one parent, one day "
+                                      "(AVX2)",
     "demo-fresh-clone-bf16": "`make demo` from a fresh clone, bf16 (stage by stage)",
     "demo": "`make demo` from a fresh clone, both CPU kinds (earlier budgets)",
 }

@@ -129,7 +129,7 @@ def summary(path: str | os.PathLike) -> dict:
             "metrics": m.get("metrics"), "parent": m.get("parent"), "init_from": m.get("init_from"),
             "init": m.get("init"),
             "precision": m.get("precision"), "planned_steps": m.get("planned_steps"),
-            "schedule_steps": m.get("schedule_steps"),
+            "schedule_steps": m.get("schedule_steps"), "flip": m.get("flip"),
             "parameters": int(sum(v.numel() for v in ck.model.values())),
             "size_bytes": ck.path.stat().st_size}
 

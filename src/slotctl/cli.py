@@ -211,8 +211,8 @@ def train_transport(
         TransportRun.max_gap, help="Most frames between source and target (default: any)."),
     flip: Optional[bool] = typer.Option(
         TransportRun.flip, "--flip/--no-flip", show_default=False, help="Mirror a random half of the pairs "
-        "left-right, both images alike: twice the scenes from few episodes (default off; with --resume, the run's "
-        "own)."),
+        "left-right, both images alike: twice the scenes from few episodes (default off; with --init on; with "
+        "--resume, the run's own)."),
     eval_every: int = typer.Option(TRANSPORT_LOOP.eval_every, help="Held-out MSE and mIoU every N steps (0: never)."),
     ckpt_every: int = _CKPT_EVERY,
     workers: int = typer.Option(

@@ -93,6 +93,8 @@ def print_checkpoint(s: dict) -> None:
             ("dataset", f"{ds.get('path')} (fingerprint {ds.get('fingerprint')})"),
             ("metrics", ", ".join(f"{k}={v}" for k, v in (s.get("metrics") or {}).items())),
             ("size on disk", _bytes(s["size_bytes"]))]
+    if s.get("flip"):
+        rows.insert(-2, ("pairs", "half mirrored left-right (--flip)"))
     if s.get("parent"):  # a SlotGNN/SlotMLP's frozen SlotTransport
         p = s["parent"]
         rows.insert(-2, ("transport", f"{p['path']} (fingerprint {p['fingerprint']}, step {p['step']})"))

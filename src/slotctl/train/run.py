@@ -118,8 +118,9 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
         _refuse_changed(run.out, stored, {**_loop_flags(loop), **schedules, "max_gap": run.max_gap, "flip": run.flip,
                                           "restarts": loop.restarts, "restart_check": loop.restart_check,
                                           "restart_after": loop.restart_after})
-    # ... and no transport warm-up or key fade unless given
+    # ... and no transport warm-up or key fade unless given, and mirrored pairs (twice the scenes of a few episodes)
     schedules = {name: (0.0 if fine_tune else SCHEDULES[name]) if v is None else v for name, v in schedules.items()}
+    run = replace(run, flip=fine_tune if run.flip is None else run.flip)
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=run.max_gap,
                           flip=bool(run.flip), **schedules)
     lineage = _init_weights(task.model, init, cfg.to_dict(), old.meta if old else None)
