@@ -164,13 +164,14 @@ class SlotTransport(nn.Module):
         phi, logits = self.f_dec(slots)
         masks = slot_masks(logits)
         rgb = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
-        return {"masks": masks, "rgb": rgb, "recon": self._render(phi, masks), "phi": phi}
+        return {"masks": masks, "rgb": rgb, "recon": self._render(phi, masks, rgb), "phi": phi}
 
-    def _render(self, phi: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
-        """I_hat from maps Phi^i and composing masks M^i: sum_i M^i f_rec(Phi^i), or (refine) f_rec(sum_i M^i Phi^i)."""
+    def _render(self, phi: torch.Tensor, masks: torch.Tensor, rgb: torch.Tensor | None = None) -> torch.Tensor:
+        """I_hat from maps Phi^i and composing masks M^i: sum_i M^i R^i with R^i = f_rec(Phi^i) (given or computed),
+        or (refine) f_rec(sum_i M^i Phi^i)."""
         if self.cfg.transport_variant == "refine":
             return self.f_rec((masks * phi).sum(dim=1, keepdim=True))[:, 0]
-        return compose(self.f_rec(phi), masks)
+        return compose(self.f_rec(phi) if rgb is None else rgb, masks)
 
     def forward(self, img: torch.Tensor, tgt: torch.Tensor | None = None, mix: float = 1.0) -> dict[str, torch.Tensor]:
         """One image (B, 3, H, W) in [0, 1]: its slots and own reconstruction (inference). With tgt: `pair`."""

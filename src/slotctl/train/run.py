@@ -122,7 +122,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     schedules = {name: (0.0 if fine_tune else SCHEDULES[name]) if v is None else v for name, v in schedules.items()}
     run = replace(run, flip=fine_tune if run.flip is None else run.flip)
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=run.max_gap,
-                          flip=bool(run.flip), **schedules)
+                          flip=run.flip, **schedules)
     lineage = _init_weights(task.model, init, cfg.to_dict(), old.meta if old else None)
     rank = int(os.environ.get("RANK", "0"))
     result = train(task, loop, run.out, progress, {**lineage, "recipe": run.recipe})
