@@ -34,7 +34,8 @@ TITLES = {
     "table1-household-top-avx2-30min": "Table I's setting: top camera, five household objects, the arm in view; "
                                        "SlotTransport, `--no-transport` and `--recipe locatello2020`, 30 minutes "
                                        "each (AVX2)",
-    "default-scene-avx2-30min": "The default scene: SlotTransport and `--no-transport`, 30 minutes each (AVX2)",
+    "default-scene-avx2-30min": "The default scene: SlotTransport, `--no-transport` and `--recipe locatello2020`, "
+                                "30 minutes each (AVX2)",
     "finetune-household-avx2-max-gap": "Fine-tuning on 20 imported household episodes: `--max-gap 3` and 19 (AVX2)",
     "demo-fresh-clone-bf16": "`make demo` from a fresh clone, bf16 (stage by stage)",
     "demo": "`make demo` from a fresh clone, both CPU kinds (earlier budgets)",
