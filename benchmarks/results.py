@@ -34,6 +34,7 @@ TITLES = {
     "table1-household-top-avx2-30min": "Table I's setting: top camera, five household objects, the arm in view; "
                                        "SlotTransport, `--no-transport` and `--recipe locatello2020`, 30 minutes "
                                        "each (AVX2)",
+    "table1-household-top96-avx2-30min": "Table I's setting at 96 x 96: SlotTransport, 30 minutes (AVX2)",
     "default-scene-avx2-30min": "The default scene: SlotTransport, `--no-transport` and `--recipe locatello2020`, "
                                 "30 minutes each (AVX2)",
     "finetune-household-avx2-max-gap": "Fine-tuning on 20 imported household episodes: `--max-gap 3` and 19 (AVX2)",

@@ -12,6 +12,7 @@
 #   CAMERA=top OBJECTS=5 EXTRA="--slots 9 --compile" SEEDS=0 OUT=results/top5-k9 bash benchmarks/transport_quality.sh
 #   MINUTES=60 SEEDS=1 EXTRA=--compile OUT=results/60min bash benchmarks/transport_quality.sh  # twice the budget
 #   CAMERA=top OBJECTS=5 COLLECT=--retract SEEDS=1 EXTRA=--compile OUT=results/top5-retract bash benchmarks/transport_quality.sh
+#   CAMERA=top OBJECTS=5 OBJECT_SET=household COLLECT="--size 96" MODELS=transport SEEDS=0 OUT=results/table1-96 bash benchmarks/transport_quality.sh  # a larger image
 # SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
