@@ -21,8 +21,9 @@ $(STAMP): pyproject.toml
 
 # The demo: the paper's pipeline end to end on the default scene, under 30 minutes from a fresh clone on 2 CPU cores.
 # Training budgets are steps capped by minutes: a fast CPU stops at the steps, a slow one at the minutes, and the
-# schedules are fractions of whichever ends the run. Most of the time goes to SlotTransport; the Slot Attention
-# baseline, SlotGNN and SlotMLP get what shows them.
+# schedules are fractions of whichever ends the run. Most of the time goes to SlotTransport, then to SlotGNN (the
+# planner is only as good as it); the Slot Attention baseline and SlotMLP get what shows them, and the report says
+# that their budgets are smaller.
 # Every stage is a file in $(R); a stage whose file exists is reused (like make), `make demo-clean` starts over.
 R       := results/demo
 TRAIN   := datasets/demo-train.h5
@@ -31,11 +32,14 @@ SC      := $(BIN)/slotctl
 STAGE   := scripts/stage
 EPISODES ?= 60
 T_STEPS ?= 6000
-T_MIN   ?= 15
+T_MIN   ?= 14
 B_STEPS ?= 3000
-B_MIN   ?= 3
-D_MIN   ?= 2
-TRIALS  ?= 4
+B_MIN   ?= 2
+G_MIN   ?= 5
+D_MIN   ?= 1
+BL_MIN  ?= 2
+TRIALS  ?= 8
+PUSHES  ?= 10
 CACHE   := --cache-dir checkpoints/slot-cache
 BASELINES = $(patsubst checkpoints/demo-%/latest,%,$(wildcard checkpoints/demo-forwgnn/latest checkpoints/demo-kinet/latest))
 
@@ -60,18 +64,22 @@ $(R)/train-slot-attention.json: $(R)/collect-train.json
 $(R)/eval-%.json: $(R)/train-%.json $(R)/collect-test.json
 	@$(STAGE) "evaluate $* on held-out scenes" $@ -- \
 	  $(SC) evaluate checkpoints/demo-$* $(TEST) --split all --out $(R)/eval-$*.png --json
-$(R)/train-gnn.json $(R)/train-mlp.json: $(R)/train-%.json: $(R)/train-transport.json
-	@$(STAGE) "train Slot$(shell echo $* | tr a-z A-Z) for $(D_MIN) minutes" $@ -- \
-	  $(SC) train-gnn $(TRAIN) --transport checkpoints/demo-transport --out checkpoints/demo-$* --model $* \
+$(R)/train-gnn.json: $(R)/train-transport.json
+	@$(STAGE) "train SlotGNN for $(G_MIN) minutes" $@ -- \
+	  $(SC) train-gnn $(TRAIN) --transport checkpoints/demo-transport --out checkpoints/demo-gnn --model gnn \
+	  --time-limit $(G_MIN) $(CACHE) --resume --json
+$(R)/train-mlp.json: $(R)/train-transport.json
+	@$(STAGE) "train the SlotMLP ablation for $(D_MIN) minutes" $@ -- \
+	  $(SC) train-gnn $(TRAIN) --transport checkpoints/demo-transport --out checkpoints/demo-mlp --model mlp \
 	  --time-limit $(D_MIN) $(CACHE) --resume --json
 $(R)/eval-dynamics.json: $(R)/train-gnn.json $(R)/train-mlp.json $(R)/collect-test.json
 	@$(STAGE) "evaluate SlotGNN beside SlotMLP (1-step and 10-step rollouts)" $@ -- \
 	  $(SC) evaluate checkpoints/demo-gnn $(TEST) --split all --compare checkpoints/demo-mlp \
 	  $(foreach b,$(BASELINES),--compare checkpoints/demo-$(b)) --out $(R)/rollout-error.png --json
-# Table II's baselines join the table once trained: `make baselines` trains them (D_MIN minutes each) and re-evaluates
+# Table II's baselines join the table once trained: `make baselines` trains them (BL_MIN minutes each) and re-evaluates
 $(R)/train-forwgnn.json $(R)/train-kinet.json: $(R)/train-%.json: $(R)/collect-train.json
-	@$(STAGE) "train the $* baseline for $(D_MIN) minutes" $@ -- \
-	  $(SC) train-gnn $(TRAIN) --out checkpoints/demo-$* --model $* --time-limit $(D_MIN) --resume --json
+	@$(STAGE) "train the $* baseline for $(BL_MIN) minutes" $@ -- \
+	  $(SC) train-gnn $(TRAIN) --out checkpoints/demo-$* --model $* --time-limit $(BL_MIN) --resume --json
 baselines: install $(R)/train-forwgnn.json $(R)/train-kinet.json
 	@rm -f $(R)/eval-dynamics.json
 	@$(MAKE) --no-print-directory demo
@@ -79,8 +87,8 @@ $(R)/rollout.json: $(R)/train-gnn.json $(R)/collect-test.json
 	@$(STAGE) "roll SlotGNN out over 10 pushes of a held-out episode" $@ -- \
 	  $(SC) rollout checkpoints/demo-gnn --data $(TEST) --episode 0 --horizon 10 --out $(R)/rollout --json
 $(R)/plan.json: $(R)/train-gnn.json $(R)/train-mlp.json
-	@$(STAGE) "plan pushes toward goal images: $(TRIALS) simulated trials" $@ -- \
-	  $(SC) plan checkpoints/demo-gnn --sim --trials $(TRIALS) --max-steps 6 --compare checkpoints/demo-mlp \
+	@$(STAGE) "plan pushes toward goal images: $(TRIALS) simulated trials of up to $(PUSHES) pushes" $@ -- \
+	  $(SC) plan checkpoints/demo-gnn --sim --trials $(TRIALS) --max-steps $(PUSHES) --compare checkpoints/demo-mlp \
 	  --out $(R)/plan --json
 test: install
 	$(BIN)/python -m pytest -q
