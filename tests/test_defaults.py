@@ -9,7 +9,7 @@ import pytest
 import typer
 
 from slotctl.cli import _shard, app
-from slotctl.eval import evaluate
+from slotctl.eval.config import EvalConfig, RolloutConfig
 from slotctl.models.config import DynamicsConfig
 from slotctl.plan.config import PlanConfig, TrialConfig
 from slotctl.recorded import ImportConfig
@@ -24,6 +24,8 @@ LIBRARY = {
     "train-transport": [TransportRun, TRANSPORT_LOOP],
     "train-gnn": [DynamicsRun, DYNAMICS_LOOP],
     "plan": [PlanConfig, TrialConfig],
+    "evaluate": [EvalConfig],
+    "rollout": [RolloutConfig],
 }
 NEGATED = {"no_transport": "transport", "no_random": "random_baseline"}  # --no-X shows not X
 
@@ -51,21 +53,15 @@ def test_cli_defaults_are_the_library_defaults(command):
             name, shown = NEGATED[name], not shown
         if name == "shard":
             shown = _shard(shown)
+        if name == "compare":
+            shown = tuple(shown or ())
         if name in lib:
             assert shown == lib[name], f"{command} --{name.replace('_', '-')} shows {shown!r}, the library {lib[name]!r}"
             compared += 1
-    assert compared >= (4 if command == "import" else 8), f"{command}: only {compared} options compared"
+    least = {"import": 4, "evaluate": 5, "rollout": 7}.get(command, 8)
+    assert compared >= least, f"{command}: only {compared} options compared"
 
 
 def test_the_dynamics_model_shape_defaults_are_the_models():
     assert (DynamicsRun.model, DynamicsRun.rounds, DynamicsRun.hidden) == \
         (DynamicsConfig.model, DynamicsConfig.rounds, DynamicsConfig.hidden)
-
-
-def test_evaluate_defaults_are_the_library_defaults():
-    import inspect
-
-    sig = inspect.signature(evaluate).parameters
-    shown = options("evaluate")
-    for name in ("split", "device", "horizon"):
-        assert shown[name] == sig[name].default, name

@@ -258,7 +258,7 @@ def test_reference_rows_on_hand_made_cases(dyn, small_dataset):
     reconstruction of I_t+1; the moved / still split covers every tuple."""
     from slotctl import episodes, precision
     from slotctl.data import Frames, to_float
-    from slotctl.eval import metrics
+    from slotctl import metrics
     from slotctl.eval.dynamics import displacements, evaluate_one, moved_objects
     from slotctl.loaders import load_world
 

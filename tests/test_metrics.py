@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from slotctl.eval import metrics
+from slotctl import metrics
 
 
 def _maps():

@@ -12,7 +12,7 @@ from slotctl.models.config import DynamicsConfig, TransportConfig
 from slotctl.models.dynamics import WorldModel
 from slotctl.models.transport import SlotTransport
 from slotctl.plan.config import PlanConfig
-from slotctl.plan.mpc import SlotPlanner, aimed_pushes, draw, feasible, inside, optimise, starts_on
+from slotctl.plan.mpc import SlotPlanner, aimed_pushes, draw, feasible, inside, optimise
 
 TARGET = torch.tensor([[0.2, 0.7, 0.6, 0.3], [0.8, 0.4, 0.3, 0.5]])
 
@@ -70,11 +70,6 @@ def test_aimed_pushes_start_behind_each_object_and_end_short_of_its_goal():
     r = 1.5 * 0.05
     # slot 0 from (u, v) = (0.5, 0.5) to (0.7, 0.5): start r + 2 cm behind it, end r short of the goal
     assert torch.allclose(pushes, torch.tensor([[0.5 - r - 0.02, 0.5, 0.7 - r, 0.5]]), atol=1e-6), pushes
-    # the aimed push starts clear of its object; one starting on it, or on slot 1, does not (slot 2 is not an object)
-    on = starts_on(z, torch.tensor([1.0, 1.0, 0.0]))
-    seqs = torch.tensor([[0.5 - r - 0.02, 0.5, 0.7, 0.5], [0.52, 0.5, 0.7, 0.5], [0.74, 0.76, 0.9, 0.76],
-                         [0.6, 0.2, 0.8, 0.2]])[:, None]
-    assert on(seqs).tolist() == [False, True, True, False]
 
 
 class _FrameDynamics(torch.nn.Module):

@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 import pytest
 import torch
 
 from conftest import slotctl, slotctl_json
-from slotctl import checkpoint
-from slotctl.eval import metrics
+from slotctl import checkpoint, metrics
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport
 from slotctl.train.config import RECIPES
 
-LOCATELLO = TransportConfig(**{k: v for k, v in RECIPES["locatello2020"].items()})
+MODEL_FIELDS = {f.name for f in fields(TransportConfig)}
+LOCATELLO = TransportConfig(**{k: v for k, v in RECIPES["locatello2020"].items() if k in MODEL_FIELDS})
 
 
 def test_sampled_initial_slots_follow_the_seed():
@@ -72,22 +74,24 @@ def test_locatello_recipe_trains_round_trips_and_evaluates(small_dataset, tmp_pa
     again = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
     assert first["mse"] == again["mse"] and first["miou"] == again["miou"]  # evaluate seeds the draws
     assert first["visibility"]["n_in_view"] > 0 and "iou_hidden" in first["entities"][1]
-    for bad, says in ((["--slot-frames"], "slot-frames False"), (["--key-fade", "0.1"], "key fade"),
+    for bad, says in ((["--slot-frames"], "slot-frames False"), (["--key-fade", "0.1"], "key-fade 0.0"),
                       (["--recipe", "bogus"], "--recipe must be")):
         args = ["train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "1"]
         proc = slotctl(*args, *(["--recipe", "locatello2020"] if bad[0] != "--recipe" else []), *bad, check=False)
         assert proc.returncode == 2 and says in proc.stderr, proc.stderr
 
 
-def test_refine_variant_trains_round_trips_and_evaluates(small_dataset, tmp_path):
-    run = tmp_path / "refine"
-    slotctl_json("train-transport", small_dataset[0], "--transport-variant", "refine", "--out", run, "--steps", "3",
-                 "--batch", "4", "--precision", "fp32")
-    assert checkpoint.model_config(TransportConfig, checkpoint.load(run)).transport_variant == "refine"
-    out = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
+def test_a_refine_variant_checkpoint_still_loads_and_evaluates(small_dataset, tmp_path):
+    """--transport-variant is retired (its other values measured worse), but checkpoints trained with `refine` or
+    `source-masks` still load: the variant lives in the model config, and a resumed one keeps it."""
+    run = tmp_path / "run"
+    slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "2", "--batch", "4", "--precision",
+                 "fp32")
+    ck = checkpoint.load(run)
+    checkpoint.save(tmp_path / "refine", "transport", ck.meta["step"],
+                    {**ck.meta, "model": {**ck.meta["model"], "transport_variant": "refine"}}, ck.model, ck.state)
+    out = slotctl_json("evaluate", tmp_path / "refine", small_dataset[0], "--split", "all")
     assert out["mse"] > 0 and 0 <= out["miou"] <= 1
-    for bad, says in ((["--transport-variant", "sideways"], "must be one of"),
-                      (["--transport-variant", "refine", "--no-transport"], "needs the transport")):
-        proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "1", *bad,
-                       check=False)
-        assert proc.returncode == 2 and says in proc.stderr, proc.stderr
+    slotctl("train-transport", small_dataset[0], "--out", tmp_path / "refine", "--steps", "3", "--batch", "4",
+            "--precision", "fp32", "--resume")
+    assert checkpoint.model_config(TransportConfig, checkpoint.load(tmp_path / "refine")).transport_variant == "refine"

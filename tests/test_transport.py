@@ -292,7 +292,7 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
     for changed in (["--transport-warmup", "0.1"], ["--key-fade", "0.1"], ["--lr", "0.01"], ["--batch", "2"],
-                    ["--max-gap", "1"], ["--flip"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
+                    ["--flip"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)
@@ -320,15 +320,15 @@ def test_flip_mirrors_both_images_of_half_the_pairs(small_dataset):
 
 
 def test_resume_keeps_the_runs_decoder(small_dataset, tmp_path):
-    """Without --dec-upsamples / --slot-frames / --bilevel / --transport-variant a resumed run keeps its own model,
-    whatever today's default is."""
+    """Without --dec-upsamples / --slot-frames / --bilevel a resumed run keeps its own model, whatever today's
+    default is."""
     run = tmp_path / "run"
     slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "1", "--dec-upsamples", "1",
-            "--no-slot-frames", "--no-bilevel", "--transport-variant", "source-masks", *FAST)
+            "--no-slot-frames", "--no-bilevel", *FAST)
     slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "2", "--resume", *FAST)
     ck = checkpoint.load(run)
     assert ck.meta["step"] == 2 and ck.meta["model"]["dec_upsamples"] == 1 and ck.meta["model"]["slot_frames"] is False
-    assert ck.meta["model"]["bilevel"] is False and ck.meta["model"]["transport_variant"] == "source-masks"
+    assert ck.meta["model"]["bilevel"] is False
 
 
 def test_colour_explained_by_the_masks():

@@ -4,8 +4,9 @@
 or AMX. Elsewhere bf16 is emulated (28x slower than fp32 on an AVX2-only CPU), so `auto` is fp32 there.
 SLOTCTL_CPU_BF16=0 or 1 overrides the CPU's detection (a virtual machine may hide or misreport its flags).
 
-The choice is the process's: each command sets it once from its --precision (`use`), and every model call under
-it, however deep (the slot cache, decoding, the planner's rollouts), autocasts through `autocast(device)`.
+The choice is the process's: each command's entry point sets it once from its --precision (`use`), and every
+model call under it, however deep (the training step, the slot cache, decoding, the planner's rollouts), autocasts
+through `autocast(device)` and reports `active(device)`. Nothing else passes a precision around.
 """
 
 from __future__ import annotations
@@ -14,9 +15,16 @@ import os
 
 import torch
 
-from slotctl.train.config import validate_precision as validate
+PRECISIONS = ("auto", "bf16", "fp32")
+DEVICES = ("auto", "cpu", "cuda")  # every command's --device; auto: cuda where torch sees a GPU, else cpu
 
 _choice = "auto"
+
+
+def validate(precision: str) -> None:
+    """The one check of a --precision value."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"--precision must be auto, bf16 or fp32, got {precision!r}")
 
 
 def cpu_bf16_fast() -> bool:
@@ -58,12 +66,18 @@ def cpu_summary() -> str:
             + (f" (SLOTCTL_CPU_BF16={os.environ['SLOTCTL_CPU_BF16']} overrides the CPU's flags)" if forced else ""))
 
 
-def check_device(device: str, choices: tuple[str, ...] = ("cpu", "cuda")) -> None:
-    """A --device value this machine can run: one of `choices`, and cuda only where torch sees a GPU."""
-    if device not in choices:
-        raise ValueError(f"--device must be {', '.join(choices[:-1])} or {choices[-1]}, got {device!r}")
+def check_device(device: str) -> None:
+    """A --device value this machine can run: auto, cpu, or cuda where torch sees a GPU."""
+    if device not in DEVICES:
+        raise ValueError(f"--device must be auto, cpu or cuda, got {device!r}")
     if device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: no CUDA device is visible to torch here; use --device cpu")
+
+
+def pick_device(device: str) -> str:
+    """'cpu' or 'cuda': what a --device value (auto | cpu | cuda) runs on here, checked."""
+    check_device(device)
+    return ("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else device
 
 
 def resolve(precision: str, device: torch.device | str) -> str:

@@ -9,7 +9,7 @@ import torch
 
 from slotctl import checkpoint, episodes, precision
 from slotctl.data import Frames, to_float
-from slotctl.eval import metrics
+from slotctl import metrics
 from slotctl.loaders import decode_images, encode_states, load_world, take
 from slotctl.models.config import MODEL_NAMES
 
@@ -138,9 +138,8 @@ def _slot_error(z0: torch.Tensor, z1: torch.Tensor, z_true: torch.Tensor, own_la
 
 
 def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", device: str = "cpu",
-             horizon: int = 10, plot: Path | None = None, precision_choice: str = "auto") -> dict:
+             horizon: int = 10, plot: Path | None = None) -> dict:
     """The first checkpoint's metrics at the top level; with several, every one under `compare` and one plot."""
-    precision.use(precision_choice)
     ds = episodes.Dataset.open(data)
     frames = Frames(ds, split, "memory", with_masks=True)
     actions = [ds.read(e, "actions") for e in frames.episodes]
@@ -178,24 +177,3 @@ def evaluate(ckpts: list[str | Path], data: str | Path, split: str = "valid", de
         save_png(plot, line_plot({f"{r['name']} ({Path(r['checkpoint']).parent.name})": r["rollout_mse"]
                                   for r in results}, xlabel="prediction step", ylabel="image MSE"))
     return out
-
-
-@torch.no_grad()
-def step_picture(world, z: torch.Tensor, a: torch.Tensor, nxt: torch.Tensor, device, path: Path, ctx=None) -> None:
-    """Rows: I_t reconstructed, true I_t+1, predicted I_t+1 and, where the world has them, its masks (with the push
-    drawn); ctx: the frames' context (KINet)."""
-    from slotctl.loaders import to
-    from slotctl.viz import colour, draw_push, grid, save_png, to_uint8
-
-    world.eval()
-    dev = torch.device(device)
-    z, ctx = z.to(dev), to(ctx, dev)
-    with precision.autocast(dev):
-        now = world.decode(z, ctx)["recon"].float().clamp(0, 1)
-        out = world.decode(world.dynamics(z, a.to(dev)), ctx)
-    pred = out["recon"].float().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
-    labels = out["masks"][:, :, 0].float().argmax(1).cpu().numpy() if "masks" in out else None
-    now = now.permute(0, 2, 3, 1).cpu().numpy()
-    rows = [[draw_push(to_uint8(now[i]), a[i].tolist()), nxt[i].numpy(), to_uint8(pred[i])] +
-            ([colour(labels[i])] if labels is not None else []) for i in range(len(z))]
-    save_png(path, grid(rows))

@@ -8,9 +8,9 @@ import numpy as np
 import torch
 
 from slotctl import checkpoint, episodes, precision
-from slotctl.data import Frames, to_float
-from slotctl.eval import metrics
+from slotctl.data import Frames
 from slotctl.loaders import load_transport
+from slotctl.probes import slot_metrics, slot_picture
 
 NO_MASKS = ("mIoU needs ground-truth masks, which {data} lacks (imported recordings have none): the reconstruction "
             "error is measured alone")
@@ -34,33 +34,8 @@ def lpips_model():
         return None, f"LPIPS unavailable: {type(exc).__name__}: {str(exc).splitlines()[0][:120]}; {LPIPS_HELP}"
 
 
-@torch.no_grad()
-def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_entities: int, device,
-                 batch: int = 64, lpips_net=None) -> dict:
-    """Metrics over uint8 frames (N, H, W, 3) with ground-truth masks (N, H, W) and episode ids (N,); without
-    masks (None) the reconstruction's alone, mIoU None."""
-    errs, lp, preds = [], [], []
-    for i in range(0, len(images), batch):
-        x = to_float(images[i:i + batch], device)
-        with precision.autocast(device):
-            out = model(x)
-        recon = out["recon"].float().clamp(0, 1)
-        errs.append(metrics.mse(recon, x).cpu())
-        preds.append(out["masks"][:, :, 0].float().argmax(1).cpu())
-        if lpips_net is not None:
-            lp.append(lpips_net(recon.contiguous() * 2 - 1, x.contiguous() * 2 - 1).flatten().cpu())
-    out = {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None}
-    if gt is None:
-        return {**out, "miou": None, "miou_consistent": None, "entity_iou": None, "edge_share": None,
-                "visibility": None}
-    scores = metrics.slot_scores(torch.cat(preds), gt, episode, model.cfg.num_slots, num_entities)
-    return {**out, "miou": float(scores["miou"].mean()), "miou_consistent": float(scores["miou_consistent"].mean()),
-            "entity_iou": scores["entity_iou"], "edge_share": scores["edge_share"], "visibility": scores["visibility"]}
-
-
 def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: str = "cpu",
-             picture: Path | None = None, precision_choice: str = "auto") -> dict:
-    precision.use(precision_choice)
+             picture: Path | None = None) -> dict:
     ck = checkpoint.load(ckpt, kind="transport")
     ds = episodes.Dataset.open(data)
     model = load_transport(ck).to(device)
@@ -101,21 +76,6 @@ def _visibility(v: dict, e: int | None = None) -> dict:
 
 def _round(x: float | None) -> float | None:
     return None if x is None or np.isnan(x) else round(float(x), 4)
-
-
-@torch.no_grad()
-def slot_picture(model, images: torch.Tensor, device, path: Path, gt_masks: torch.Tensor | None = None) -> None:
-    """PNG rows per frame: input, reconstruction, slot argmax, [ground truth], each slot's masked reconstruction."""
-    from slotctl.viz import save_png, slot_panel
-
-    model.eval()
-    x = to_float(images, device)
-    with precision.autocast(device):
-        out = model(x)
-    f = lambda t: t.float().cpu().numpy()  # noqa: E731
-    save_png(path, slot_panel(f(x.permute(0, 2, 3, 1)), f(out["recon"].permute(0, 2, 3, 1)),
-                              f(out["masks"][:, :, 0]), f(out["rgb"].permute(0, 1, 3, 4, 2)),
-                              gt_masks=None if gt_masks is None else gt_masks.numpy(), n=len(images)))
 
 
 def _picture(model, frames: Frames, device, path: Path, n: int = 6) -> None:

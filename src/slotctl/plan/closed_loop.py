@@ -179,17 +179,11 @@ def _strip(path: Path, goal: np.ndarray, run: dict) -> None:
     save_png(path, grid([[goal, *seen], [blank, *pred]]))
 
 
-def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: Path | None = None, device="cpu",
-             progress=None, precision_choice: str = "auto") -> dict:
-    """Closed-loop trials for every checkpoint (the first is the main one), random pushes and, with tcfg.oracle,
-    the simulator as the model; the --json summary."""
+def _planners(ckpts: list[str | Path], cfg: PlanConfig, device) -> list:
+    """(name, planner, checkpoint) of every checkpoint, all trained on one simulated scene."""
     from slotctl.plan.step import load_planner
-    from slotctl.sim.collect import episode_seed
-    from slotctl.sim.push import PushSampler, rig
 
-    cfg.validate()
-    tcfg.validate()
-    planners = [load_planner(c, cfg, device, precision_choice, truth=True) for c in ckpts]
+    planners = [load_planner(c, cfg, device, truth=True) for c in ckpts]
     scene_meta = planners[0][1].meta["dataset"]["scene"]
     for _, ck in planners:
         if ck.meta["dataset"]["scene"].get("object_set") == "recorded":
@@ -198,20 +192,31 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     for _, ck in planners[1:]:
         if ck.meta["dataset"]["scene"] != scene_meta:
             raise ValueError(f"{ck.path}: trained on another scene config than {planners[0][1].path}")
+    return [(Path(ck.path).parent.name or str(ck.path), p, ck) for p, ck in planners]
+
+
+def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: Path | None = None, device="cpu",
+             progress=None) -> dict:
+    """Closed-loop trials for every checkpoint (the first is the main one), random pushes and, with tcfg.oracle,
+    the simulator as the model; the --json summary."""
+    from slotctl.sim.collect import episode_seed
+    from slotctl.sim.push import PushSampler, rig
+
+    cfg.validate()
+    tcfg.validate()
+    methods = _planners(ckpts, cfg, device)
+    scene_meta = methods[0][2].meta["dataset"]["scene"]
     scene, pusher = rig(scene_meta)
     goal_sampler = PushSampler(scene, pusher, directed=1.0)
     random_sampler = PushSampler(scene, pusher, directed=scene_meta.get("directed", 0.8))
     oracle_cfg = replace(cfg, samples=tcfg.oracle_samples)
-    methods = [(Path(ck.path).parent.name or str(ck.path), p, ck) for p, ck in planners]
     names = [m[0] for m in methods] + ["random"] * tcfg.random_baseline + ["oracle"] * tcfg.oracle
     if len(set(names)) < len(names):
         raise ValueError("two methods share a name (run-directory names, random, oracle); give distinct run "
                          "directories")
-    results = {name: [] for name in names}
-    done = 0
+    results, starts, redraws, done = {name: [] for name in names}, [], [], 0
     if progress:
         progress.start(total=tcfg.trials * len(names), completed=0, steps=tcfg.max_steps)
-    starts, redraws = [], []
     for i in range(tcfg.trials):
         seed = episode_seed(tcfg.seed, i)
         rng = np.random.default_rng(seed)
@@ -225,12 +230,11 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
             rrng = np.random.default_rng([seed, 1])
             choosers.append(("random", lambda rgb, step, rrng=rrng: (random_sampler.sample(rrng), None, 0.0, None)))
         if tcfg.oracle:
-            choosers.append(("oracle", _oracle_chooser(scene, pusher, goal_xy, oracle_cfg, planners[0][0], goal_img,
+            choosers.append(("oracle", _oracle_chooser(scene, pusher, goal_xy, oracle_cfg, methods[0][1], goal_img,
                                                        seed % 100_000, goal_gt)))
         for name, choose in choosers:
             scene.set_state(start)
-            run = _run(scene, pusher, choose, goal_xy, tcfg)
-            run["seed"] = seed
+            run = {**_run(scene, pusher, choose, goal_xy, tcfg), "seed": seed}
             if out is not None and name != "random":
                 _strip(out / f"trial_{i:03d}_{name}.png", goal_img, run)
                 run["strip"] = str(out / f"trial_{i:03d}_{name}.png")
@@ -239,16 +243,23 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
             if progress:
                 progress.advance(done)
         starts.append(results[names[0]][-1]["start_error_cm"])
+    extra = {"start_error_cm": starts, "goal_redraws": redraws, "oracle_cfg": oracle_cfg}
+    return _sim_summary(methods, results, names, cfg, tcfg, out, device, extra)
+
+
+def _sim_summary(methods, results: dict, names: list, cfg: PlanConfig, tcfg: TrialConfig, out: Path | None, device,
+                 extra: dict) -> dict:
+    """The --json summary of the trials: the main checkpoint's at the top level, every method's beside it."""
     clean = {k: [{a: b for a, b in t.items() if not a.startswith("_")} for t in v] for k, v in results.items()}
     summaries = {name: _summary(clean[name], tcfg.max_steps) for name in names}
     main_name, _, main_ck = methods[0]
     main = clean[main_name]
     ms = [m for t in main for m in t["replan_ms"]]
+    oracle_cfg = extra.pop("oracle_cfg")
     summary = {"checkpoint": str(main_ck.path), "model": main_ck.meta["model"]["model"], **summaries[main_name],
                "replan_ms_mean": round(float(np.mean(ms)), 1) if ms else None,
                "baseline_random": summaries.get("random"), "trials": main, "random_trials": clean.get("random", []),
-               "start_error_cm": starts, "goal_redraws": redraws, "plan": cfg.to_dict(),
-               "trial_config": tcfg.__dict__, "out": str(out) if out else None,
+               **extra, "plan": cfg.to_dict(), "trial_config": tcfg.__dict__, "out": str(out) if out else None,
                "precision": precision.active(device)}
     if tcfg.oracle:
         oms = [m for t in clean["oracle"] for m in t["replan_ms"]]

@@ -71,13 +71,6 @@ def object_radius(z: torch.Tensor) -> torch.Tensor:
     return 1.5 * z[:, -2:].mean(-1)
 
 
-def starts_on(z: torch.Tensor, w: torch.Tensor, margin: float = 0.01):
-    """The test `(N, h, 4) -> (N,) bool`: the sequence's first push starts within r_i + margin of the centre of a
-    slot with w_i > 0, where the pusher would come down on the object, not behind it."""
-    centre, r = centre_uv(z)[w > 0], (object_radius(z) + margin)[w > 0]
-    return lambda a: ((a[:, 0, None, :2] - centre).norm(dim=-1) < r).any(-1)
-
-
 def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, init_mean: torch.Tensor | None = None,
              device="cpu", proposals: torch.Tensor | None = None) -> dict:
     """Minimise cost_fn(actions (N, h, 4)) -> (N,) over push sequences; returns the best sequence found and stats.
@@ -190,7 +183,7 @@ class SlotPlanner:
 
     def setup(self, z: torch.Tensor, z_goal: torch.Tensor, cfg: PlanConfig) -> dict:
         """What a replanning step needs from the slots: the arm's slot, the cost (pred, goal, w) -> (N,) and its slot
-        weights w, the aimed first pushes (or None) and the test of a first push starting on an object (or None).
+        weights w, and the aimed first pushes (or None).
         Slots without frames (a SlotTransport from before them) have no centres: the slots cost, nothing aimed."""
         arm, framed = self.arm_slot(z, cfg), self.has_frames()
         background = self.world.background(z) if framed else None
@@ -200,9 +193,7 @@ class SlotPlanner:
         if framed:  # object slots: not the arm's, not the background's, and object-sized
             objects = self.weights(z.shape[0], arm, background).cpu() * (object_radius(z.cpu()) <= 0.12)
         props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if cfg.proposals > 0 and objects is not None else None
-        on_object = starts_on(z.cpu(), objects) if cfg.clear_start and objects is not None else None
-        return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props,
-                "on_object": on_object}
+        return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props}
 
     @torch.no_grad()
     def predict(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -217,17 +208,9 @@ class SlotPlanner:
         cfg = self.cfg if seed is None else replace(self.cfg, seed=seed)
         t0 = time.perf_counter()
         s = self.setup(z, z_goal, cfg)
-        zg, cost, w, on_object = z_goal.to(self.device), s["cost"], s["w"], s["on_object"]
-
-        def score(a: torch.Tensor) -> torch.Tensor:  # first pushes that start on an object cost +inf, unrolled
-            c = torch.full((len(a),), float("inf"), device=self.device)
-            free = ~on_object(a.cpu()).to(self.device) if on_object else torch.ones(len(a), dtype=torch.bool,
-                                                                                     device=self.device)
-            free = free if free.any() else ~free  # every one starts on a slot (a weak model's wide slots): ignore it
-            c[free] = cost(self.predict(z, a[free]), zg, w)
-            return c
-
-        out = optimise(score, cfg, self.workspace, init_mean, self.device, s["proposals"])
+        zg, cost, w = z_goal.to(self.device), s["cost"], s["w"]
+        out = optimise(lambda a: cost(self.predict(z, a), zg, w), cfg, self.workspace, init_mean, self.device,
+                       s["proposals"])
         out["replan_ms"] = round(1000 * (time.perf_counter() - t0), 1)
         out["start_cost"] = float(cost(z.to(self.device), zg, w))
         out["arm_slot"] = s["arm"]

@@ -12,13 +12,11 @@ from slotctl.plan.config import PlanConfig
 from slotctl.plan.mpc import SlotPlanner
 
 
-def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", precision_choice: str = "auto",
-                 truth: bool = False):
-    """The planner of a dynamics checkpoint on `device`, its models run at `precision_choice` (auto | bf16 | fp32).
+def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", truth: bool = False):
+    """The planner of a dynamics checkpoint on `device`, its models run at the process's precision.
     A ForwGNN needs each view's ground truth: only where the caller has it (`truth`: the simulator)."""
     from slotctl.loaders import load_world
 
-    precision.use(precision_choice)
     world, ck = load_world(ckpt)
     if world.needs_gt and not truth:
         raise ValueError(f"{ck.path} is a ForwGNN: it encodes every frame from its ground truth (masks, poses), which "
@@ -44,8 +42,8 @@ def px(actions: np.ndarray, size: int) -> list:
 
 
 def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: str = "cpu", out: Path | None = None,
-                warn=None, precision_choice: str = "auto") -> dict:
-    planner, ck = load_planner(ckpt, cfg, device, precision_choice)
+                warn=None) -> dict:
+    planner, ck = load_planner(ckpt, cfg, device)
     size = planner.world.image_size
     cur, tgt = read_image(image, size, warn), read_image(goal, size, warn)
     z, zg = planner.encode(torch.from_numpy(cur.copy())), planner.encode(torch.from_numpy(tgt.copy()))

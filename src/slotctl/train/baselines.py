@@ -12,6 +12,7 @@ import torch
 from slotctl import episodes, precision
 from slotctl.data import WindowBatches, to_float
 from slotctl.loaders import build_world, take, to
+from slotctl.probes import step_picture
 from slotctl.sim.workspace import workspace_uv
 
 
@@ -156,8 +157,6 @@ class BaselineTask:
         return {"mse_1step": float(((recon - nxt) ** 2).mean())}
 
     def picture(self, model, batch, device, path: Path) -> None:
-        from slotctl.eval.dynamics import step_picture
-
         idx, a, _ = batch
         idx = idx[:4]
         img, gt = self.frames(idx[:, :1], device)

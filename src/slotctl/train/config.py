@@ -6,15 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from slotctl.models.config import DynamicsConfig
-
-PRECISIONS = ("auto", "bf16", "fp32")  # slotctl.precision holds what each runs as
-
-
-def validate_precision(precision: str) -> None:
-    """The one check of a --precision value (here, torch-free, so LoopConfig and slotctl.precision share it)."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"--precision must be auto, bf16 or fp32, got {precision!r}")
+from slotctl.models.config import DynamicsConfig, TransportConfig
 
 # SlotTransport's schedules as fractions of the run's planned steps, and their defaults (docs/architecture.md):
 # plain slot attention before the transport fades in; position in slot attention's keys before it fades out.
@@ -59,10 +51,10 @@ class LoopConfig:
                 raise ValueError(f"--{name} must be a fraction of the run in [0, 1], got {getattr(self, name)}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ValueError(f"--time-limit must be positive minutes, got {self.time_limit}")
-        from slotctl.precision import check_device  # torch: only when a run is about to start
+        from slotctl import precision  # torch: only when a run is about to start
 
-        check_device(self.device, ("auto", "cpu", "cuda"))
-        validate_precision(self.precision)
+        precision.check_device(self.device)
+        precision.validate(self.precision)
 
 
 # Each command's loop defaults: SlotTransport takes 8 pairs a step (on 2 CPU cores more, smaller steps train further
@@ -71,21 +63,74 @@ TRANSPORT_LOOP = LoopConfig(batch=8, restarts=1)
 DYNAMICS_LOOP = LoopConfig(batch=32)
 
 
-# --recipe: the model flags each recipe fixes (the sizes stay today's, so a comparison is of the method). slotctl is
+# --recipe: the settings each recipe fixes (the sizes stay today's, so a comparison is of the method). slotctl is
 # today's defaults; locatello2020 the original Slot Attention autoencoder (Locatello et al. 2020), the paper's Table I
 # baseline: slots sampled per image from a learned Gaussian, position in the keys, no slot frames, no bi-level
-# iterations, no transport, and no stuck restarts (docs/architecture.md, SlotTransport, "Recipes").
+# iterations, no transport, neither schedule, and no stuck restarts (docs/architecture.md, SlotTransport, "Recipes").
 RECIPES = {
     "slotctl": {},
     "locatello2020": {"transport": False, "key_position": True, "slot_frames": False, "bilevel": False,
-                      "sampled_init": True},
+                      "sampled_init": True, "transport_warmup": 0.0, "key_fade": 0.0},
 }
+
+PARENT = "the parent's own"  # Inherited.fine_tune: a fine-tune takes its --init checkpoint's value
+
+
+@dataclass(frozen=True)
+class Inherited:
+    """A setting a run inherits where its flag is not given (inherit): the resumed run's, else with --init the
+    parent's own (or `fine_tune`), else `default`. `flag` False: retired, no flag (old runs keep their value)."""
+
+    default: object
+    fine_tune: object = PARENT
+    flag: bool = True
+
+
+# train-transport's inherited settings; the defaults of the model's own are TransportConfig's (models/config.py)
+INHERITED = {
+    "dec_upsamples": Inherited(TransportConfig.dec_upsamples),
+    "slot_frames": Inherited(TransportConfig.slot_frames),
+    "bilevel": Inherited(TransportConfig.bilevel),
+    "transport_variant": Inherited(TransportConfig.transport_variant, flag=False),
+    "transport_warmup": Inherited(SCHEDULES["transport_warmup"], fine_tune=0.0),  # a fine-tune's slots already bind
+    "key_fade": Inherited(SCHEDULES["key_fade"], fine_tune=0.0),
+    "flip": Inherited(False, fine_tune=True),  # mirrored pairs: twice the scenes of a few episodes
+    "max_gap": Inherited(None, fine_tune=None, flag=False),
+}
+
+
+def inherit(flags: dict, resumed: dict | None = None, parent: dict | None = None) -> dict:
+    """Every INHERITED setting: the flag (not None), else the resumed run's, else (a fine-tune: `parent`, the
+    --init checkpoint's settings) the parent's own or the rule's fine_tune value, else the default."""
+    out = {}
+    for name, rule in INHERITED.items():
+        if flags.get(name) is not None:
+            out[name] = flags[name]
+        elif resumed is not None and name in resumed:
+            out[name] = resumed[name]
+        elif parent is not None:
+            out[name] = parent.get(name, rule.default) if rule.fine_tune == PARENT else rule.fine_tune
+        else:
+            out[name] = rule.default
+    return out
+
+
+def inherited_help(name: str, what: str) -> str:
+    """A flag's help from its INHERITED rule: what it does, its default, a fine-tune's and a resumed run's value."""
+    rule = INHERITED[name]
+
+    def show(v):
+        return {True: "on", False: "off", None: "none"}.get(v, v) if isinstance(v, (bool, type(None))) else f"{v:g}" \
+            if isinstance(v, float) else str(v)
+
+    tune = "the parent's own" if rule.fine_tune == PARENT else show(rule.fine_tune)
+    return f"{what} (default {show(rule.default)}; with --init {tune}; with --resume the run's own)."
 
 
 @dataclass(frozen=True)
 class TransportRun:
-    """What train-transport trains, beside its loop: the data, the model's flags and the schedules. None means the
-    resumed run's own value, else the default (TransportConfig's, or SCHEDULES)."""
+    """What train-transport trains, beside its loop: the data, the model's flags and the schedules. None: inherited
+    (INHERITED: the resumed run's, else the parent's, else the default)."""
 
     data: Path
     out: Path = Path("checkpoints/transport")
@@ -95,29 +140,26 @@ class TransportRun:
     dec_upsamples: int | None = None
     slot_frames: bool | None = None
     bilevel: bool | None = None
-    transport_variant: str | None = None  # TRANSPORT_VARIANTS; None: the resumed run's or parent's own, else the default
     transport_warmup: float | None = None
     key_fade: float | None = None
-    max_gap: int | None = None  # most frames between a pair's source and target; None: any
-    flip: bool | None = None  # mirror a random half of the pairs left-right; None: the resumed run's own, else off
+    flip: bool | None = None  # mirror a random half of the pairs left-right
     init: Path | None = None  # start from this trained checkpoint's weights (same model), new optimiser state
     recipe: str = "slotctl"  # slotctl (today's defaults) or locatello2020 (the original Slot Attention, RECIPES)
 
-    def schedules(self) -> dict:
-        return {"transport_warmup": self.transport_warmup, "key_fade": self.key_fade}
+    def flags(self) -> dict:
+        """The inherited settings as given, with the recipe's fixed values (a recipe is a set of flags)."""
+        given = {name: getattr(self, name, None) for name in INHERITED}
+        return {**given, **{k: v for k, v in RECIPES[self.recipe].items() if k in INHERITED}}
 
     def validate(self) -> None:
         if self.recipe not in RECIPES:
             raise ValueError(f"--recipe must be one of {', '.join(RECIPES)}, got {self.recipe!r}")
         for name, want in RECIPES[self.recipe].items():  # --no-transport and --key-position only agree with it
             given = getattr(self, name, None)
-            if name in ("dec_upsamples", "slot_frames", "bilevel") and given is not None and given != want:
+            if name in INHERITED and given is not None and given != want:
                 raise ValueError(f"--recipe {self.recipe} has {name.replace('_', '-')} {want}; drop that flag")
-        if self.recipe != "slotctl" and any(v is not None for v in self.schedules().values()):
-            raise ValueError(f"--recipe {self.recipe} has no transport warm-up or key fade; drop those flags")
-        if self.max_gap is not None and self.max_gap < 0:
-            raise ValueError(f"--max-gap must be >= 0, got {self.max_gap}")
-        for name, value in self.schedules().items():
+        for name in ("transport_warmup", "key_fade"):
+            value = getattr(self, name)
             if value is not None and not 0 <= value <= 0.5:
                 raise ValueError(f"--{name.replace('_', '-')} must be a fraction of the run in [0, 0.5], got {value}")
 

@@ -12,6 +12,7 @@ from slotctl import checkpoint, episodes, precision, slotcache
 from slotctl.data import WindowBatches, to_float
 from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import WorldModel
+from slotctl.probes import step_picture
 from slotctl.sim.workspace import workspace_uv
 from slotctl.train.config import DynamicsRun
 
@@ -101,8 +102,6 @@ class DynamicsTask:
         return {"mse_1step": float(((recon - to_float(img[:, 0], device)) ** 2).mean())}
 
     def picture(self, model, batch, device, path: Path) -> None:
-        from slotctl.eval.dynamics import step_picture
-
         z, a, img = batch
         step_picture(model, z[:4, 0], a[:4, 0], img[:4, 0], device, path)
 

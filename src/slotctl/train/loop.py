@@ -189,125 +189,156 @@ def _resume(task: Task, cfg: LoopConfig, out: Path, model: nn.Module, opt) -> tu
     return ck.meta["step"], ck.meta.get("init", init), ck.meta.get("planned_steps") or planned
 
 
-def train(task: Task, cfg: LoopConfig, out: Path, progress=None, lineage: dict | None = None) -> dict:
-    """Run the loop; returns the --json summary. Ctrl-C checkpoints the current step before it propagates.
-    `lineage` goes into every checkpoint's metadata as it is (--init's parent)."""
-    cfg.validate()
-    dist = setup(cfg)
-    precision.use(cfg.precision)  # the task's checks and pictures run under it too
-    say = progress if progress is not None and dist.main else _Quiet()
-    torch.manual_seed(cfg.seed)
-    model = task.model.to(dist.device, memory_format=torch.channels_last)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    start, init, planned = _resume(task, cfg, out, model, opt)
-    if planned is not None and hasattr(task, "plan"):
-        task.plan(planned)
-    (out / "images").mkdir(parents=True, exist_ok=True)
-    log = Log(out / "metrics.jsonl", dist.main)
-    net = torch.nn.parallel.DistributedDataParallel(model) if dist.world > 1 else model
-    net = compiled(net) if cfg.compile else net
-    dtype = precision.dtype(cfg.precision, dist.device)
-    loader = torch.utils.data.DataLoader(
-        task.batches(dist.rank), batch_size=None, sampler=range(start, cfg.steps), num_workers=cfg.workers,
-        persistent_workers=cfg.workers > 0, prefetch_factor=4 if cfg.workers else None)
+class Clock:
+    """The run's clock: training seconds (the slowest rank's), the throughput after 5 warm-up steps, and a
+    time-limited run's planned steps, timed from its CALIBRATE steps."""
 
-    def save(step: int, metrics: dict) -> Path | None:
-        if not dist.main:
+    def __init__(self, cfg: LoopConfig, dist: Dist, start: int, planned: int | None, per_step: int):
+        self.cfg, self.dist, self.start, self.planned, self.per_step = cfg, dist, start, planned, per_step
+        self.t0, self.elapsed, self.limit = time.perf_counter(), 0.0, cfg.time_limit * 60 if cfg.time_limit else None
+        self.warm, self.calib_s = None, None  # (time, step) after 5 steps; seconds at CALIBRATE[0]
+
+    def tick(self, done: int) -> bool:
+        """After step `done`: the clock moves on; True when the time limit ends the run. A newly planned run's
+        planned steps are set here (self.planned)."""
+        self.elapsed = _agreed_elapsed(time.perf_counter() - self.t0, self.dist)
+        if done - self.start == 5:
+            self.warm = (time.perf_counter(), done)
+        if self.planned is None and done - self.start == CALIBRATE[0]:
+            self.calib_s = self.elapsed
+        elif self.planned is None and done - self.start == CALIBRATE[1]:
+            rate = (CALIBRATE[1] - CALIBRATE[0]) / max(self.elapsed - self.calib_s, 1e-6)
+            self.planned = planned_steps(self.cfg, done, self.elapsed, rate)
+        return self.limit is not None and self.elapsed >= self.limit
+
+    def rate(self, done: int) -> float | None:
+        """Images (or samples) per second since the 5th step."""
+        if self.warm is None or done <= self.warm[1]:
             return None
-        meta = {**task.meta(), **(lineage or {}), "train": {**asdict(cfg), "world_size": dist.world},
-                "metrics": metrics, "init": init,
-                "planned_steps": planned, "precision": precision.active(dist.device)}
-        state = {"optimizer": opt.state_dict(), "rng": torch.get_rng_state()}
-        return checkpoint.save(out, task.kind, step, meta, model.state_dict(), state)
+        return round((done - self.warm[1]) * self.per_step / (time.perf_counter() - self.warm[0]), 2)
 
-    limit = cfg.time_limit * 60 if cfg.time_limit else None
-    say.start(total=(cfg.steps - start) if not limit else None, limit=limit)
+
+class Run:
+    """One invocation of the loop: the task, its model and optimiser, where it saves, and what it reports."""
+
+    def __init__(self, task: Task, cfg: LoopConfig, out: Path, progress, lineage: dict | None):
+        self.task, self.cfg, self.out, self.lineage, self.dist = task, cfg, out, lineage or {}, setup(cfg)
+        self.say = progress if progress is not None and self.dist.main else _Quiet()
+        torch.manual_seed(cfg.seed)
+        self.model = task.model.to(self.dist.device, memory_format=torch.channels_last)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.start, self.init, planned = _resume(task, cfg, out, self.model, self.opt)
+        self.origin_s, self.last = 0.0, {}  # seconds at which the current initialisation began; the last log row
+        self.clock = Clock(cfg, self.dist, self.start, planned, cfg.batch * self.dist.world * task.images_per_item)
+        if planned is not None and hasattr(task, "plan"):
+            task.plan(planned)
+        (out / "images").mkdir(parents=True, exist_ok=True)
+        self.log = Log(out / "metrics.jsonl", self.dist.main)
+
+    def save(self, step: int) -> Path | None:
+        if not self.dist.main:
+            return None
+        meta = {**self.task.meta(), **self.lineage, "train": {**asdict(self.cfg), "world_size": self.dist.world},
+                "metrics": self.last, "init": self.init, "planned_steps": self.clock.planned,
+                "precision": precision.active(self.dist.device)}
+        state = {"optimizer": self.opt.state_dict(), "rng": torch.get_rng_state()}
+        return checkpoint.save(self.out, self.task.kind, step, meta, self.model.state_dict(), state)
+
+    def step(self, net, step: int, batch) -> tuple[float, dict]:
+        """One optimiser step at this step's learning rate; (the gradient norm, the task's logs + loss, lr)."""
+        self.model.train()
+        lr = self.cfg.lr * lr_factor(step, self.cfg, self.clock.elapsed, (self.init["origin"], self.origin_s))
+        for group in self.opt.param_groups:
+            group["lr"] = lr
+        with precision.autocast(self.dist.device):
+            loss, logs = self.task.loss(net, batch, self.dist.device, step - self.init["origin"])
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip)
+        self.opt.step()
+        return grad_norm, {"loss": loss, "lr": lr, **logs}
+
+    def periodic(self, done: int, grad_norm, logs: dict, batch, stop: bool) -> None:
+        """What runs every so many steps: the log row, the picture, the held-out check."""
+        cfg, task = self.cfg, self.task
+        if done % cfg.log_every == 0 or done == cfg.steps or stop:
+            self.last = {"step": done, "loss": round(logs.pop("loss").item(), 6), "lr": logs.pop("lr"),
+                         "grad_norm": round(grad_norm.item(), 4), "img_per_s": self.clock.rate(done),
+                         "elapsed_s": round(self.clock.elapsed, 1), **logs}
+            self.log.write(**self.last)
+            self.say.update(done - self.start, self.clock.elapsed, self.last)
+        if self.dist.main and cfg.image_every and done % cfg.image_every == 0:
+            task.picture(self.model, batch, self.dist.device, self.out / "images" / f"step_{done:07d}.png")
+        if self.dist.main and cfg.eval_every and done % cfg.eval_every == 0:
+            ev = {f"eval_{k}": v for k, v in (task.evaluate(self.model, self.dist.device) or {}).items()}
+            if ev:
+                self.log.write(step=done, **ev)
+                self.last.update(ev)
+                self.say.evaluated(done, {k[5:]: v for k, v in ev.items()})
+
+    def check_stuck(self, done: int) -> None:
+        """The stuck check: a fresh initialisation (and optimiser), or past half of the run the model kept."""
+        fresh, kept = _restart_if_stuck(self.task, self.model, self.cfg, self.init, done, self.dist,
+                                        self.clock.elapsed, self.clock.planned)
+        if kept:
+            self.log.write(step=done, stuck_kept=kept)
+            self.say.stuck_kept(done, kept)
+        elif fresh:
+            self.init, self.origin_s = fresh, self.clock.elapsed
+            self.opt = torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr)
+            self.log.write(step=done, restart=self.init["restarts"], why=self.init["why"][-1])
+            self.say.restarted(done, self.init["restarts"], self.init["why"][-1])
+
+    def summary(self, done: int, path: Path | None, seconds: float) -> dict:
+        """The --json summary of the run."""
+        return {"steps": done, "new_steps": done - self.start, "seconds": round(seconds, 2),
+                "img_per_s": self.clock.rate(done), "final_loss": self.last.get("loss"),
+                "checkpoint": str(path) if path else None, "run_dir": str(self.out), "device": str(self.dist.device),
+                "precision": precision.active(self.dist.device), "world_size": self.dist.world,
+                "planned_steps": self.clock.planned, "restarts": self.init["restarts"],
+                "compiled_graphs": compiled_graphs() if self.cfg.compile else 0, "metrics": self.last}
+
+
+def train(task: Task, cfg: LoopConfig, out: Path, progress=None, lineage: dict | None = None) -> dict:
+    """Run the loop under the process's precision (the command set it); returns the --json summary. Ctrl-C
+    checkpoints the current step before it propagates. `lineage` goes into every checkpoint's metadata as it is."""
+    cfg.validate()
+    run = Run(task, cfg, out, progress, lineage)
+    net = torch.nn.parallel.DistributedDataParallel(run.model) if run.dist.world > 1 else run.model
+    net = compiled(net) if cfg.compile else net
+    loader = torch.utils.data.DataLoader(
+        task.batches(run.dist.rank), batch_size=None, sampler=range(run.start, cfg.steps), num_workers=cfg.workers,
+        persistent_workers=cfg.workers > 0, prefetch_factor=4 if cfg.workers else None)
+    run.say.start(total=(cfg.steps - run.start) if not cfg.time_limit else None, limit=run.clock.limit)
     if cfg.compile:
-        say.compiling()
-    per_step = cfg.batch * dist.world * task.images_per_item
-    t0 = time.perf_counter()
-    warm_t, warm_step, done, last, batch, elapsed = None, None, start, {}, None, 0.0
-    origin_s, calib_s = 0.0, None  # seconds at which the current initialisation began; at CALIBRATE[0]
+        run.say.compiling()
+    done, batch = run.start, None
     try:
-        for step, batch in enumerate(loader, start=start):
-            # one optimiser step at this step's learning rate
-            model.train()
-            lr = cfg.lr * lr_factor(step, cfg, elapsed, (init["origin"], origin_s))
-            for group in opt.param_groups:
-                group["lr"] = lr
-            with torch.autocast(dist.device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
-                loss, logs = task.loss(net, batch, dist.device, step - init["origin"])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
-            opt.step()
+        for step, batch in enumerate(loader, start=run.start):
+            grad_norm, logs = run.step(net, step, batch)
             done = step + 1
-            elapsed = _agreed_elapsed(time.perf_counter() - t0, dist)
-            stop = limit is not None and elapsed >= limit
-
-            # the clock: throughput after 5 warm-up steps; a time-limited run plans its steps from steps 5-15
-            if done - start == 5:
-                warm_t, warm_step = time.perf_counter(), done
-            if planned is None and done - start == CALIBRATE[0]:
-                calib_s = elapsed
-            elif planned is None and done - start == CALIBRATE[1]:
-                rate = (CALIBRATE[1] - CALIBRATE[0]) / max(elapsed - calib_s, 1e-6)
-                planned = planned_steps(cfg, done, elapsed, rate)
-                if hasattr(task, "plan"):
-                    task.plan(planned)
-                    say.planned(planned, cfg.time_limit)
-
-            # logs, pictures, held-out checks
-            if done % cfg.log_every == 0 or done == cfg.steps or stop:
-                last = {"step": done, "loss": round(loss.item(), 6), "lr": lr,
-                        "grad_norm": round(grad_norm.item(), 4), "img_per_s": _rate(warm_t, warm_step, done, per_step),
-                        "elapsed_s": round(elapsed, 1), **logs}
-                log.write(**last)
-                say.update(done - start, elapsed, last)
-            if dist.main and cfg.image_every and done % cfg.image_every == 0:
-                task.picture(model, batch, dist.device, out / "images" / f"step_{done:07d}.png")
-            if dist.main and cfg.eval_every and done % cfg.eval_every == 0:
-                ev = task.evaluate(model, dist.device)
-                if ev:
-                    log.write(step=done, **{f"eval_{k}": v for k, v in ev.items()})
-                    last.update({f"eval_{k}": v for k, v in ev.items()})
-                    say.evaluated(done, ev)
-
-            # the stuck check: a fresh initialisation, or (past half of the run) the model kept
-            fresh, kept = (None, None) if stop else _restart_if_stuck(task, model, cfg, init, done, dist, elapsed,
-                                                                      planned)
-            if kept:
-                log.write(step=done, stuck_kept=kept)
-                say.stuck_kept(done, kept)
-            elif fresh:
-                init, opt, origin_s = fresh, torch.optim.Adam(model.parameters(), lr=cfg.lr), elapsed
-                log.write(step=done, restart=init["restarts"], why=init["why"][-1])
-                say.restarted(done, init["restarts"], init["why"][-1])
-
+            planned = run.clock.planned
+            stop = run.clock.tick(done)
+            if planned is None and run.clock.planned is not None and hasattr(task, "plan"):
+                task.plan(run.clock.planned)
+                run.say.planned(run.clock.planned, cfg.time_limit)
+            run.periodic(done, grad_norm, logs, batch, stop)
+            if not stop:
+                run.check_stuck(done)
             if cfg.ckpt_every and done % cfg.ckpt_every == 0 and done < cfg.steps and not stop:
-                save(done, last)
+                run.save(done)
             if stop:
                 break
     except KeyboardInterrupt:
-        save(done, last)
+        run.save(done)
         raise
     finally:
-        log.close()
-        say.stop()
-    seconds = time.perf_counter() - t0
-    if dist.main and cfg.image_every and batch is not None:
-        task.picture(model, batch, dist.device, out / "images" / f"step_{done:07d}.png")
-    path = save(done, last) if done > start or not (out / "latest").exists() else checkpoint.resolve(out)
-    if dist.world > 1:
+        run.log.close()
+        run.say.stop()
+    seconds = time.perf_counter() - run.clock.t0
+    if run.dist.main and cfg.image_every and batch is not None:
+        task.picture(run.model, batch, run.dist.device, out / "images" / f"step_{done:07d}.png")
+    path = run.save(done) if done > run.start or not (out / "latest").exists() else checkpoint.resolve(out)
+    if run.dist.world > 1:
         torch.distributed.barrier()
-    return {"steps": done, "new_steps": done - start, "seconds": round(seconds, 2),
-            "img_per_s": _rate(warm_t, warm_step, done, per_step), "final_loss": last.get("loss"),
-            "checkpoint": str(path) if path else None, "run_dir": str(out), "device": str(dist.device),
-            "precision": "bf16" if dtype else "fp32", "world_size": dist.world, "planned_steps": planned,
-            "restarts": init["restarts"], "compiled_graphs": compiled_graphs() if cfg.compile else 0, "metrics": last}
-
-
-def _rate(warm_t, warm_step, done, per_step) -> float | None:
-    if warm_t is None or done <= warm_step:
-        return None
-    return round((done - warm_step) * per_step / (time.perf_counter() - warm_t), 2)
+    return run.summary(done, path, seconds)

@@ -9,19 +9,22 @@ from pathlib import Path
 from slotctl import episodes
 from slotctl.precision import use as use_precision
 from slotctl.models.config import BASELINES
-from slotctl.train.config import (DYNAMICS_LOOP, RECIPES, SCHEDULES, TRANSPORT_LOOP, DynamicsRun, LoopConfig,
-                                  TransportRun)
+from slotctl.train.config import (DYNAMICS_LOOP, INHERITED, RECIPES, TRANSPORT_LOOP, DynamicsRun, LoopConfig,
+                                  TransportRun, inherit)
 from slotctl.train.loop import train
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
 _SAME_ON_RESUME = ("batch", "lr", "warmup", "decay", "seed")
 
 
-def _refuse_changed(out: Path, stored: dict, now: dict) -> None:
-    """One-line refusal naming each course-setting flag whose value differs from the run being resumed."""
-    diff = [f"--{k.replace('_', '-')} {stored[k]} (now {now[k]})" for k in now if k in stored and stored[k] != now[k]]
+def refuse_changed(out: Path, stored: dict, now: dict, what: str = "was trained with") -> None:
+    """The one "differs from the checkpoint" refusal: one line naming each setting in `now` whose value differs
+    from the stored run's (as its flag: --name value (now value))."""
+    flag = {"num_slots": "slots"}
+    diff = [f"--{flag.get(k, k).replace('_', '-')} {stored[k]} (now {now[k]})" for k in now
+            if k in stored and stored[k] != now[k]]
     if diff:
-        raise ValueError(f"{out} was trained with {', '.join(diff)}; pass the same values to --resume it")
+        raise ValueError(f"{out} {what} {', '.join(diff)}; pass the same values to --resume it")
 
 
 def _loop_flags(loop: LoopConfig) -> dict:
@@ -38,6 +41,17 @@ def _refuse_step_schedules(out: Path, meta: dict) -> None:
 def _refuse_existing(out: Path, loop: LoopConfig) -> None:
     if out.exists() and (out / "latest").exists() and not loop.resume:
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+
+
+def _resumed(out: Path, loop: LoopConfig, kind: str):
+    """The run in `out` that --resume continues (its latest checkpoint), or None for a fresh run."""
+    from slotctl import checkpoint
+
+    if not (loop.resume and (out / "latest").exists()):
+        return None
+    old = checkpoint.load(out, kind=kind)
+    _refuse_step_schedules(out, old.meta)
+    return old
 
 
 def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "") -> dict:
@@ -65,6 +79,21 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
                           "dataset": (ck.meta.get("dataset") or {}).get("path")}}
 
 
+def _transport_settings(old, init) -> tuple[dict | None, dict | None]:
+    """The inherited settings (INHERITED) of the run being resumed and of the --init parent, as far as each exists."""
+    from slotctl import checkpoint
+    from slotctl.models.config import TransportConfig
+
+    resumed = parent = None
+    if old is not None:
+        m = old.meta
+        resumed = {**checkpoint.model_config(TransportConfig, old).to_dict(), **m["schedules"],
+                   "max_gap": m.get("max_gap"), "flip": m.get("flip", False)}
+    if init is not None:
+        parent = checkpoint.model_config(TransportConfig, init).to_dict()
+    return resumed, parent
+
+
 def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progress=None) -> dict:
     """Train SlotTransport (or plain Slot Attention) as `run` says, with `loop`'s schedule; resume exactly."""
     from slotctl import checkpoint
@@ -76,65 +105,35 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     _refuse_existing(run.out, loop)
     run.validate()
     loop.validate()
-    k = run.slots if run.slots is not None else meta["scene"]["objects"] + 2
-    init = checkpoint.load(run.init, kind="transport") if run.init is not None else None
     recipe = RECIPES[run.recipe]
-    own = {"dec_upsamples": run.dec_upsamples, "slot_frames": run.slot_frames, "bilevel": run.bilevel,
-           "transport_variant": run.transport_variant}
-    own = {name: recipe.get(name, v) for name, v in own.items()}
-    if run.recipe != "slotctl":  # the original recipe: neither schedule applies, no stuck restarts
-        run = replace(run, transport=recipe["transport"], key_position=recipe["key_position"])
-        schedules_fixed = {"transport_warmup": 0.0, "key_fade": 0.0}
+    run = replace(run, **{k: recipe[k] for k in ("transport", "key_position") if k in recipe})
+    init = checkpoint.load(run.init, kind="transport") if run.init is not None else None
+    old = _resumed(run.out, loop, "transport")
+    resumed, parent = _transport_settings(old, init)
+    got = inherit(run.flags(), resumed, parent)
+    # a fine-tune starts from slots that already bind, the original recipe has none: no stuck restarts
+    if init is not None or (old is not None and "init_from" in old.meta) or run.recipe != "slotctl":
         loop = replace(loop, restarts=0)
-    else:
-        schedules_fixed = {}
-    schedules = {**run.schedules(), **schedules_fixed}
-    old = old_cfg = None
-    if loop.resume and (run.out / "latest").exists():
-        old = checkpoint.load(run.out, kind="transport")
-        _refuse_step_schedules(run.out, old.meta)
-        old_cfg = checkpoint.model_config(TransportConfig, old)
-        own = {name: getattr(old_cfg, name) if v is None else v for name, v in own.items()}
-    elif init is not None:  # a fine-tune keeps its parent's decoder and attention unless told otherwise
-        parent_cfg = checkpoint.model_config(TransportConfig, init)
-        own = {name: getattr(parent_cfg, name) if v is None else v for name, v in own.items()}
-    # a fine-tune starts from slots that already bind: no stuck restarts (they would discard them)
-    fine_tune = run.init is not None or (old is not None and "init_from" in old.meta)
-    if fine_tune:
-        loop = replace(loop, restarts=0)
-    cfg = TransportConfig(image_size=meta["scene"]["size"], num_slots=k, transport=run.transport,
-                          key_position=run.key_position, sampled_init=recipe.get("sampled_init", False),
-                          **{name: v for name, v in own.items() if v is not None})
+    model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant")}
+    cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
+                          num_slots=run.slots if run.slots is not None else meta["scene"]["objects"] + 2,
+                          sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
     if old is not None:
-        if old_cfg.to_dict() != cfg.to_dict():
-            raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); pass the "
-                             "same --slots/--no-transport/--key-position/--dec-upsamples/--slot-frames/--bilevel/"
-                             "--transport-variant to resume")
-        stored = {**old.meta["train"], **old.meta["schedules"], "max_gap": old.meta.get("max_gap", run.max_gap),
-                  "flip": old.meta.get("flip", False)}
-        run = replace(run, flip=stored["flip"] if run.flip is None else run.flip)
-        schedules = {name: stored[name] if v is None else v for name, v in schedules.items()}
-        _refuse_changed(run.out, stored, {**_loop_flags(loop), **schedules, "max_gap": run.max_gap, "flip": run.flip,
-                                          "restarts": loop.restarts, "restart_check": loop.restart_check,
-                                          "restart_after": loop.restart_after})
-    # ... and no transport warm-up or key fade unless given, and mirrored pairs (twice the scenes of a few episodes)
-    schedules = {name: (0.0 if fine_tune else SCHEDULES[name]) if v is None else v for name, v in schedules.items()}
-    run = replace(run, flip=fine_tune if run.flip is None else run.flip)
-    task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=run.max_gap,
-                          flip=run.flip, **schedules)
+        refuse_changed(run.out, resumed, {**cfg.to_dict(), **{k: got[k] for k in INHERITED}})
+        refuse_changed(run.out, {**old.meta["train"]}, {**_loop_flags(loop), **{
+            k: getattr(loop, k) for k in ("restarts", "restart_check", "restart_after")}})
+    task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=got["max_gap"],
+                         flip=got["flip"], transport_warmup=got["transport_warmup"], key_fade=got["key_fade"])
     lineage = _init_weights(task.model, init, cfg.to_dict(), old.meta if old else None)
     rank = int(os.environ.get("RANK", "0"))
     result = train(task, loop, run.out, progress, {**lineage, "recipe": run.recipe})
     if run.transport and progress is not None and rank == 0 and result["metrics"].get("transport_mix") == 0:
         progress.note(f"note: the run stopped at step {result['steps']}, before the transport faded in "
-                      f"(--transport-warmup {schedules['transport_warmup']:g} of "
+                      f"(--transport-warmup {got['transport_warmup']:g} of "
                       f"{result['planned_steps'] or 'its planned'} steps): so far it is plain slot attention; "
                       "--resume it to go on")
-    result["rank"] = rank
-    result["model"] = cfg.to_dict()
-    result["recipe"] = run.recipe
-    return result
+    return {**result, "rank": rank, "model": cfg.to_dict(), "recipe": run.recipe}
 
 
 def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None) -> dict:
@@ -156,19 +155,15 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
     if cfg.action_frame and not tcfg.slot_frames:
         raise ValueError(f"--action-frame needs slots that carry their frames; {parent.path} has none")
     loop.validate()
-    old = None
-    if loop.resume and (run.out / "latest").exists():
-        old = checkpoint.load(run.out, kind="dynamics")
-        _refuse_step_schedules(run.out, old.meta)
+    old = _resumed(run.out, loop, "dynamics")
+    if old is not None:
         if old.meta["parent"]["fingerprint"] != parent.fingerprint:
             raise ValueError(f"{run.out} was trained on transport {old.meta['parent']['fingerprint']} "
                              f"({old.meta['parent']['path']}), not {parent.path} ({parent.fingerprint}); "
                              "resume with that --transport or start a new --out")
-        if checkpoint.model_config(DynamicsConfig, old) != cfg:
-            raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); "
-                             "pass the same --model/--rounds/--hidden/--action-frame to resume")
-        _refuse_changed(run.out, {**old.meta["train"], **run.LEGACY_LOSS, **old.meta.get("loss", {})},
-                        {**_loop_flags(loop), **run.loss_flags()})
+        refuse_changed(run.out, {**checkpoint.model_config(DynamicsConfig, old).to_dict(), **old.meta["train"],
+                                 **run.LEGACY_LOSS, **old.meta.get("loss", {})},
+                       {**cfg.to_dict(), **_loop_flags(loop), **run.loss_flags()})
     task = DynamicsTask(data=run.data, transport_ckpt=run.transport, model_cfg=cfg, batch=loop.batch, seed=loop.seed,
                         cache_dir=run.cache_dir, **run.loss_flags())
     # the dynamics alone: this run's (perhaps fine-tuned) SlotTransport stays
@@ -199,13 +194,10 @@ def _train_baseline(run: DynamicsRun, loop: LoopConfig, progress=None) -> dict:
         cfg.validate()
     loop.validate()
     flags = {**run.loss_flags(), "keypoint_fraction": run.keypoint_fraction}
-    old = None
-    if loop.resume and (run.out / "latest").exists():
-        old = checkpoint.load(run.out, kind="dynamics")
-        if old.meta["model"] != cfg.to_dict():
-            raise ValueError(f"{run.out}: its model config differs from these flags ({old.meta['model']}); "
-                             "pass the same --model/--rounds/--hidden/--keypoints to resume")
-        _refuse_changed(run.out, {**old.meta["train"], **old.meta["loss"]}, {**_loop_flags(loop), **flags})
+    old = _resumed(run.out, loop, "dynamics")
+    if old is not None:
+        refuse_changed(run.out, {**old.meta["model"], **old.meta["train"], **old.meta["loss"]},
+                       {**cfg.to_dict(), **_loop_flags(loop), **flags})
     task = BaselineTask(data=run.data, model_cfg=cfg.to_dict(), batch=loop.batch, seed=loop.seed, **flags)
     init = checkpoint.load(run.init, kind="dynamics") if run.init is not None else None
     lineage = _init_weights(task.model, init, cfg.to_dict(), old.meta if old else None)

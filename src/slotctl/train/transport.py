@@ -11,6 +11,7 @@ from slotctl import episodes, precision
 from slotctl.data import Frames, PairBatches, to_float
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport
+from slotctl.probes import slot_metrics, slot_picture
 
 
 def transport_mix(step: int, warmup: int | None) -> float:
@@ -121,8 +122,6 @@ class TransportTask:
     @torch.no_grad()
     def evaluate(self, model, device) -> dict:
         """Quick held-out check during training: MSE and per-image mIoU (with masks) on up to 256 valid frames."""
-        from slotctl.eval.transport import slot_metrics
-
         v = self.valid_frames()
         idx, ep = v.spread(256)
         idx = torch.from_numpy(idx)
@@ -132,8 +131,6 @@ class TransportTask:
         return {k: m[k] for k in ("mse", "miou", "miou_consistent") if m[k] is not None}
 
     def picture(self, model, batch, device, path: Path) -> None:
-        from slotctl.eval.transport import slot_picture
-
         slot_picture(model, batch[1][:4], device, path)
 
     def meta(self) -> dict:
