@@ -99,10 +99,10 @@ bench: install
 	$(BIN)/python benchmarks/dynamics.py --save
 	$(BIN)/python benchmarks/plan.py --precision fp32 --save
 	$(BIN)/python benchmarks/plan.py --save
-	$(BIN)/python benchmarks/results.py
+	$(BIN)/python benchmarks/render_results.py
 
 results: install  # docs/results.md from results/bench/*.json
-	$(BIN)/python benchmarks/results.py
+	$(BIN)/python benchmarks/render_results.py
 
 demo-clean:
 	rm -rf $(TRAIN) $(TRAIN).parts $(TEST) $(TEST).parts checkpoints/demo-transport checkpoints/demo-slot-attention \

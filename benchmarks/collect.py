@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from report import emit
+from emit import emit
 
 from slotctl.sim.collect import collect, episode_seed, run_episode
 from slotctl.sim.config import CollectConfig, SceneConfig
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
            "pushes_per_s_1_worker": round(one, 2), "pushes_per_s_2_workers": round(two, 2),
            "ratio_1_worker_to_bare": round(one / bare, 3), "speedup_2_workers": round(two / one, 3),
            "targets": {"ratio_1_worker_to_bare": ">= 0.8", "speedup_2_workers": ">= 1.7"}, "bare_breakdown": parts}
-    emit(out, args.json, "collect" if args.save else None)
+    emit(out, args.json, "collect" if args.save else None, "Collection speed (`benchmarks/collect.py`)")
     return 0
 
 

@@ -13,7 +13,7 @@ import statistics
 import time
 
 import torch
-from report import emit
+from emit import emit
 
 from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import build
@@ -50,7 +50,8 @@ def main() -> None:
                     net(z, a)
             result[f"{model}_{prec}_ms"] = median_ms(step, args.repeats)
     result["target_gnn_bf16_ms"] = "<= 15"
-    emit(result, args.json, "dynamics" if args.save else None)
+    emit(result, args.json, "dynamics" if args.save else None,
+         "One batched dynamics step (`benchmarks/dynamics.py`)")
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ done
 "$BIN/slotctl" plan "$OUT/gnn" --sim --trials "$TRIALS" "${plans[@]}" --out "$OUT/plan" --json > "$OUT/plan.json"
 cat "$OUT/eval_dynamics.json"
 if [ -n "${SAVE:-}" ]; then
-  "$BIN/python" benchmarks/record.py "$OUT" --name "$SAVE" \
+  "$BIN/python" benchmarks/record_run.py "$OUT" --name "$SAVE" --title "${TITLE:-Dynamics quality: $MODELS, $MINUTES minutes each}" \
     --what "$MODELS, $MINUTES minutes each (gnn and mlp on $TRANSPORT); held out: 10 episodes of seed 1; $TRIALS planning trials" \
     --command "OUT=$OUT TRANSPORT=$TRANSPORT MINUTES=$MINUTES TRIALS=$TRIALS MODELS='$MODELS' EXTRA='$EXTRA' bash benchmarks/dynamics_quality.sh"
 fi

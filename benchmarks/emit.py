@@ -1,6 +1,6 @@
 """Shared output of the benchmark scripts: one JSON line, or aligned `key: value` lines on stderr; with --save, the
 same object (with the machine, the date and the command that measured it) under results/bench/, which
-benchmarks/results.py renders as docs/results.md."""
+benchmarks/render_results.py renders as docs/results.md."""
 
 from __future__ import annotations
 
@@ -34,19 +34,21 @@ def machine() -> dict:
             "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}
 
 
-def write_record(name: str, record: dict, command: str | None = None) -> Path:
-    """Write results/bench/NAME.json: the record, the machine and the command that measured it."""
+def write_record(name: str, title: str, record: dict, command: str | None = None) -> Path:
+    """Write results/bench/NAME.json: its title (docs/results.md's heading), the record, the machine and the command
+    that measured it."""
     out = ROOT / "results" / "bench" / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    full = {**record, "machine": machine(), "command": command or " ".join(["python", *sys.argv])}
+    full = {"title": title, **record, "machine": machine(), "command": command or " ".join(["python", *sys.argv])}
     out.write_text(json.dumps(full, indent=2) + "\n")
     return out
 
 
-def emit(result: dict, as_json: bool, save: str | None = None) -> None:
-    """Print the result; with save (a name), also write results/bench/NAME.json with the machine and command."""
+def emit(result: dict, as_json: bool, save: str | None = None, title: str = "") -> None:
+    """Print the result; with save (a name), also write results/bench/NAME.json with its title, the machine and
+    the command."""
     if save:
-        save_path = write_record(save, result)
+        save_path = write_record(save, title or save, result)
         print(f"saved {save_path.relative_to(ROOT)}", file=sys.stderr)
     if as_json:
         print(json.dumps(result))

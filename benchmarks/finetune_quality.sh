@@ -5,7 +5,7 @@
 # fine-tuned slots against SlotGNN from scratch on the scratch slots (and, to tell the two inits apart, from scratch
 # on the fine-tuned slots). Held out: 10 household episodes of seed 1, collected with ground truth.
 #   BASE_TRANSPORT=checkpoints/transport BASE_GNN=checkpoints/gnn bash benchmarks/finetune_quality.sh
-# Runs one after another, each with the machine's cores. SAVE=NAME records the figures (benchmarks/record.py).
+# Runs one after another, each with the machine's cores. SAVE=NAME records the figures (benchmarks/record_run.py).
 set -euo pipefail
 OUT=${OUT:-results/finetune}
 BASE_TRANSPORT=${BASE_TRANSPORT:-checkpoints/transport}
@@ -58,7 +58,7 @@ for name in ("eval_dynamics_init", "eval_dynamics_scratch"):
               f"no change {x['no_change']['mse_1step']}, ceiling {x['ceiling']['mse_1step']}")
 PY
 if [ -n "${SAVE:-}" ]; then
-  "$BIN/python" benchmarks/record.py "$OUT" --name "$SAVE" \
+  "$BIN/python" benchmarks/record_run.py "$OUT" --name "$SAVE" --title "${TITLE:-Fine-tuning on $EPISODES imported episodes, $MINUTES minutes per run}" \
     --what "household stand-in for a real robot: $EPISODES x $STEPS imported episodes, $MINUTES minutes per run, --init $BASE_TRANSPORT / $BASE_GNN against from scratch; held out: 10 household episodes of seed 1" \
     --command "OUT=$OUT BASE_TRANSPORT=$BASE_TRANSPORT BASE_GNN=$BASE_GNN MINUTES=$MINUTES bash benchmarks/finetune_quality.sh"
 fi

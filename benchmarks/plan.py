@@ -17,7 +17,7 @@ import statistics
 import time
 
 import torch
-from report import emit
+from emit import emit
 
 from slotctl import precision
 from slotctl.models.config import DynamicsConfig, TransportConfig
@@ -78,7 +78,9 @@ def main() -> None:
           "rolled_per_plan": round(statistics.mean(n), 1),
           "other_ms": round(statistics.median(total) - statistics.median(dyn), 1),
           "precision": precision.active("cpu"), "target_replan_ms": "<= 100"}, args.json,
-         (args.name or f"plan-{precision.active('cpu')}") if args.save else None)
+         (args.name or f"plan-{precision.active('cpu')}") if args.save else None,
+         f"One replanning step, {precision.active('cpu')}, {args.samples} x horizon {args.horizon} x {args.iters} "
+         "iterations (`benchmarks/plan.py`)")
 
 
 if __name__ == "__main__":

@@ -1,12 +1,12 @@
 """Save a quality run's figures as one record under results/bench/: the --json outputs a run folder holds.
 
-    python benchmarks/record.py FOLDER --name NAME --what "one line" --command "the command that made FOLDER"
+    python benchmarks/record_run.py FOLDER --name NAME --title "a heading" --what "one line" --command "..."
 
 FOLDER is what benchmarks/transport_quality.sh, benchmarks/dynamics_quality.sh or `make demo` (results/demo) wrote:
 one JSON object per stage (`train_*.json`, `eval_*.json`, `plan.json`, or make demo's `<stage>.json`) and, for
 make demo, `times/<stage>.s`. Each stage's headline figures are kept (steps, speed, precision, the metrics, the
-planning success), and the record gets the machine, the date and the command (benchmarks/report.py);
-benchmarks/results.py then shows it in docs/results.md.
+planning success), and the record gets the machine, the date and the command (benchmarks/emit.py);
+benchmarks/render_results.py then shows it in docs/results.md.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from report import write_record
+from emit import write_record
 
 KEEP = ("steps", "seconds", "img_per_s", "precision", "restarts", "planned_steps", "mse", "miou", "miou_consistent",
         "n_images", "mse_1step", "miou_1step", "miou_1step_consistent", "success_rate", "mean_final_error_cm",
@@ -73,17 +73,26 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folder", type=Path)
     ap.add_argument("--name", required=True, help="results/bench/NAME.json")
+    ap.add_argument("--title", required=True, help="the record's heading in docs/results.md")
     ap.add_argument("--what", default="", help="one line: what was measured, on which data")
     ap.add_argument("--command", required=True, help="the command that produced the folder")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=NUMBER",
+                    help="a figure measured outside the folder, e.g. wall_clock_s=1644 (repeatable)")
     args = ap.parse_args(argv)
     try:
         if not args.folder.is_dir():
             raise ValueError(f"{args.folder}: no such folder")
         record = {"what": args.what, **gather(args.folder)} if args.what else gather(args.folder)
+        for item in args.set:
+            key, _, value = item.partition("=")
+            try:
+                record[key] = float(value) if "." in value else int(value)
+            except ValueError:
+                raise ValueError(f"--set {item!r}: expected KEY=NUMBER")
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out = write_record(args.name, record, args.command)
+    out = write_record(args.name, args.title, record, args.command)
     print(f"saved {out}", file=sys.stderr)
     return 0
 

@@ -22,7 +22,7 @@ import sys
 import time
 
 import torch
-from report import emit
+from emit import emit
 from torch import nn
 
 from slotctl import precision
@@ -147,7 +147,7 @@ def main(argv=None) -> int:
             res[f"auto_{what}_vs_best"] = round(res[f"{what}_{auto}_img_per_s"] / max(rates), 3)
     res.update({"auto_runs": auto, "mix": args.mix, "compiled": args.compile, "dec_refine": args.dec_refine,
                 "threads": torch.get_num_threads(), "target_speedup_fp32": ">= 3", "target_auto_vs_best": ">= 0.87"})
-    emit(res, args.json, "transport" if args.save else None)
+    emit(res, args.json, "transport" if args.save else None, "SlotTransport throughput (`benchmarks/transport.py`)")
     return 0
 
 

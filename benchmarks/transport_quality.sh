@@ -48,7 +48,7 @@ for seed in $SEEDS; do
 done
 cat "$OUT"/eval_*.json
 if [ -n "${SAVE:-}" ]; then
-  "$BIN/python" benchmarks/record.py "$OUT" --name "$SAVE" \
+  "$BIN/python" benchmarks/record_run.py "$OUT" --name "$SAVE" --title "${TITLE:-Slot quality: $MODELS, $MINUTES minutes each, camera $CAMERA, $OBJECTS $OBJECT_SET objects}" \
     --what "$MODELS, $MINUTES minutes each, camera $CAMERA, $OBJECTS $OBJECT_SET objects, seeds $SEEDS; held out: 10 episodes of seed 1" \
     --command "OUT=$OUT MINUTES=$MINUTES CAMERA=$CAMERA OBJECTS=$OBJECTS OBJECT_SET=$OBJECT_SET WARMUP=$WARMUP PRECISION=$PRECISION SEEDS='$SEEDS' MODELS='$MODELS' EXTRA='$EXTRA' COLLECT='$COLLECT' bash benchmarks/transport_quality.sh"
 fi
