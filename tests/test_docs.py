@@ -112,7 +112,64 @@ def test_architecture_is_todays_design():
 
 
 def test_results_md_is_rebuilt_from_the_records():
-    """docs/results.md is exactly what benchmarks/results.py renders from results/bench/*.json."""
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "results.py"), "--check"], capture_output=True,
+    """docs/results.md is exactly what benchmarks/render_results.py renders from results/bench/*.json."""
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "render_results.py"), "--check"], capture_output=True,
                           text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def numbers(obj) -> list[float]:
+    """Every number in a record (its machine left out)."""
+    if isinstance(obj, bool):
+        return []
+    if isinstance(obj, (int, float)):
+        return [float(obj)]
+    if isinstance(obj, dict):
+        return [x for k, v in obj.items() if k != "machine" for x in numbers(v)]
+    if isinstance(obj, list):
+        return [x for v in obj for x in numbers(v)]
+    return []
+
+
+def quoted(cell: str) -> list[tuple[float, int, bool]]:
+    """The figures a README cell quotes, as (value, digits after the point, a percentage), code spans left out."""
+    text = re.sub(r"`[^`]*`", "", cell)
+    return [(float(m.group(1).replace(",", "")), len(m.group(1).partition(".")[2]), bool(m.group(2)))
+            for m in re.finditer(r"(?<![\w.])(\d[\d,]*(?:\.\d+)?)(\s*%)?", text)]
+
+
+def readme_rows() -> list[list[str]]:
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index("## What works, against the paper"):]
+    block = block[:block.index("\n## ", 4)]
+    rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in block.splitlines() if ln.startswith("| ")]
+    assert rows and rows[0][:3] == ["capability", "the paper", "slotctl"], rows[:1]
+    return rows[1:]
+
+
+def test_every_readme_figure_matches_its_record():
+    """The README's first table: each slotctl figure is in the record its row names (to the digits shown), the row
+    names the record's CPU, and says in words whether the paper's figure is met."""
+    import json
+
+    rows = readme_rows()
+    assert len(rows) >= 6
+    for capability, _paper, ours, cpu, record, verdict in rows:
+        name = re.search(r"results/bench/([\w.-]+)\.json", record).group(1)
+        rec = json.loads((ROOT / "results" / "bench" / f"{name}.json").read_text())
+        machine = rec["machine"]
+        assert machine["cpu"].split("(")[0].strip() in cpu, (capability, cpu, machine["cpu"])
+        assert ("no fast bf16" in cpu) == (not machine["cpu_bf16_fast"]), (capability, cpu)
+        assert "met" in verdict, (capability, verdict)
+        have = numbers(rec)
+        figures = quoted(ours)
+        assert figures, capability
+        for value, digits, percent in figures:
+            scale = 100 if percent else 1
+            assert any(round(v * scale, digits) == value for v in have), \
+                f"README, {capability}: {value}{' %' if percent else ''} is not in results/bench/{name}.json"
+
+
+def test_the_readme_check_catches_a_wrong_figure():
+    assert quoted("SlotGNN 0.0077 and 85 %, `--recipe locatello2020` 3,480") == [(0.0077, 4, False),
+                                                                               (85.0, 0, True), (3480.0, 0, False)]

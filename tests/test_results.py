@@ -28,3 +28,15 @@ def test_report_from_stage_outputs(trained, dyn, small_dataset, tmp_path):
     assert "| I | SlotTransport | mIoU % |" in md and "![" in md and "93.4" in md  # measured beside the paper
     bad = slotctl("report", tmp_path / "nowhere", check=False)
     assert bad.returncode == 2 and "no such results folder" in bad.stderr
+
+
+def test_the_report_says_when_the_budgets_differ():
+    from slotctl.report import budgets
+
+    s = {"train-transport": {"steps": 3776, "seconds": 840.1}, "train-slot-attention": {"steps": 560, "seconds": 120}}
+    line = budgets(s)
+    assert "SlotTransport 3776 steps in 840 s" in line and "Slot Attention 560 steps in 120 s" in line
+    assert "not the method's alone" in line
+    assert "differ" not in budgets({"train-transport": {"steps": 9, "seconds": 60},
+                                    "train-slot-attention": {"steps": 8, "seconds": 60}})
+    assert budgets({}) is None

@@ -82,8 +82,26 @@ def gather(folder: str | os.PathLike) -> dict:
             rows.append(("plan", "random pushes", "mean_final_error_cm",
                          plan["baseline_random"]["mean_final_error_cm"], None))
     times = {name: _seconds(folder, name) for name, _ in STAGES}
-    return {"folder": str(folder), "stages": s, "times": times, "rows": rows,
+    return {"folder": str(folder), "stages": s, "times": times, "rows": rows, "budgets": budgets(s),
             "total_s": round(sum(t for t in times.values() if t), 1)}
+
+
+def budgets(s: dict) -> str | None:
+    """One line on what each trained model got: where the budgets differ, a gap in the table is not the method's
+    alone."""
+    got = [(label, s.get(stage)) for label, stage in (
+        ("SlotTransport", "train-transport"), ("Slot Attention", "train-slot-attention"), ("SlotGNN", "train-gnn"),
+        ("SlotMLP", "train-mlp"))]
+    got = [(label, r) for label, r in got if r]
+    if not got:
+        return None
+    parts = ", ".join(f"{label} {r.get('steps')} steps in {r.get('seconds', 0):.0f} s" for label, r in got)
+    seconds = {round(r.get("seconds", 0)) for _, r in got}
+    if len(seconds) == 1:
+        return f"Budgets: {parts}."
+    return (f"Budgets: {parts}. They differ, so a gap between SlotTransport and Slot Attention, or between SlotGNN "
+            "and SlotMLP, is not the method's alone: at equal budgets (30 minutes each) see docs/results.md, where "
+            "`--no-transport` has not been beaten by the transport in any setting measured.")
 
 
 def fmt(metric: str, v) -> str:
@@ -135,17 +153,14 @@ def write_markdown(g: dict, path: Path) -> Path:
     if tr:
         lines += [f"SlotTransport: {tr.get('steps')} steps in {tr.get('seconds', 0):.0f} s "
                   f"({tr.get('img_per_s')} img/s, {tr.get('device')}, {tr.get('precision')}).", ""]
-    sa = s.get("train-slot-attention") or {}
-    if sa:
-        lines += [f"Slot Attention baseline: {sa.get('steps')} steps in {sa.get('seconds', 0):.0f} s (a smaller "
-                  "budget than SlotTransport's: the demo shows the baseline, Table I's comparison at equal budgets "
-                  "is benchmarks/transport_quality.sh).", ""]
     lines += ["## Measured beside the paper", "",
               "The paper trains at larger scale (about 750 episodes, long GPU training); this run is the demo's "
               "budget on the machine above, so the gap is expected. Numbers are measured, none are copied.", "",
               "| table | method | metric | this run | paper |", "|---|---|---|---|---|"]
     for table, method, metric, ours, paper in g["rows"]:
         lines.append(f"| {table} | {method} | {UNITS[metric]} | {fmt(metric, ours)} | {fmt(metric, paper)} |")
+    if g.get("budgets"):
+        lines += ["", g["budgets"]]
     lines += ["", "## Stages", "", "| stage | seconds |", "|---|---|"]
     for name, label in STAGES:
         lines.append(f"| {label} | {'—' if t[name] is None else f'{t[name]:.0f}'} |")

@@ -211,5 +211,7 @@ def print_results(g: dict) -> None:
         last = table
         t.add_row(table, method, UNITS[metric], fmt(metric, ours), fmt(metric, paper))
     err.print(t)
+    if g.get("budgets"):
+        err.print(g["budgets"])
     done = {k: v for k, v in g["times"].items() if v is not None}
     err.print("stage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in done.items()) + f"; total {g['total_s']:.0f} s")
