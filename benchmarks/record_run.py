@@ -63,10 +63,38 @@ def gather(folder: Path) -> dict:
     record = {"runs": runs}
     if entities:
         record["entities"] = entities
+    curve = learning_curve(folder)
+    if curve:
+        record["curve"] = curve
     times = {p.stem: float(p.read_text().strip()) for p in sorted((folder / "times").glob("*.s"))}
     if times:
         record["stage_seconds"] = {**times, "total": round(sum(times.values()), 1)}
     return record
+
+
+def learning_curve(folder: Path) -> list[dict]:
+    """The held-out checks each run in the folder logged (RUN/metrics.jsonl rows with eval_ figures, as
+    train-transport --eval-data writes them): one row per run and check."""
+    rows = []
+    for log in sorted(folder.glob("*/metrics.jsonl")):
+        for line in log.read_text().splitlines():
+            r = json.loads(line)
+            if "eval_miou_consistent" in r:
+                rows.append({"run": log.parent.name, "step": r["step"], "elapsed_s": r.get("elapsed_s"),
+                             **{k[5:]: round(v, 6 if k == "eval_mse" else 4) if isinstance(v, float) else v
+                                for k, v in r.items() if k.startswith("eval_")}})
+    return rows
+
+
+def plot_curve(curve: list[dict], path: Path) -> None:
+    """Consistent mIoU at each held-out check, a line per run."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+    from slotctl.viz import line_plot, save_png
+
+    series = {}
+    for r in curve:
+        series.setdefault(r["run"], []).append(r["miou_consistent"])
+    save_png(path, line_plot(series, xlabel="held-out check (every --eval-every steps)", ylabel="consistent mIoU"))
 
 
 def main(argv=None) -> int:
@@ -93,6 +121,8 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = write_record(args.name, args.title, record, args.command)
+    if record.get("curve"):
+        plot_curve(record["curve"], out.with_suffix(".png"))
     print(f"saved {out}", file=sys.stderr)
     return 0
 

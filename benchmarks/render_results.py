@@ -152,6 +152,8 @@ def section(name: str, rec: dict) -> list[str]:
         lines[-1] += f" **Command:** `{rec['command']}`"
     if rec.get("what"):
         lines += ["", rec["what"]]
+    if (BENCH / f"{name}.png").exists():  # a learning curve (benchmarks/record_run.py draws it)
+        lines += ["", f"![{rec['title']}](../results/bench/{name}.png)"]
     scalars, tables = flatten(rec)
     if scalars:
         lines += ["", "| figure | value |", "|---|---|"] + [f"| {k} | {cell(v)} |" for k, v in scalars]

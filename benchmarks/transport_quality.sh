@@ -13,6 +13,10 @@
 #   MINUTES=60 SEEDS=1 EXTRA=--compile OUT=results/60min bash benchmarks/transport_quality.sh  # twice the budget
 #   CAMERA=top OBJECTS=5 COLLECT=--retract SEEDS=1 EXTRA=--compile OUT=results/top5-retract bash benchmarks/transport_quality.sh
 #   CAMERA=top OBJECTS=5 OBJECT_SET=household COLLECT="--size 96" MODELS=transport SEEDS=0 OUT=results/table1-96 bash benchmarks/transport_quality.sh  # a larger image
+#   CURVE=3000 MINUTES=120 MODELS="transport slot-attention" SEEDS=0 CAMERA=top OBJECTS=5 OBJECT_SET=household \
+#     OUT=results/curve SAVE=table1-curve-avx2 bash benchmarks/transport_quality.sh   # a held-out learning curve
+# CURVE=N runs the held-out checks every N steps on test.h5 (--eval-data), each entity's IoU with the time: the
+# record then holds the curve and results/bench/NAME.png its plot.
 # SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).
 set -euo pipefail
 OUT=${OUT:-results/transport-quality}
@@ -23,6 +27,7 @@ WARMUP=${WARMUP:-0.2}  # --transport-warmup: a fraction of the run
 PRECISION=${PRECISION:-auto}
 SEEDS=${SEEDS:-0 1}
 EXTRA=${EXTRA:-}  # more train-transport flags for both models, e.g. --key-position
+CURVE=${CURVE:-}  # held-out checks on test.h5 every CURVE steps (a learning curve); empty: on the valid split every 1000
 COLLECT=${COLLECT:-}  # more collect flags, e.g. --retract (the arm out of view in every frame)
 OBJECT_SET=${OBJECT_SET:-primitives}
 MODELS=${MODELS:-transport slot-attention locatello}
@@ -40,7 +45,8 @@ for seed in $SEEDS; do
     esac
     run=$model-s$seed
     "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/$run" --seed "$seed" --time-limit "$MINUTES" \
-      "${flags[@]}" --precision "$PRECISION" --eval-every 1000 $([ "$model" = locatello ] || echo "$EXTRA") --json \
+      "${flags[@]}" --precision "$PRECISION" $([ -n "$CURVE" ] && echo "--eval-every $CURVE --eval-data $OUT/test.h5" \
+      || echo "--eval-every 1000") $([ "$model" = locatello ] || echo "$EXTRA") --json \
       > "$OUT/train_$run.json"
     "$BIN/slotctl" evaluate "$OUT/$run" "$OUT/test.h5" --split all --precision "$PRECISION" --out "$OUT/eval_$run.png" \
       --json > "$OUT/eval_$run.json"
@@ -50,5 +56,5 @@ cat "$OUT"/eval_*.json
 if [ -n "${SAVE:-}" ]; then
   "$BIN/python" benchmarks/record_run.py "$OUT" --name "$SAVE" --title "${TITLE:-Slot quality: $MODELS, $MINUTES minutes each, camera $CAMERA, $OBJECTS $OBJECT_SET objects}" \
     --what "$MODELS, $MINUTES minutes each, camera $CAMERA, $OBJECTS $OBJECT_SET objects, seeds $SEEDS; held out: 10 episodes of seed 1" \
-    --command "OUT=$OUT MINUTES=$MINUTES CAMERA=$CAMERA OBJECTS=$OBJECTS OBJECT_SET=$OBJECT_SET WARMUP=$WARMUP PRECISION=$PRECISION SEEDS='$SEEDS' MODELS='$MODELS' EXTRA='$EXTRA' COLLECT='$COLLECT' bash benchmarks/transport_quality.sh"
+    --command "CURVE='$CURVE' OUT=$OUT MINUTES=$MINUTES CAMERA=$CAMERA OBJECTS=$OBJECTS OBJECT_SET=$OBJECT_SET WARMUP=$WARMUP PRECISION=$PRECISION SEEDS='$SEEDS' MODELS='$MODELS' EXTRA='$EXTRA' COLLECT='$COLLECT' bash benchmarks/transport_quality.sh"
 fi

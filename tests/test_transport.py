@@ -445,3 +445,25 @@ def test_bad_training_input(small_dataset, tmp_path):
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)
     assert proc.returncode == 2 and "no such file" in proc.stderr
+
+
+def test_eval_data_logs_a_held_out_learning_curve(small_dataset, tmp_path):
+    """--eval-data: the periodic check runs on another dataset's frames and logs each entity's IoU with the time."""
+    held_out = tmp_path / "held-out.h5"
+    slotctl("collect", "--out", held_out, "--episodes", "1", "--steps", "3", "--size", "64", "--seed", "7")
+    run = tmp_path / "run"
+    slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "4", "--eval-every", "2", "--eval-data",
+            held_out, *FAST)
+    rows = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
+    checks = [r for r in rows if "eval_miou_consistent" in r]
+    assert [r["step"] for r in checks] == [2, 4]
+    legend = episodes.Dataset.open(held_out).legend
+    for r in checks:
+        assert r["elapsed_s"] > 0 and (r["eval_iou_hidden"] is None or 0 <= r["eval_iou_hidden"] <= 1)
+        assert all(0 <= r[f"eval_iou_{name}"] <= 1 for name in legend.values())
+    for bad, says in ((["--eval-data", tmp_path / "none.h5", "--eval-every", "2"], "none.h5"),
+                      (["--eval-data", held_out], "--eval-every")):
+        proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "2", *FAST, *bad,
+                       check=False)
+        assert proc.returncode == 2 and says in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert not (tmp_path / "bad" / "latest").exists()

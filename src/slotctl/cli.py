@@ -192,6 +192,8 @@ def train_transport(
     eval_every: int = opt(TRANSPORT_LOOP.eval_every, group=BUDGET, help="Held-out MSE and mIoU every N steps (0: "
                           "never)."),
     ckpt_every: int = _CKPT_EVERY,
+    eval_data: Optional[Path] = opt(TransportRun.eval_data, "--eval-data", group=BUDGET, help="The held-out checks "
+                                    "on this dataset (unseen seeds) with each entity's IoU: a learning curve."),
     slots: Optional[int] = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and "
                                "robot)."),
     recipe: str = opt(TransportRun.recipe, group=MODEL, help="slotctl (today's defaults) or locatello2020: the "
@@ -223,9 +225,8 @@ def train_transport(
     bilevel: Optional[bool] = opt(TransportRun.bilevel, "--bilevel/--no-bilevel", group=ABLATIONS, help=inherited_help(
         "bilevel", "Train only slot attention's last iteration, whose gradient goes straight to the learned slot "
         "init (BO-QSA)")),
-    restarts: int = opt(TRANSPORT_LOOP.restarts, group=TUNING, help="Fresh initialisations (new seed) allowed when "
-                        "the slot masks are still stuck (explain under 8% of the images' colour variance) at "
-                        "--restart-check (0: never; with --init always 0)."),
+    restarts: int = opt(TRANSPORT_LOOP.restarts, group=TUNING, help="Fresh initialisations allowed when the slot "
+                        "masks are stuck (under 8% of the colour variance) at --restart-check (0: never; --init: 0)."),
     restart_check: float = opt(TRANSPORT_LOOP.restart_check, group=TUNING, help="Fraction of the run after an "
                                "initialisation at which the stuck check runs ..."),
     restart_after: int = opt(TRANSPORT_LOOP.restart_after, group=TUNING, help="... but never before this many "
@@ -233,8 +234,7 @@ def train_transport(
     workers: int = opt(TRANSPORT_LOOP.workers, group=TUNING, help="DataLoader worker processes (0 reads in the "
                        "training process)."),
     compile: bool = opt(TRANSPORT_LOOP.compile, "--compile/--no-compile", group=TUNING, help="torch.compile the "
-                        "training step's forward: 4-8 % more steps per minute on a 2-core CPU after 20-50 s of "
-                        "compiling (eager where it cannot compile)."),
+                        "training forward: 4-8 % more steps a minute after 20-50 s of compiling."),
     device: str = _DEVICE,
     precision: str = _PRECISION,
 ):

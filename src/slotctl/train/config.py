@@ -145,6 +145,7 @@ class TransportRun:
     flip: bool | None = None  # mirror a random half of the pairs left-right
     init: Path | None = None  # start from this trained checkpoint's weights (same model), new optimiser state
     recipe: str = "slotctl"  # slotctl (today's defaults) or locatello2020 (the original Slot Attention, RECIPES)
+    eval_data: Path | None = None  # the held-out checks on this dataset's frames (unseen seeds): a learning curve
 
     def flags(self) -> dict:
         """The inherited settings as given, with the recipe's fixed values (a recipe is a set of flags)."""

@@ -272,7 +272,7 @@ class Run:
         if self.dist.main and cfg.eval_every and done % cfg.eval_every == 0:
             ev = {f"eval_{k}": v for k, v in (task.evaluate(self.model, self.dist.device) or {}).items()}
             if ev:
-                self.log.write(step=done, **ev)
+                self.log.write(step=done, elapsed_s=round(self.clock.elapsed, 1), **ev)
                 self.last.update(ev)
                 self.say.evaluated(done, {k[5:]: v for k, v in ev.items()})
 

@@ -124,7 +124,12 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
         refuse_changed(run.out, {**old.meta["train"]}, {**_loop_flags(loop), **{
             k: getattr(loop, k) for k in ("restarts", "restart_check", "restart_after")}})
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=got["max_gap"],
-                         flip=got["flip"], transport_warmup=got["transport_warmup"], key_fade=got["key_fade"])
+                         flip=got["flip"], transport_warmup=got["transport_warmup"], key_fade=got["key_fade"],
+                         eval_data=run.eval_data)
+    if run.eval_data is not None:  # refused now, not at the first check
+        if not loop.eval_every:
+            raise ValueError("--eval-data is what the held-out checks run on: give --eval-every N as well")
+        task.valid_frames()
     lineage = _init_weights(task.model, init, cfg.to_dict(), old.meta if old else None)
     rank = int(os.environ.get("RANK", "0"))
     result = train(task, loop, run.out, progress, {**lineage, "recipe": run.recipe})

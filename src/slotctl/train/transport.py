@@ -53,6 +53,7 @@ class TransportTask:
     seed: int
     max_gap: int | None = None
     flip: bool = False  # mirror a random half of the pairs left-right
+    eval_data: Path | None = None  # held-out checks on this dataset (scenes of unseen seeds) instead of the valid split
     cache: str = "auto"
     transport_warmup: float = 0.0  # fraction of the run without transport, then as much to fade it in
     key_fade: float = 0.0  # fraction of the run with position in the keys, then as much to fade it out
@@ -114,21 +115,35 @@ class TransportTask:
         model.load_state_dict(SlotTransport(self.model_cfg).state_dict())
 
     def valid_frames(self) -> Frames | None:
+        """The held-out check's frames: every frame of --eval-data, else the training file's valid split."""
         if self._valid is None:
-            split = "valid" if self.ds.split("valid") else "train"
-            self._valid = Frames(self.ds, split, "memory", with_masks=True)
+            if self.eval_data is not None:
+                ds = episodes.Dataset.open(self.eval_data)
+                if ds.size != self.ds.size or ds.legend != self.ds.legend:
+                    raise ValueError(f"--eval-data {self.eval_data}: another scene than {self.data} ({ds.size}px, "
+                                     f"{len(ds.legend)} entities against {self.ds.size}px, {len(self.ds.legend)})")
+                self._valid = Frames(ds, "all", "memory", with_masks=True)
+            else:
+                split = "valid" if self.ds.split("valid") else "train"
+                self._valid = Frames(self.ds, split, "memory", with_masks=True)
         return self._valid
 
     @torch.no_grad()
     def evaluate(self, model, device) -> dict:
-        """Quick held-out check during training: MSE and per-image mIoU (with masks) on up to 256 valid frames."""
+        """Quick held-out check during training: MSE and per-image mIoU (with masks) on up to 256 valid frames;
+        with --eval-data also each entity's IoU and the IoU on partly hidden frames (a learning curve)."""
         v = self.valid_frames()
         idx, ep = v.spread(256)
         idx = torch.from_numpy(idx)
         model.eval()
         gt = None if v.masks is None else v.masks[idx]  # imported recordings: the MSE alone
         m = slot_metrics(model, v.images[idx], gt, ep, len(self.ds.legend), device, batch=64)
-        return {k: m[k] for k in ("mse", "miou", "miou_consistent") if m[k] is not None}
+        out = {k: m[k] for k in ("mse", "miou", "miou_consistent") if m[k] is not None}
+        if self.eval_data is not None and gt is not None:
+            hidden = m["visibility"]["hidden"]["all"]  # nan where no entity is partly hidden
+            out["iou_hidden"] = None if hidden != hidden else round(hidden, 4)
+            out.update({f"iou_{name}": round(float(m["entity_iou"][e]), 4) for e, name in self.ds.legend.items()})
+        return out
 
     def picture(self, model, batch, device, path: Path) -> None:
         slot_picture(model, batch[1][:4], device, path)
@@ -137,5 +152,6 @@ class TransportTask:
         return {"model": self.model_cfg.to_dict(), "schedules": {"transport_warmup": self.transport_warmup,
                                                                   "key_fade": self.key_fade},
                 "schedule_steps": self.steps, "max_gap": self.max_gap, "flip": self.flip,
+                "eval_data": None if self.eval_data is None else str(self.eval_data),
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
                             "legend": self.ds.meta["legend"]}}
