@@ -1,5 +1,7 @@
-"""A collected dataset as a robot's recordings would be: per episode, frame_NNNN.png and actions.csv, nothing else
-(no masks, poses or camera). `slotctl import` reads it back like a real robot's. Usage: as_recordings.py DATA OUT"""
+"""A collected dataset as a robot's recordings would be: per episode, frame_NNNN.png and actions.csv and, where the
+dataset has them, robot_NNNN.png (the robot's own silhouette, which a real robot draws from its joints and camera
+calibration); no masks, poses or camera. `slotctl import` reads it back like a real robot's.
+Usage: as_recordings.py DATA OUT [--no-silhouettes]"""
 
 from __future__ import annotations
 
@@ -12,17 +14,20 @@ import numpy as np
 from slotctl import episodes
 
 
-def main(data: str, out: str) -> None:
+def main(data: str, out: str, *flags: str) -> None:
     ds = episodes.Dataset.open(data)
+    silhouettes = ds.has("robot_mask") and "--no-silhouettes" not in flags
     for e in ds.episodes:
         d = Path(out) / f"episode_{e.index:04d}"
         d.mkdir(parents=True, exist_ok=True)
         for t, im in enumerate(ds.read(e, "images")):
             cv2.imwrite(str(d / f"frame_{t:04d}.png"), np.ascontiguousarray(im[:, :, ::-1]))
+        for t, m in enumerate(ds.read(e, "robot_mask") if silhouettes else []):
+            cv2.imwrite(str(d / f"robot_{t:04d}.png"), m * 255)
         rows = (",".join(repr(float(x)) for x in a) for a in ds.read(e, "actions"))
         (d / "actions.csv").write_text("u0,v0,u1,v1\n" + "\n".join(rows) + "\n")
     print(f"{len(ds.episodes)} episodes -> {out}")
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:])

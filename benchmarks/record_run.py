@@ -87,14 +87,15 @@ def learning_curve(folder: Path) -> list[dict]:
 
 
 def plot_curve(curve: list[dict], path: Path) -> None:
-    """Consistent mIoU at each held-out check, a line per run."""
+    """Consistent mIoU at each held-out check against the step, a line per run."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
     from slotctl.viz import line_plot, save_png
 
-    series = {}
+    series, steps = {}, {}
     for r in curve:
         series.setdefault(r["run"], []).append(r["miou_consistent"])
-    save_png(path, line_plot(series, xlabel="held-out check (every --eval-every steps)", ylabel="consistent mIoU"))
+        steps.setdefault(r["run"], []).append(r["step"])
+    save_png(path, line_plot(series, xlabel="training step", ylabel="consistent mIoU (held out)", xs=steps))
 
 
 def main(argv=None) -> int:

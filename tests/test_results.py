@@ -40,3 +40,21 @@ def test_the_report_says_when_the_budgets_differ():
     assert "differ" not in budgets({"train-transport": {"steps": 9, "seconds": 60},
                                     "train-slot-attention": {"steps": 8, "seconds": 60}})
     assert budgets({}) is None
+
+
+def test_a_learning_curve_plots_against_its_steps():
+    """Runs checked at different steps sit at their steps on one x axis: a run that stopped at half the steps of
+    another ends mid-plot."""
+    import numpy as np
+
+    from slotctl.viz import line_plot
+
+    img = line_plot({"short": [0.2, 0.6], "long": [0.1, 0.3]}, xs={"short": [0, 3000], "long": [0, 6000]})
+    h, w, _ = img.shape
+    left, right = 70, 20
+    mid = left + (w - left - right) // 2
+    coloured = lambda col: np.any(img[:, col].astype(int).std(axis=1) > 40)  # noqa: E731  a saturated pixel
+    assert coloured(mid) and coloured(w - right - 1)
+    short_end_rows = np.nonzero(img[:, mid].astype(int).std(axis=1) > 40)[0]
+    long_end_rows = np.nonzero(img[:, w - right - 1].astype(int).std(axis=1) > 40)[0]
+    assert short_end_rows.min() < long_end_rows.min()  # 0.6 at step 3000 drawn above 0.3 at step 6000

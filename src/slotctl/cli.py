@@ -180,6 +180,13 @@ def import_(
             emit_json(result)
 
 
+_EVAL_DATA = opt(TransportRun.eval_data, "--eval-data", group=BUDGET, help="The held-out checks on this dataset "
+                 "(unseen seeds) with each entity's IoU: a learning curve.")
+_ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue/--no-robot-cue", group=MODEL, help=inherited_help(
+    "robot_cue", "Slot 0 is drawn to the robot's own silhouette, which the robot knows from its joints and the "
+    "camera (robot_mask in the episodes; no object labels)"))
+
+
 @app.command("train-transport")
 def train_transport(
     data: Path = arg(..., help="Dataset (.h5 file or folder of shards)."),
@@ -192,13 +199,13 @@ def train_transport(
     eval_every: int = opt(TRANSPORT_LOOP.eval_every, group=BUDGET, help="Held-out MSE and mIoU every N steps (0: "
                           "never)."),
     ckpt_every: int = _CKPT_EVERY,
-    eval_data: Optional[Path] = opt(TransportRun.eval_data, "--eval-data", group=BUDGET, help="The held-out checks "
-                                    "on this dataset (unseen seeds) with each entity's IoU: a learning curve."),
+    eval_data: Optional[Path] = _EVAL_DATA,
     slots: Optional[int] = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and "
                                "robot)."),
     recipe: str = opt(TransportRun.recipe, group=MODEL, help="slotctl (today's defaults) or locatello2020: the "
                       "original Slot Attention autoencoder, the paper's Table I baseline (sampled initial slots, "
                       "position in the keys, no slot frames, no bi-level iterations, no transport)."),
+    robot_cue: Optional[bool] = _ROBOT_CUE,
     batch: int = opt(TRANSPORT_LOOP.batch, group=SCHEDULE, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
     warmup: float = _WARMUP,

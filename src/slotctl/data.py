@@ -17,7 +17,9 @@ CACHE_BYTES = 4 << 30  # splits up to 4 GiB of frames are held in memory; larger
 class Frames:
     """Every frame of a split, addressed by (episode position, frame); in memory when small, else read lazily."""
 
-    def __init__(self, ds: Dataset, split: str, cache: str = "auto", with_masks: bool = False):
+    def __init__(self, ds: Dataset, split: str, cache: str = "auto", with_masks: bool = False,
+                 with_robot: bool = False):
+        """with_robot: the robot's silhouettes too (robot_mask), refused where the dataset lacks them."""
         self.ds, self.episodes = ds, ds.split(split)
         if not self.episodes:
             raise ValueError(f"{ds.path}: split '{split}' holds no episodes")
@@ -26,11 +28,17 @@ class Frames:
         size = ds.size
         nbytes = int(self.lengths.sum()) * size * size * 3
         self.cached = cache == "memory" or (cache == "auto" and nbytes <= CACHE_BYTES)
-        self.images = self.masks = None
+        self.images = self.masks = self.robot = None
+        if with_robot and not ds.has("robot_mask"):
+            raise ValueError(f"{ds.path}: no robot_mask (the robot's own silhouette) in its episodes, which "
+                             "--robot-cue needs; collect it again with this slotctl, or train with --no-robot-cue")
+        self.with_robot = with_robot
         if self.cached:
             self.images = torch.from_numpy(np.concatenate([ds.read(e, "images") for e in self.episodes]))
             if with_masks and ds.has_ground_truth:  # imported recordings have none: masks stay None
                 self.masks = torch.from_numpy(np.concatenate([ds.read(e, "masks") for e in self.episodes]))
+            if with_robot:
+                self.robot = torch.from_numpy(np.concatenate([ds.read(e, "robot_mask") for e in self.episodes]))
         ds.close()  # lazy readers reopen per process (DataLoader workers)
 
     def __len__(self) -> int:
@@ -41,17 +49,19 @@ class Frames:
         idx = np.linspace(0, len(self) - 1, min(n, len(self))).astype(np.int64)
         return idx, np.searchsorted(self.offsets, idx, side="right") - 1
 
-    def get(self, ep: np.ndarray, frame: np.ndarray) -> torch.Tensor:
-        """uint8 (n, H, W, 3) for episode positions ep and frame indices frame."""
+    def get(self, ep: np.ndarray, frame: np.ndarray, name: str = "images") -> torch.Tensor:
+        """uint8 (n, H, W, 3) images, or (n, H, W) robot silhouettes (name robot_mask), for episode positions ep
+        and frame indices frame."""
         if self.cached:
-            return self.images[torch.from_numpy(self.offsets[ep] + frame)]
-        return torch.from_numpy(np.stack([self.ds.read(self.episodes[e], "images", int(f))
-                                          for e, f in zip(ep, frame)]))
+            held = self.images if name == "images" else self.robot
+            return held[torch.from_numpy(self.offsets[ep] + frame)]
+        return torch.from_numpy(np.stack([self.ds.read(self.episodes[e], name, int(f)) for e, f in zip(ep, frame)]))
 
 
 class PairBatches(torch.utils.data.Dataset):
     """Item `step` -> (src, tgt) uint8 (B, H, W, 3): B random frame pairs, each from one episode, |s - t| <= max_gap;
-    with flip, a random half of the pairs mirrored left-right (both images of a pair alike)."""
+    with flip, a random half of the pairs mirrored left-right (both images of a pair alike). Frames read with_robot
+    add the robot's silhouettes: (src, tgt, robot (2B, H, W), src's then tgt's)."""
 
     def __init__(self, frames: Frames, batch: int, seed: int, rank: int = 0, max_gap: int | None = None,
                  flip: bool = False):
@@ -71,14 +81,15 @@ class PairBatches(torch.utils.data.Dataset):
         t = lo + (rng.random(self.batch) * (hi - lo + 1)).astype(np.int64)
         return ep, s, t
 
-    def __getitem__(self, step: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def __getitem__(self, step: int) -> tuple[torch.Tensor, ...]:
         ep, s, t = self.indices(step)
-        src, tgt = self.frames.get(ep, s), self.frames.get(ep, t)
-        if not self.flip:
-            return src, tgt
-        mirror = torch.from_numpy(np.random.default_rng([self.seed, step, self.rank, 1]).random(self.batch) < 0.5)
-        mirror = mirror[:, None, None, None]
-        return torch.where(mirror, src.flip(2), src), torch.where(mirror, tgt.flip(2), tgt)
+        out = [self.frames.get(ep, s), self.frames.get(ep, t)]
+        if self.frames.with_robot:
+            out += [self.frames.get(ep, s, "robot_mask")[..., None], self.frames.get(ep, t, "robot_mask")[..., None]]
+        if self.flip:
+            mirror = torch.from_numpy(np.random.default_rng([self.seed, step, self.rank, 1]).random(self.batch) < 0.5)
+            out = [torch.where(mirror[:, None, None, None], x.flip(2), x) for x in out]
+        return tuple(out[:2]) if len(out) == 2 else (out[0], out[1], torch.cat(out[2:])[..., 0])
 
 
 def to_float(images: torch.Tensor, device, channels_last: bool = True) -> torch.Tensor:

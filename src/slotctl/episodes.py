@@ -27,8 +27,11 @@ ARRAYS = {  # name: (dtype, per-frame shape from (H, W, N), frames offset: T+1 -
     "object_pos": (np.float32, lambda h, w, n: (n, 3), 1),
     "object_quat": (np.float32, lambda h, w, n: (n, 4), 1),
     "eef_pos": (np.float32, lambda h, w, n: (3,), 1),
+    "robot_mask": (np.uint8, lambda h, w, n: (h, w), 1),
 }
 GROUND_TRUTH = ("masks", "object_pos", "object_quat", "eef_pos")  # absent from files with ground_truth = false
+# optional in any file: the robot's own silhouette, drawn from its kinematics and the camera (files before it lack it)
+OPTIONAL = ("robot_mask",)
 JSON_ATTRS = ("scene", "camera", "legend", "env_args", "versions")
 _DEMO = re.compile(r"^demo_(\d+)$")
 
@@ -107,7 +110,7 @@ def _write_episode(g: h5py.Group, index: int, arrays: dict[str, np.ndarray], att
 def write_part(path: Path, index: int, arrays: dict[str, np.ndarray], attrs: dict) -> None:
     """Write one finished episode as a self-contained part file (atomic)."""
     with _atomic_h5(path) as f:
-        _write_episode(f.create_group(f"data/{demo_key(index)}"), index, {name: arrays[name] for name in ARRAYS},
+        _write_episode(f.create_group(f"data/{demo_key(index)}"), index, arrays,
                        {"seed": attrs["seed"], "object_names": json.dumps(attrs["object_names"])})
 
 
@@ -136,15 +139,16 @@ def merge(path: Path, meta: dict, sources: dict[int, Path]) -> None:
 
 
 def write_recorded(path: Path, meta: dict, episodes) -> int:
-    """A complete dataset without ground truth (`ground_truth = false`) from an iterable of (images (T+1, S, S, 3)
-    uint8, actions (T, 4) float32, attrs) per episode, meta["episodes_total"] of them, written atomically: an error
-    raised while the iterable runs leaves nothing at path. Returns the number of episodes written."""
+    """A complete dataset without ground truth (`ground_truth = false`) from an iterable of ({images (T+1, S, S, 3)
+    uint8, actions (T, 4) float32[, robot_mask (T+1, S, S) uint8]}, attrs) per episode, meta["episodes_total"] of
+    them, written atomically: an error raised while the iterable runs leaves nothing at path. Returns the number of
+    episodes written."""
     with _atomic_h5(path) as f:
         _set_root_attrs(f, {**meta, "ground_truth": False}, complete=True)
         data = f.create_group("data")
         n = 0
-        for n, (images, actions, attrs) in enumerate(episodes, start=1):
-            _write_episode(data.create_group(demo_key(n - 1)), n - 1, {"images": images, "actions": actions}, attrs)
+        for n, (arrays, attrs) in enumerate(episodes, start=1):
+            _write_episode(data.create_group(demo_key(n - 1)), n - 1, arrays, attrs)
         if n == 0:
             raise DatasetError(f"{path}: no episodes to write")
         data.attrs["total"] = n
@@ -272,8 +276,13 @@ class Dataset:
         return f["data"][ep.key]
 
     def read(self, ep: Episode, name: str, index=slice(None)) -> np.ndarray:
-        """One array of an episode (or frames of it): images, actions, masks, object_pos, object_quat, eef_pos."""
+        """One array of an episode (or frames of it): images, actions, masks, object_pos, object_quat, eef_pos,
+        robot_mask."""
         return self._group(ep)[name][index]
+
+    def has(self, name: str) -> bool:
+        """Whether every episode stores array `name` (an OPTIONAL one may be missing from older files)."""
+        return all(name in self._group(ep) for ep in self.episodes)
 
     def length(self, ep: Episode) -> int:
         """Number of pushes T (the episode has T + 1 frames)."""
@@ -346,7 +355,7 @@ def summary(path: str | os.PathLike) -> dict:
         "objects": ds.meta["legend"], "object_set": scene["object_set"], "camera": scene["camera"],
         "image_size": scene["size"], "seed": scene["seed"], "directed": scene["directed"],
         "retract": bool(scene.get("retract", False)), "shard": ds.meta.get("shard"),
-        "ground_truth": ds.has_ground_truth, "source": ds.meta.get("source"),
+        "ground_truth": ds.has_ground_truth, "robot_mask": ds.has("robot_mask"), "source": ds.meta.get("source"),
         "versions": ds.meta.get("versions"), "size_bytes": on_disk,
     }
     ds.close()
@@ -382,7 +391,8 @@ def _check_episode(g: h5py.Group, key: str, size: int, n_obj: int, legend_max: i
         if name in absent:
             continue
         if name not in g:
-            problems.append(f"{key}: missing '{name}'")
+            if name not in OPTIONAL:
+                problems.append(f"{key}: missing '{name}'")
             continue
         d = g[name]
         want = (t + extra, *shape(size, size, n_obj))
@@ -394,6 +404,8 @@ def _check_episode(g: h5py.Group, key: str, size: int, n_obj: int, legend_max: i
             problems.append(f"{key}/{name}: contains NaN or infinity")
     if "actions" in arrays and (arrays["actions"].min() < 0 or arrays["actions"].max() > 1):
         problems.append(f"{key}/actions: values outside [0, 1]")
+    if "robot_mask" in arrays and arrays["robot_mask"].max() > 1:
+        problems.append(f"{key}/robot_mask: values other than 0 and 1")
     if "masks" in arrays and arrays["masks"].max() > legend_max:
         problems.append(f"{key}/masks: id {arrays['masks'].max()} not in the legend (max {legend_max})")
     return problems

@@ -2,7 +2,9 @@
 
 SRC/<episode>/frame_0000.png .. frame_T.png (or .jpg), or SRC/<episode>/episode.mp4, beside SRC/<episode>/actions.csv
 with the header u0,v0,u1,v1 and T rows: the push from I_t to I_t+1 in normalised image coordinates
-(docs/episode-format.md). Episodes are taken in name order. Every problem is a one-line RecordingError naming the file.
+(docs/episode-format.md). Optionally robot_0000.png .. robot_T.png: the robot's own silhouette in each frame (non-zero
+where it draws itself), in every episode or in none. Episodes are taken in name order. Every problem is a one-line
+RecordingError naming the file.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ if TYPE_CHECKING:
 HEADER = ["u0", "v0", "u1", "v1"]
 VIDEO = "episode.mp4"
 FRAME = re.compile(r"^frame_(\d+)\.(png|jpe?g)$", re.IGNORECASE)
+SILHOUETTE = re.compile(r"^robot_(\d+)\.png$", re.IGNORECASE)
 SIZES = (32, 256)  # the image sides the models take, as collect's --size
 
 
@@ -86,11 +89,11 @@ def read_actions(path: Path) -> np.ndarray:
     return a
 
 
-def _frame_files(folder: Path) -> list[Path]:
-    found = sorted(((int(m.group(1)), p) for p in folder.iterdir() if (m := FRAME.match(p.name))))
+def _frame_files(folder: Path, pattern: re.Pattern = FRAME, name: str = "frame") -> list[Path]:
+    found = sorted(((int(m.group(1)), p) for p in folder.iterdir() if (m := pattern.match(p.name))))
     for want, (got, p) in enumerate(found):
         if got != want:
-            raise RecordingError(f"{folder}: frame_{want:04d} is missing (the frames run from frame_0000 without gaps)")
+            raise RecordingError(f"{folder}: {name}_{want:04d} is missing (they run from {name}_0000 without gaps)")
     return [p for _, p in found]
 
 
@@ -151,15 +154,41 @@ def _fit(frames: list[np.ndarray], where: Path, size: int | None) -> np.ndarray:
                      for f in frames]).astype(np.uint8)
 
 
-def read_episode(folder: Path, size: int | None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """(images (T+1, S, S, 3) uint8, actions (T, 4) float32, the recorded (width, height)) of one episode folder."""
+def read_silhouettes(folder: Path, n: int, shape: tuple[int, int], size: int) -> np.ndarray | None:
+    """(T+1, S, S) uint8 robot silhouettes (1 where non-zero) from robot_NNNN.png, resized nearest; None if none."""
+    import cv2
+    import numpy as np
+
+    files = _frame_files(folder, SILHOUETTE, "robot")
+    if not files:
+        return None
+    if len(files) != n:
+        raise RecordingError(f"{folder}: {len(files)} robot_NNNN.png silhouettes for {n} frames (one per frame)")
+    out = []
+    for p in files:
+        m = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        if m is None or m.shape != shape:
+            raise RecordingError(f"{p}: {'unreadable' if m is None else f'{m.shape[1]}x{m.shape[0]}'}; a silhouette "
+                                 f"is a grey or black-and-white PNG the size of its frame ({shape[1]}x{shape[0]})")
+        out.append(cv2.resize((m > 0).astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST))
+    return np.stack(out)
+
+
+def read_episode(folder: Path, size: int | None) -> tuple[dict, tuple[int, int]]:
+    """({images (T+1, S, S, 3) uint8, actions (T, 4) float32[, robot_mask (T+1, S, S) uint8]}, the recorded (width,
+    height)) of one episode folder."""
     actions = read_actions(folder / "actions.csv")
     frames, where = read_frames(folder)
     if len(frames) != len(actions) + 1:
         raise RecordingError(f"{where}: {len(frames)} frames for {len(actions)} pushes in {folder / 'actions.csv'} "
                              f"(an episode of T pushes has T + 1 frames)")
     h, w, _ = frames[0].shape
-    return _fit(frames, where, size), actions, (w, h)
+    images = _fit(frames, where, size)
+    arrays = {"images": images, "actions": actions}
+    robot = read_silhouettes(folder, len(frames), (h, w), images.shape[1])
+    if robot is not None:
+        arrays["robot_mask"] = robot
+    return arrays, (w, h)
 
 
 def scene_meta(cfg: ImportConfig, size: int, n_episodes: int) -> dict:
@@ -178,7 +207,8 @@ def import_episodes(cfg: ImportConfig, progress=None) -> dict:
     cfg.validate()
     dirs = episode_dirs(cfg.src)
     first = read_episode(dirs[0], cfg.size)
-    size, (w, h) = first[0].shape[1], first[2]
+    size, (w, h) = first[0]["images"].shape[1], first[1]
+    with_robot = "robot_mask" in first[0]
     notes = []
     if cfg.size is not None and (w, h) != (size, size):
         notes.append(f"resized {w}x{h} -> {size}x{size} (area interpolation"
@@ -189,7 +219,12 @@ def import_episodes(cfg: ImportConfig, progress=None) -> dict:
         if progress is not None:
             progress(0, len(dirs), 0)
         for i, d in enumerate(dirs):
-            images, actions, recorded = first if i == 0 else read_episode(d, cfg.size)
+            arrays, recorded = first if i == 0 else read_episode(d, cfg.size)
+            images, actions = arrays["images"], arrays["actions"]
+            if ("robot_mask" in arrays) != with_robot:
+                raise RecordingError(f"{d}: {'has' if not with_robot else 'lacks'} robot_NNNN.png silhouettes and "
+                                     f"{dirs[0].name} {'lacks' if not with_robot else 'has'} them; give them in every "
+                                     "episode or in none")
             if images.shape[1] != size:
                 raise RecordingError(f"{d}: frames are {recorded[0]}x{recorded[1]}, the first episode's {w}x{h}; "
                                      "every episode needs one size (pass --size N to resize them all)")
@@ -197,7 +232,7 @@ def import_episodes(cfg: ImportConfig, progress=None) -> dict:
             counts["frames"] += len(images)
             if progress is not None:
                 progress(i + 1, len(dirs), counts["pushes"])
-            yield images, actions, {"source": d.name, "recorded_size": list(recorded)}
+            yield arrays, {"source": d.name, "recorded_size": list(recorded)}
 
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
     n = episodes.write_recorded(cfg.out, scene_meta(cfg, size, len(dirs)), each())
@@ -205,4 +240,4 @@ def import_episodes(cfg: ImportConfig, progress=None) -> dict:
     splits = {s: len(ds.split(s)) for s in ("train", "valid")}
     ds.close()
     return {"path": str(cfg.out), "episodes": n, "pushes": counts["pushes"], "frames": counts["frames"],
-            "image_size": size, "splits": splits, "ground_truth": False, "notes": notes}
+            "image_size": size, "splits": splits, "ground_truth": False, "robot_mask": with_robot, "notes": notes}

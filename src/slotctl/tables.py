@@ -33,6 +33,8 @@ def print_dataset_summary(s: dict) -> None:
         ("seed / directed", f"{s['seed']} / {s['directed']}" + (", arm retracted" if s.get("retract") else "")),
         ("ground truth", "masks, object poses, pusher position" if s.get("ground_truth", True) else
          f"none (imported from {s.get('source')}): evaluate reports MSE, not mIoU; no --sim"),
+        ("robot silhouette", "yes (train-transport --robot-cue can use it)" if s.get("robot_mask") else
+         "none (older or imported without robot_NNNN.png: no --robot-cue)"),
         ("versions", ", ".join(f"{k} {v}" for k, v in (s.get("versions") or {}).items())),
         ("size on disk", _bytes(s["size_bytes"])),
     ]

@@ -80,29 +80,37 @@ def draw_points(img: np.ndarray, points) -> np.ndarray:
     return out
 
 
-def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = "", size=(640, 400)) -> np.ndarray:
-    """A plain line chart (uint8 RGB) of named series against 1..n, axes with tick labels, a legend."""
+def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = "", size=(640, 400),
+              xs: dict[str, list[float]] | None = None) -> np.ndarray:
+    """A plain line chart (uint8 RGB) of named series against 1..n, or against their own x values (xs), axes with
+    tick labels, a legend."""
     import cv2
 
     w, h = size
     img = np.full((h, w, 3), 255, np.uint8)
     left, right, top, bottom = 70, 20, 30, 50
-    n = max(len(v) for v in series.values())
+    xs = xs or {name: list(range(1, len(v) + 1)) for name, v in series.items()}
+    xlo = min(min(xs[n]) for n in series)
+    xhi = max(max(xs[n]) for n in series)
     ymax = max(max(v) for v in series.values()) * (1.15 + 0.1 * len(series)) or 1.0  # headroom for the legend
-    x = lambda i: int(left + (i - 1) / max(n - 1, 1) * (w - left - right))  # noqa: E731
+    x = lambda u: int(left + (u - xlo) / max(xhi - xlo, 1e-9) * (w - left - right))  # noqa: E731
     y = lambda v: int(h - bottom - v / ymax * (h - top - bottom))  # noqa: E731
     font, grey = cv2.FONT_HERSHEY_SIMPLEX, (90, 90, 90)
     cv2.line(img, (left, h - bottom), (w - right, h - bottom), grey, 1)
     cv2.line(img, (left, top), (left, h - bottom), grey, 1)
-    for i in range(1, n + 1):
-        cv2.putText(img, str(i), (x(i) - 4, h - bottom + 16), font, 0.4, grey, 1, cv2.LINE_AA)
+    ticks = sorted({u for n in series for u in xs[n]})
+    if len(ticks) > 10:  # many x values: five evenly spaced ticks
+        ticks = np.linspace(xlo, xhi, 5).tolist()
+    for u in ticks:
+        label = f"{u:g}" if abs(u) < 1e5 else f"{u:.2e}"
+        cv2.putText(img, label, (x(u) - 4 * len(label) // 2, h - bottom + 16), font, 0.4, grey, 1, cv2.LINE_AA)
     for f in np.linspace(0, 1, 5):
         cv2.putText(img, f"{f * ymax:.4f}", (4, y(f * ymax) + 4), font, 0.35, grey, 1, cv2.LINE_AA)
     cv2.putText(img, xlabel, (w // 2 - 50, h - 12), font, 0.45, grey, 1, cv2.LINE_AA)
     cv2.putText(img, ylabel, (4, 12), font, 0.45, grey, 1, cv2.LINE_AA)
     for s, (name, vals) in enumerate(series.items()):
         c = tuple(int(v) for v in PALETTE[2 + s % (len(PALETTE) - 2)])
-        pts = np.array([[x(i + 1), y(v)] for i, v in enumerate(vals)], np.int32)
+        pts = np.array([[x(u), y(v)] for u, v in zip(xs[name], vals)], np.int32)
         cv2.polylines(img, [pts], False, c, 2, cv2.LINE_AA)
         for p in pts:
             cv2.circle(img, tuple(int(q) for q in p), 3, c, -1, cv2.LINE_AA)

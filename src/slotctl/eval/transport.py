@@ -41,18 +41,20 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     model = load_transport(ck).to(device)
     if ds.size != model.cfg.image_size:
         raise ValueError(f"{data}: images are {ds.size}px but {ck.path} was trained on {model.cfg.image_size}px")
-    frames = Frames(ds, split, "memory", with_masks=True)
+    cue = model.cfg.robot_cue and ds.has("robot_mask")  # without silhouettes a cue model's slot 0 is one more slot
+    frames = Frames(ds, split, "memory", with_masks=True, with_robot=cue)
     episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)
     net, why = lpips_model()
     dev = torch.device(device)
     torch.manual_seed(0)  # --recipe locatello2020 samples its initial slots: the same draws at every evaluation
-    m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net)
+    m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net,
+                     robot=frames.robot)
     if picture is not None:
         _picture(model, frames, dev, picture)
     masks = frames.masks is not None
     return {"kind": "transport", "checkpoint": str(ck.path), "data": str(data), "split": split,
             "precision": precision.active(dev),
-            "transport": model.cfg.transport, "step": ck.meta["step"], "mse": round(m["mse"], 6),
+            "transport": model.cfg.transport, "robot_cue": cue, "step": ck.meta["step"], "mse": round(m["mse"], 6),
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
             "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
             "miou_error": None if masks else NO_MASKS.format(data=data),
@@ -81,4 +83,5 @@ def _round(x: float | None) -> float | None:
 def _picture(model, frames: Frames, device, path: Path, n: int = 6) -> None:
     """Frames spread evenly over the split, with their ground truth."""
     idx = torch.from_numpy(frames.spread(n)[0])
-    slot_picture(model, frames.images[idx], device, path, None if frames.masks is None else frames.masks[idx])
+    slot_picture(model, frames.images[idx], device, path, None if frames.masks is None else frames.masks[idx],
+                 None if frames.robot is None else frames.robot[idx])

@@ -30,6 +30,7 @@ class TransportConfig:
     rec_kernel: int = 1  # f_rec's first kernel: 1 per pixel, 3 with a 3x3 context
     sampled_init: bool = False  # slots drawn per image from one learned Gaussian (Locatello et al.); False: K vectors
     transport_variant: str = "target-masks"  # how I_hat_T is made from the transported maps (TRANSPORT_VARIANTS)
+    robot_cue: bool = False  # slot 0 is drawn to the robot's own silhouette (the episodes' robot_mask) where given
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,

@@ -77,9 +77,10 @@ class SlotAttention(nn.Module):
         self.gru = nn.GRUCell(dim, dim)
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, dim))
 
-    def forward(self, x: torch.Tensor, keys: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, keys: torch.Tensor | None = None,
+                bias: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """x (B, N, in_dim) -> slots (B, K, dim), attention (B, K, N) of the last iteration. k = to_k(keys), v = to_v(x);
-        keys (same shape as x) defaults to x."""
+        keys (same shape as x) defaults to x; bias (B, K, N), where given, is added to every iteration's logits."""
         b = x.shape[0]
         x = self.norm_in(x)
         k, v = self.to_k(x if keys is None else self.norm_in(keys)), self.to_v(x)
@@ -94,7 +95,8 @@ class SlotAttention(nn.Module):
                 slots = slots.detach() + init - init.detach()
             prev = slots
             q = self.to_q(self.norm_slots(slots)) * self.dim ** -0.5
-            attn = torch.softmax(torch.einsum("bkd,bnd->bkn", q, k), dim=1) + self.eps
+            logits = torch.einsum("bkd,bnd->bkn", q, k)
+            attn = torch.softmax(logits if bias is None else logits + bias.to(logits.dtype), dim=1) + self.eps
             weights = attn / attn.sum(dim=-1, keepdim=True)
             updates = torch.einsum("bkn,bnd->bkd", weights, v)
             slots = self.gru(updates.reshape(-1, self.dim), prev.reshape(-1, self.dim)).reshape(b, -1, self.dim)

@@ -133,6 +133,33 @@ def slot_masks(logits: torch.Tensor) -> torch.Tensor:
     return torch.softmax(logits.float(), dim=1).to(logits.dtype)
 
 
+class RobotCue(nn.Module):
+    """Slot 0 is the robot's: logits of slot 0 += a r - b (1 - r), r the robot's own silhouette (B, H, W) in [0, 1]
+    pooled to the logits' grid, a and b learned (softplus), in slot attention (B, K, N) and in f_dec's alpha (B, K, 1,
+    H, W). Without a silhouette (None) nothing is added: slot 0 is then one more slot."""
+
+    def __init__(self):
+        super().__init__()
+        self.attn_gain = nn.Parameter(torch.full((2,), 2.0))  # softplus(2) = 2.1: [a, b] for slot attention
+        self.alpha_gain = nn.Parameter(torch.full((2,), 2.0))  # and for f_dec's alpha logits
+
+    @staticmethod
+    def _bias(r: torch.Tensor, gain: torch.Tensor, k: int) -> torch.Tensor:
+        """(B, *S) silhouette -> (B, K, *S) logits: a r - b (1 - r) on slot 0, 0 on the others."""
+        a, b = nn.functional.softplus(gain)
+        first = (a * r - b * (1 - r))[:, None]
+        return torch.cat([first, first.new_zeros(first.shape[0], k - 1, *first.shape[2:])], dim=1)
+
+    def attention(self, robot: torch.Tensor, side: int, k: int) -> torch.Tensor:
+        """(B, H, W) -> (B, K, side * side): the bias on slot attention's logits over f_enc's side x side tokens."""
+        r = nn.functional.adaptive_avg_pool2d(robot[:, None].float(), side)[:, 0]
+        return self._bias(r.flatten(1), self.attn_gain, k)
+
+    def alpha(self, robot: torch.Tensor, k: int) -> torch.Tensor:
+        """(B, H, W) -> (B, K, 1, H, W): the bias on f_dec's alpha logits."""
+        return self._bias(robot.float(), self.alpha_gain, k)[:, :, None]
+
+
 class SlotTransport(nn.Module):
     """Slots z_{1:K} of an image, per-slot masks M^i and reconstructions R^i; with a source image, the transport."""
 
@@ -146,22 +173,37 @@ class SlotTransport(nn.Module):
         self.f_dec = Decoder(cfg)
         self.f_rec = Reconstructor(cfg)
         self.apply(_glorot)
+        self.robot_cue = RobotCue() if cfg.robot_cue else None
         if cfg.slot_frames:
             h = cfg.image_size // 2
             self.register_buffer("token_coords", centres(h, h).flatten(0, 1), persistent=False)
 
-    def slots(self, img: torch.Tensor) -> torch.Tensor:
+    def _cue(self, robot: torch.Tensor | None) -> RobotCue | None:
+        """The robot cue where the model has one and a silhouette (B, H, W) is given, else None."""
+        return self.robot_cue if robot is not None and self.robot_cue is not None else None
+
+    def slots(self, img: torch.Tensor, robot: torch.Tensor | None = None) -> torch.Tensor:
         """z_{1:K} (B, K, cfg.z_dim) of images (B, 3, H, W) in [0, 1]; with slot_frames [z, p, s], the frame from
-        the last iteration's attention over f_enc's tokens."""
+        the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for cfg.robot_cue."""
         w, w_keys = self.f_enc(img)
-        z, attn = self.f_slot(w, keys=w_keys)
+        cue = self._cue(robot)
+        bias = None if cue is None else cue.attention(robot, img.shape[-1] // 2, self.cfg.num_slots)
+        z, attn = self.f_slot(w, keys=w_keys, bias=bias)
         if not self.cfg.slot_frames:
             return z
         return torch.cat([z, frames(attn, self.token_coords)], dim=-1)
 
-    def decode(self, slots: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W)."""
+    def alpha(self, slots: torch.Tensor, robot: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """f_dec's maps Phi^i and alpha logits, the robot cue added to slot 0's where a silhouette is given."""
         phi, logits = self.f_dec(slots)
+        cue = self._cue(robot)
+        if cue is not None:
+            logits = logits + cue.alpha(robot, self.cfg.num_slots).to(logits.dtype)
+        return phi, logits
+
+    def decode(self, slots: torch.Tensor, robot: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W)."""
+        phi, logits = self.alpha(slots, robot)
         masks = slot_masks(logits)
         rgb = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
         return {"masks": masks, "rgb": rgb, "recon": self._render(phi, masks, rgb), "phi": phi}
@@ -173,21 +215,24 @@ class SlotTransport(nn.Module):
             return self.f_rec((masks * phi).sum(dim=1, keepdim=True))[:, 0]
         return compose(self.f_rec(phi) if rgb is None else rgb, masks)
 
-    def forward(self, img: torch.Tensor, tgt: torch.Tensor | None = None, mix: float = 1.0) -> dict[str, torch.Tensor]:
-        """One image (B, 3, H, W) in [0, 1]: its slots and own reconstruction (inference). With tgt: `pair`."""
+    def forward(self, img: torch.Tensor, tgt: torch.Tensor | None = None, mix: float = 1.0,
+                robot: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """One image (B, 3, H, W) in [0, 1]: its slots and own reconstruction (inference). With tgt: `pair`.
+        robot: the robot's silhouettes (B, H, W) of img ((2B, H, W), src's then tgt's, with tgt)."""
         if tgt is not None:
-            return self.pair(img, tgt, mix)
-        z = self.slots(img)
-        return {**self.decode(z), "slots": z}
+            return self.pair(img, tgt, mix, robot)
+        z = self.slots(img, robot)
+        return {**self.decode(z, robot), "slots": z}
 
-    def pair(self, src: torch.Tensor, tgt: torch.Tensor, mix: float = 1.0) -> dict[str, torch.Tensor]:
+    def pair(self, src: torch.Tensor, tgt: torch.Tensor, mix: float = 1.0,
+             robot: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Both images of a pair (B, 3, H, W) encoded in one batch; each reconstructed from the other's transported
         features (or from its own slots when cfg.transport is off). mix in [0, 1] fades the transport in:
         Phi = Phi_own + mix (Phi_transported - Phi_own), and with source-masks the composing masks alike.
         Returns recon_s, recon_t and the masks."""
         b = src.shape[0]
-        z = self.slots(torch.cat([src, tgt]))
-        phi, logits = self.f_dec(z)
+        z = self.slots(torch.cat([src, tgt]), robot)
+        phi, logits = self.alpha(z, robot)
         masks = slot_masks(logits)
         comp = masks  # the masks each image's reconstruction is composed with
         if self.cfg.transport and mix > 0:

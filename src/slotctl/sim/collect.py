@@ -40,7 +40,7 @@ def run_episode(scene, pusher, sampler, seed: int, steps: int) -> dict[str, np.n
     """Reset to a seeded layout, then `steps` sampled pushes; frames rendered once each, after the scene settles."""
     rng = np.random.default_rng(seed)
     scene.reset(rng)
-    out = {k: [] for k in ("images", "masks", "object_pos", "object_quat", "eef_pos", "actions")}
+    out = {k: [] for k in ("images", "masks", "object_pos", "object_quat", "eef_pos", "robot_mask", "actions")}
 
     def record():
         rgb, mask = scene.render()
@@ -50,6 +50,7 @@ def run_episode(scene, pusher, sampler, seed: int, steps: int) -> dict[str, np.n
         out["object_pos"].append(pos)
         out["object_quat"].append(quat)
         out["eef_pos"].append(scene.eef_pos())
+        out["robot_mask"].append(scene.robot_silhouette())
 
     record()
     for _ in range(steps):

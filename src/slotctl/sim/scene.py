@@ -78,6 +78,20 @@ class Scene:
         mask = np.where(geom, self.geom_entity[np.clip(ids, 0, None)], 0).astype(np.uint8)
         return rgb, mask
 
+    def robot_silhouette(self) -> np.ndarray:
+        """uint8 (H, W): 1 where the robot's own geoms (arm and pusher, as drawn) fall in the recording camera, the
+        objects and the table left out: what a robot knows of its image from its kinematics and calibration alone."""
+        r = self.renderer
+        robot_only = mujoco.MjvOption()
+        robot_only.geomgroup[:] = (0, 0, 1, 0, 0, 0)  # low_poly_arm draws the arm's geoms in group 2, nothing else
+        r.enable_segmentation_rendering()
+        r.update_scene(self.data, camera=self.cam_id, scene_option=robot_only)
+        seg = r.render()
+        r.disable_segmentation_rendering()
+        ids, kinds = seg[..., 0], seg[..., 1]
+        geom = (kinds == mujoco.mjtObj.mjOBJ_GEOM) & (ids >= 0)
+        return (geom & (self.geom_entity[np.clip(ids, 0, None)] == 1)).astype(np.uint8)
+
     # --- state ---------------------------------------------------------------------------------------
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World positions (N, 3) and quaternions wxyz (N, 4) of the objects."""

@@ -91,6 +91,7 @@ INHERITED = {
     "dec_upsamples": Inherited(TransportConfig.dec_upsamples),
     "slot_frames": Inherited(TransportConfig.slot_frames),
     "bilevel": Inherited(TransportConfig.bilevel),
+    "robot_cue": Inherited(TransportConfig.robot_cue),
     "transport_variant": Inherited(TransportConfig.transport_variant, flag=False),
     "transport_warmup": Inherited(SCHEDULES["transport_warmup"], fine_tune=0.0),  # a fine-tune's slots already bind
     "key_fade": Inherited(SCHEDULES["key_fade"], fine_tune=0.0),
@@ -140,6 +141,7 @@ class TransportRun:
     dec_upsamples: int | None = None
     slot_frames: bool | None = None
     bilevel: bool | None = None
+    robot_cue: bool | None = None  # slot 0 drawn to the robot's own silhouette (needs robot_mask in the data)
     transport_warmup: float | None = None
     key_fade: float | None = None
     flip: bool | None = None  # mirror a random half of the pairs left-right

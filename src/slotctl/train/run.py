@@ -67,14 +67,19 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     if ck is None:
         return {}
     theirs = ck.meta.get("model") or {}
-    diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items() if theirs.get(k, v) != v]
+    added = ("robot_cue",) if cfg.get("robot_cue") and not theirs.get("robot_cue") else ()  # its gains start fresh
+    diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items() if theirs.get(k, v) != v and k not in added]
     if diff:
         raise ValueError(f"--init {ck.path}: another model shape than this run's: {', '.join(diff)}; pass the flags "
                          "it was trained with")
     try:
-        model.load_state_dict({k[len(prefix):]: v for k, v in ck.model.items() if k.startswith(prefix)})
+        got = model.load_state_dict({k[len(prefix):]: v for k, v in ck.model.items() if k.startswith(prefix)},
+                                    strict=not added)
     except RuntimeError as exc:
         raise ValueError(f"--init {ck.path}: its weights do not fit this run's model ({str(exc).splitlines()[0][:120]})")
+    if added and (got.unexpected_keys or any(not k.startswith("robot_cue.") for k in got.missing_keys)):
+        raise ValueError(f"--init {ck.path}: its weights do not fit this run's model (missing "
+                         f"{got.missing_keys[:3]}, unexpected {got.unexpected_keys[:3]})")
     return {"init_from": {"path": str(ck.path), "fingerprint": ck.fingerprint, "step": ck.meta["step"],
                           "dataset": (ck.meta.get("dataset") or {}).get("path")}}
 
@@ -114,7 +119,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     # a fine-tune starts from slots that already bind, the original recipe has none: no stuck restarts
     if init is not None or (old is not None and "init_from" in old.meta) or run.recipe != "slotctl":
         loop = replace(loop, restarts=0)
-    model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant")}
+    model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant", "robot_cue")}
     cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
                           num_slots=run.slots if run.slots is not None else meta["scene"]["objects"] + 2,
                           sampled_init=recipe.get("sampled_init", False), **model)

@@ -66,7 +66,7 @@ class TransportTask:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but the model is for {self.model_cfg.image_size}px")
         torch.manual_seed(self.seed)
         self.model = SlotTransport(self.model_cfg)
-        self.frames = Frames(self.ds, "train", self.cache)
+        self.frames = Frames(self.ds, "train", self.cache, with_robot=self.model_cfg.robot_cue)
         self._valid = None
         self.fingerprint = self.ds.fingerprint()
         # N of each schedule, once the run is planned; a schedule that is off (0) is off from the first step
@@ -81,11 +81,12 @@ class TransportTask:
 
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
-        src, tgt = (to_float(b, device) for b in batch)
+        src, tgt = (to_float(b, device) for b in batch[:2])
+        robot = batch[2].to(device) if len(batch) > 2 else None  # the robot's silhouettes (--robot-cue)
         mix = transport_mix(step, self.steps["transport_warmup"])  # the model ignores it under --no-transport
         kp = key_pos(step, self.steps["key_fade"])
         self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
-        out = model(src, tgt, mix=mix)  # through DDP's forward when distributed, so gradients are all-reduced
+        out = model(src, tgt, mix=mix, robot=robot)  # through DDP's forward when distributed, so gradients are all-reduced
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         logs = {"transport_mix": round(mix, 4)} if self.model_cfg.transport else {}
         return loss, ({**logs, "key_pos": round(kp, 4)} if self.key_fade and not self.model_cfg.key_position else logs)
@@ -100,9 +101,11 @@ class TransportTask:
         model.eval()
         parts = []
         for i in range(0, len(idx), 64):
-            img = to_float(f.get(ep[i:i + 64], idx[i:i + 64] - f.offsets[ep[i:i + 64]]), device)
+            e, t = ep[i:i + 64], idx[i:i + 64] - f.offsets[ep[i:i + 64]]
+            img = to_float(f.get(e, t), device)
+            robot = f.get(e, t, "robot_mask").to(device) if f.with_robot else None
             with precision.autocast(device):
-                masks = model(img)["masks"]
+                masks = model(img, robot=robot)["masks"]
             parts.append(colour_explained(img.float(), masks.float()))
         explained = float(torch.cat(parts).mean())
         if explained >= STUCK_EXPLAINED:
@@ -122,10 +125,10 @@ class TransportTask:
                 if ds.size != self.ds.size or ds.legend != self.ds.legend:
                     raise ValueError(f"--eval-data {self.eval_data}: another scene than {self.data} ({ds.size}px, "
                                      f"{len(ds.legend)} entities against {self.ds.size}px, {len(self.ds.legend)})")
-                self._valid = Frames(ds, "all", "memory", with_masks=True)
+                self._valid = Frames(ds, "all", "memory", with_masks=True, with_robot=self.model_cfg.robot_cue)
             else:
                 split = "valid" if self.ds.split("valid") else "train"
-                self._valid = Frames(self.ds, split, "memory", with_masks=True)
+                self._valid = Frames(self.ds, split, "memory", with_masks=True, with_robot=self.model_cfg.robot_cue)
         return self._valid
 
     @torch.no_grad()
@@ -137,7 +140,8 @@ class TransportTask:
         idx = torch.from_numpy(idx)
         model.eval()
         gt = None if v.masks is None else v.masks[idx]  # imported recordings: the MSE alone
-        m = slot_metrics(model, v.images[idx], gt, ep, len(self.ds.legend), device, batch=64)
+        robot = None if v.robot is None else v.robot[idx]
+        m = slot_metrics(model, v.images[idx], gt, ep, len(self.ds.legend), device, batch=64, robot=robot)
         out = {k: m[k] for k in ("mse", "miou", "miou_consistent") if m[k] is not None}
         if self.eval_data is not None and gt is not None:
             hidden = m["visibility"]["hidden"]["all"]  # nan where no entity is partly hidden
@@ -146,7 +150,8 @@ class TransportTask:
         return out
 
     def picture(self, model, batch, device, path: Path) -> None:
-        slot_picture(model, batch[1][:4], device, path)
+        b = len(batch[1])
+        slot_picture(model, batch[1][:4], device, path, robot=batch[2][b:b + 4] if len(batch) > 2 else None)
 
     def meta(self) -> dict:
         return {"model": self.model_cfg.to_dict(), "schedules": {"transport_warmup": self.transport_warmup,

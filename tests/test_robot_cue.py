@@ -1,0 +1,144 @@
+"""The robot cue: slot 0 drawn to the robot's own silhouette (robot_mask), collected, stored, trained and evaluated."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import h5py
+import numpy as np
+import torch
+
+from conftest import slotctl, slotctl_json
+from slotctl import episodes
+from slotctl.data import Frames, PairBatches
+from slotctl.models.config import TransportConfig
+from slotctl.models.transport import SlotTransport
+
+
+def _pair():
+    """A pusher (dark square) that moves between two frames and a red object that stays; the pusher's silhouettes."""
+    img = torch.full((2, 3, 32, 32), 0.9)
+    robot = torch.zeros(2, 32, 32)
+    robot[0, 2:12, 4:14] = 1
+    robot[1, 18:30, 16:28] = 1
+    img[0, :, 2:12, 4:14] = img[1, :, 18:30, 16:28] = 0.2
+    img[:, 0, 20:26, 2:8], img[:, 1:, 20:26, 2:8] = 1.0, 0.1
+    return img, robot
+
+
+def test_the_cued_slot_takes_the_pushers_pixels_wherever_it_moves():
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(image_size=32, num_slots=4, robot_cue=True)).eval()
+    img, robot = _pair()
+    with torch.no_grad():
+        one = model(img, robot=robot)
+        pair = model(img[:1], img[1:], robot=robot)
+        plain = model(img)
+    labels = one["masks"][:, :, 0].argmax(1)
+    assert (labels[robot > 0] == 0).all() and (labels[robot == 0] != 0).all()
+    assert (pair["masks"][:, :, 0].argmax(1)[robot > 0] == 0).all()  # both frames of the pair, the pusher moved
+    assert (plain["masks"][:, :, 0].argmax(1)[robot > 0] == 0).float().mean() < 0.9  # no silhouette: no cue
+
+
+def test_a_model_without_the_cue_ignores_the_silhouette():
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(image_size=32, num_slots=4)).eval()
+    img, robot = _pair()
+    with torch.no_grad():
+        assert torch.equal(model(img, robot=robot)["masks"], model(img)["masks"])
+    assert not any("robot_cue" in k for k in model.state_dict())  # old checkpoints load unchanged
+
+
+def test_collect_stores_the_robots_silhouette(small_dataset):
+    ds = episodes.Dataset.open(small_dataset[0])
+    assert ds.has("robot_mask") and episodes.check(small_dataset[0]) == []
+    ep = ds.split("all")[0]
+    sil, masks = ds.read(ep, "robot_mask"), ds.read(ep, "masks")
+    assert sil.shape == masks.shape and sil.dtype == np.uint8 and set(np.unique(sil)) <= {0, 1}
+    arm = masks == 1
+    assert sil.sum() > 0 and (sil.astype(bool) & arm).sum() / (sil.astype(bool) | arm).sum() > 0.9  # drawn, not labelled
+
+
+def test_pair_batches_carry_the_silhouettes_through_the_flip(small_dataset):
+    ds = episodes.Dataset.open(small_dataset[0])
+    frames = Frames(ds, "all", "memory", with_robot=True)
+    src, tgt, robot = PairBatches(frames, 6, seed=0, flip=True)[3]
+    assert robot.shape == (12, *src.shape[1:3])
+    ep, s, t = PairBatches(frames, 6, seed=0, flip=True).indices(3)
+    plain_src = frames.get(ep, s)
+    for i in range(6):  # the silhouette is mirrored with its image
+        mirrored = not torch.equal(src[i], plain_src[i])
+        want = frames.get(ep[i:i + 1], s[i:i + 1], "robot_mask")[0]
+        assert torch.equal(robot[i], want.flip(1) if mirrored else want)
+
+
+def test_train_and_evaluate_with_the_cue(small_dataset, tmp_path):
+    run = tmp_path / "cue"
+    result = slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "30", "--batch", "4",
+                          "--robot-cue", "--eval-every", "15")
+    assert result["model"]["robot_cue"] is True
+    ev = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
+    assert ev["robot_cue"] is True
+    robot = next(e for e in ev["entities"] if e["name"] == "robot")
+    assert robot["iou"] > 0.8  # slot 0 follows the silhouette from the first steps
+    resumed = slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "30", "--resume",
+                      "--no-robot-cue", check=False)
+    assert resumed.returncode == 2 and "--robot-cue" in resumed.stderr
+
+
+def test_a_file_without_silhouettes_trains_as_before_and_the_cue_is_refused(small_dataset, tmp_path):
+    old = tmp_path / "old.h5"
+    shutil.copy(small_dataset[0], old)
+    with h5py.File(old, "a") as f:
+        for key in f["data"]:
+            del f["data"][key]["robot_mask"]
+    assert episodes.check(old) == [] and not episodes.Dataset.open(old).has("robot_mask")
+    refused = slotctl("train-transport", old, "--out", tmp_path / "cue", "--steps", "5", "--robot-cue", check=False)
+    assert refused.returncode == 2 and "robot_mask" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1 and not (tmp_path / "cue").exists()
+    plain = slotctl_json("train-transport", old, "--out", tmp_path / "plain", "--steps", "5", "--batch", "4")
+    assert plain["model"]["robot_cue"] is False
+
+
+def test_a_bad_silhouette_is_reported_by_check(small_dataset, tmp_path):
+    bad = tmp_path / "bad.h5"
+    shutil.copy(small_dataset[0], bad)
+    with h5py.File(bad, "a") as f:
+        g = f["data"][sorted(f["data"])[0]]
+        a = g["robot_mask"][()]
+        del g["robot_mask"]
+        g["robot_mask"] = a[:, :-1]  # one row short
+    problems = episodes.check(bad)
+    assert len(problems) == 1 and "robot_mask" in problems[0], json.dumps(problems)
+
+
+def _as_recordings(data, out, *flags):
+    import subprocess
+    import sys
+
+    subprocess.run([sys.executable, "benchmarks/as_recordings.py", str(data), str(out), *flags], check=True,
+                   capture_output=True)
+
+
+def test_import_reads_the_robots_silhouettes_and_refuses_them_in_some_episodes_only(small_dataset, tmp_path):
+    _as_recordings(small_dataset[0], tmp_path / "rec")
+    result = slotctl_json("import", tmp_path / "rec", "--out", tmp_path / "rec.h5", "--size", "32")
+    assert result["robot_mask"] is True
+    src, rec = episodes.Dataset.open(small_dataset[0]), episodes.Dataset.open(tmp_path / "rec.h5")
+    assert rec.has("robot_mask") and episodes.check(tmp_path / "rec.h5") == []
+    got, want = rec.read(rec.episodes[0], "robot_mask"), src.read(src.episodes[0], "robot_mask")
+    assert got.shape == (len(want), 32, 32) and np.array_equal(got, want[:, ::2, ::2])  # nearest: every other pixel
+    slotctl_json("train-transport", tmp_path / "rec.h5", "--out", tmp_path / "cue", "--steps", "3", "--batch", "2",
+                 "--robot-cue")
+    for f in sorted(tmp_path.glob("rec/*"))[-1].glob("robot_*.png"):
+        f.unlink()
+    proc = slotctl("import", tmp_path / "rec", "--out", tmp_path / "mixed.h5", check=False)
+    assert proc.returncode == 2 and "give them in every episode or in none" in proc.stderr
+    assert not (tmp_path / "mixed.h5").exists()
+
+
+def test_a_fine_tune_may_add_the_cue_to_a_parent_without_it(small_dataset, trained, tmp_path):
+    result = slotctl_json("train-transport", small_dataset[0], "--out", tmp_path / "tune", "--steps", "3",
+                          "--batch", "2", "--init", trained[0], "--robot-cue")
+    assert result["model"]["robot_cue"] is True
