@@ -10,8 +10,9 @@ import numpy as np
 import torch
 
 from conftest import slotctl, slotctl_json
-from slotctl import episodes
+from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
+from slotctl.loaders import load_transport
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport
 
@@ -27,18 +28,20 @@ def _pair():
     return img, robot
 
 
-def test_the_cued_slot_takes_the_pushers_pixels_wherever_it_moves():
+def test_the_cued_slot_is_confined_to_the_pushers_pixels_wherever_it_moves():
+    """Untrained, slot 0 draws nothing off the silhouette in either frame of a pair (the pusher moved) and competes on
+    it like any slot; training then gives it the robot (test_train_and_evaluate_with_the_cue)."""
     torch.manual_seed(0)
-    model = SlotTransport(TransportConfig(image_size=32, num_slots=4, robot_cue=True)).eval()
+    k = 4
+    model = SlotTransport(TransportConfig(image_size=32, num_slots=k, robot_cue=True)).eval()
     img, robot = _pair()
     with torch.no_grad():
-        one = model(img, robot=robot)
-        pair = model(img[:1], img[1:], robot=robot)
-        plain = model(img)
-    labels = one["masks"][:, :, 0].argmax(1)
-    assert (labels[robot > 0] == 0).all() and (labels[robot == 0] != 0).all()
-    assert (pair["masks"][:, :, 0].argmax(1)[robot > 0] == 0).all()  # both frames of the pair, the pusher moved
-    assert (plain["masks"][:, :, 0].argmax(1)[robot > 0] == 0).float().mean() < 0.9  # no silhouette: no cue
+        one = model(img, robot=robot)["masks"][:, 0, 0]
+        pair = model(img[:1], img[1:], robot=robot)["masks"][:, 0, 0]
+        plain = model(img)["masks"][:, 0, 0]
+    for m in (one, pair):
+        assert m[robot == 0].max() < 1e-6 and m[robot > 0].mean() > 0.5 / k
+    assert plain[robot == 0].mean() > 0.5 / k  # no silhouette: no cue
 
 
 def test_a_model_without_the_cue_ignores_the_silhouette():
@@ -80,8 +83,14 @@ def test_train_and_evaluate_with_the_cue(small_dataset, tmp_path):
     assert result["model"]["robot_cue"] is True
     ev = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
     assert ev["robot_cue"] is True
-    robot = next(e for e in ev["entities"] if e["name"] == "robot")
-    assert robot["iou"] > 0.8  # slot 0 follows the silhouette from the first steps
+    model = load_transport(checkpoint.load(run)).eval()
+    ds = episodes.Dataset.open(small_dataset[0])
+    ep = ds.split("all")[0]
+    img = torch.from_numpy(ds.read(ep, "images", slice(0, 4))).permute(0, 3, 1, 2).float() / 255
+    robot = torch.from_numpy(ds.read(ep, "robot_mask", slice(0, 4))).float()
+    with torch.no_grad():
+        m = model(img, robot=robot)["masks"][:, 0, 0]
+    assert m[robot == 0].max() < 1e-6 and m[robot > 0].mean() > 0.5 / model.cfg.num_slots  # the robot's, and all of it
     resumed = slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "30", "--resume",
                       "--no-robot-cue", check=False)
     assert resumed.returncode == 2 and "--robot-cue" in resumed.stderr

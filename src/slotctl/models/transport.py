@@ -134,30 +134,26 @@ def slot_masks(logits: torch.Tensor) -> torch.Tensor:
 
 
 class RobotCue(nn.Module):
-    """Slot 0 is the robot's: logits of slot 0 += a r - b (1 - r), r the robot's own silhouette (B, H, W) in [0, 1]
-    pooled to the logits' grid, a and b learned (softplus), in slot attention (B, K, N) and in f_dec's alpha (B, K, 1,
-    H, W). Without a silhouette (None) nothing is added: slot 0 is then one more slot."""
+    """Slot 0 is the robot's: logits of slot 0 += log r, r the robot's own silhouette (B, H, W) in [0, 1] pooled to
+    the logits' grid, in slot attention (B, K, N) and in f_dec's alpha (B, K, 1, H, W): slot 0 may take only the
+    robot's pixels and competes there as any slot does. Without a silhouette (None) nothing is added."""
 
-    def __init__(self):
-        super().__init__()
-        self.attn_gain = nn.Parameter(torch.full((2,), 2.0))  # softplus(2) = 2.1: [a, b] for slot attention
-        self.alpha_gain = nn.Parameter(torch.full((2,), 2.0))  # and for f_dec's alpha logits
+    FLOOR = -30.0  # log r where r = 0: slot 0's share there is e^-30 of what its logit alone would give
 
-    @staticmethod
-    def _bias(r: torch.Tensor, gain: torch.Tensor, k: int) -> torch.Tensor:
-        """(B, *S) silhouette -> (B, K, *S) logits: a r - b (1 - r) on slot 0, 0 on the others."""
-        a, b = nn.functional.softplus(gain)
-        first = (a * r - b * (1 - r))[:, None]
+    @classmethod
+    def _bias(cls, r: torch.Tensor, k: int) -> torch.Tensor:
+        """(B, *S) silhouette -> (B, K, *S) logits: log r on slot 0 (FLOOR where r = 0), 0 on the others."""
+        first = r.clamp_min(1e-13).log().clamp_min(cls.FLOOR)[:, None]
         return torch.cat([first, first.new_zeros(first.shape[0], k - 1, *first.shape[2:])], dim=1)
 
     def attention(self, robot: torch.Tensor, side: int, k: int) -> torch.Tensor:
         """(B, H, W) -> (B, K, side * side): the bias on slot attention's logits over f_enc's side x side tokens."""
         r = nn.functional.adaptive_avg_pool2d(robot[:, None].float(), side)[:, 0]
-        return self._bias(r.flatten(1), self.attn_gain, k)
+        return self._bias(r.flatten(1), k)
 
     def alpha(self, robot: torch.Tensor, k: int) -> torch.Tensor:
         """(B, H, W) -> (B, K, 1, H, W): the bias on f_dec's alpha logits."""
-        return self._bias(robot.float(), self.alpha_gain, k)[:, :, None]
+        return self._bias(robot.float(), k)[:, :, None]
 
 
 class SlotTransport(nn.Module):

@@ -67,19 +67,15 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     if ck is None:
         return {}
     theirs = ck.meta.get("model") or {}
-    added = ("robot_cue",) if cfg.get("robot_cue") and not theirs.get("robot_cue") else ()  # its gains start fresh
+    added = ("robot_cue",) if cfg.get("robot_cue") and not theirs.get("robot_cue") else ()  # it has no weights
     diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items() if theirs.get(k, v) != v and k not in added]
     if diff:
         raise ValueError(f"--init {ck.path}: another model shape than this run's: {', '.join(diff)}; pass the flags "
                          "it was trained with")
     try:
-        got = model.load_state_dict({k[len(prefix):]: v for k, v in ck.model.items() if k.startswith(prefix)},
-                                    strict=not added)
+        model.load_state_dict({k[len(prefix):]: v for k, v in ck.model.items() if k.startswith(prefix)})
     except RuntimeError as exc:
         raise ValueError(f"--init {ck.path}: its weights do not fit this run's model ({str(exc).splitlines()[0][:120]})")
-    if added and (got.unexpected_keys or any(not k.startswith("robot_cue.") for k in got.missing_keys)):
-        raise ValueError(f"--init {ck.path}: its weights do not fit this run's model (missing "
-                         f"{got.missing_keys[:3]}, unexpected {got.unexpected_keys[:3]})")
     return {"init_from": {"path": str(ck.path), "fingerprint": ck.fingerprint, "step": ck.meta["step"],
                           "dataset": (ck.meta.get("dataset") or {}).get("path")}}
 
