@@ -344,6 +344,12 @@ def test_colour_explained_by_the_masks():
     assert float(colour_explained(img, follows)) == pytest.approx(1.0)
     assert float(colour_explained(img, one)) == pytest.approx(0.0, abs=1e-6)
     assert float(colour_explained(img, halves)) < 0.1
+    arm = torch.zeros(1, 8, 8)
+    arm[:, 5:] = 1  # a dark arm along the bottom, slot 0's under the robot cue, and the square in slot 1 with the table
+    img[:, :, 5:] = 0.2
+    given = torch.stack([arm[:, None], 1 - arm[:, None]], dim=1)
+    assert float(colour_explained(img, given)) > 0.5  # the arm alone looks like a partition ...
+    assert float(colour_explained(img, given, 1 - arm)) == pytest.approx(0.0, abs=1e-6)  # ... off it, nothing found
 
 
 def test_stuck_slots_restart_from_a_fresh_initialisation(small_dataset, tmp_path):

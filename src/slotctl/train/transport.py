@@ -35,13 +35,16 @@ def schedule_steps(fraction: float, planned: int) -> int:
 STUCK_EXPLAINED = 0.08  # slots explaining less of the colour variance are stuck (docs/architecture.md, Restarts)
 
 
-def colour_explained(img: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
-    """Per image, 1 - sum_i sum_x M^i(x) |I(x) - mu_i|^2 / sum_x |I(x) - mu|^2, mu_i the M^i-weighted mean colour:
-    how much of the colour variance the slot partition accounts for. img (B, 3, H, W), masks (B, K, 1, H, W)."""
-    x = img[:, None]
-    mu = (masks * x).sum((3, 4), keepdim=True) / masks.sum((3, 4), keepdim=True).clamp(min=1e-6)
-    within = (masks * (x - mu) ** 2).sum((1, 2, 3, 4))
-    total = ((img - img.mean((2, 3), keepdim=True)) ** 2).sum((1, 2, 3)).clamp(min=1e-6)
+def colour_explained(img: torch.Tensor, masks: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Per image, 1 - sum_i sum_x w M^i(x) |I(x) - mu_i|^2 / sum_x w |I(x) - mu|^2, mu_i the w M^i-weighted mean
+    colour: how much of the colour variance the slot partition accounts for. img (B, 3, H, W), masks (B, K, 1, H, W),
+    weight w (B, H, W) (default 1): with the robot cue, 1 - the silhouette, so the given arm proves nothing."""
+    w = torch.ones_like(img[:, :1]) if weight is None else weight[:, None].to(img.dtype)
+    x, wm = img[:, None], masks * w[:, None]
+    mu = (wm * x).sum((3, 4), keepdim=True) / wm.sum((3, 4), keepdim=True).clamp(min=1e-6)
+    within = (wm * (x - mu) ** 2).sum((1, 2, 3, 4))
+    mean = (w * img).sum((2, 3), keepdim=True) / w.sum((2, 3), keepdim=True).clamp(min=1e-6)
+    total = (w * (img - mean) ** 2).sum((1, 2, 3)).clamp(min=1e-6)
     return 1 - within / total
 
 
@@ -94,8 +97,8 @@ class TransportTask:
     @torch.no_grad()
     def stuck(self, model, device) -> str | None:
         """Why the slots are stuck, or None: stuck when the masks explain under STUCK_EXPLAINED of the images'
-        colour variance (one slot owns everything, or each slot a fixed region whatever the image shows). The same
-        256 training frames at every check; no labels."""
+        colour variance (one slot owns everything, or each slot a fixed region whatever the image shows); with the
+        robot cue, off the robot's silhouette. The same 256 training frames at every check; no labels."""
         f = self.frames
         idx, ep = f.spread(256)
         model.eval()
@@ -106,7 +109,8 @@ class TransportTask:
             robot = f.get(e, t, "robot_mask").to(device) if f.with_robot else None
             with precision.autocast(device):
                 masks = model(img, robot=robot)["masks"]
-            parts.append(colour_explained(img.float(), masks.float()))
+            off_robot = None if robot is None or model.robot_cue is None else 1 - robot.float()
+            parts.append(colour_explained(img.float(), masks.float(), off_robot))
         explained = float(torch.cat(parts).mean())
         if explained >= STUCK_EXPLAINED:
             return None
