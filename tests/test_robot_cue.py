@@ -94,6 +94,9 @@ def test_train_and_evaluate_with_the_cue(small_dataset, tmp_path):
     resumed = slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "30", "--resume",
                       "--no-robot-cue", check=False)
     assert resumed.returncode == 2 and "--robot-cue" in resumed.stderr
+    gnn = slotctl("train-gnn", small_dataset[0], "--transport", run, "--out", tmp_path / "gnn", "--steps", "2",
+                  check=False)  # the dynamics and the planner would see slot 0 without its silhouette
+    assert gnn.returncode == 2 and "--robot-cue" in gnn.stderr and not (tmp_path / "gnn").exists()
 
 
 def test_a_file_without_silhouettes_trains_as_before_and_the_cue_is_refused(small_dataset, tmp_path):

@@ -39,6 +39,9 @@ class DynamicsTask:
 
         transport = load_transport(self.parent)
         tcfg = transport.cfg
+        if tcfg.robot_cue:
+            raise ValueError(f"{self.parent.path} was trained with --robot-cue, whose silhouettes the dynamics, "
+                             "rollout and planner do not feed yet; give train-gnn a SlotTransport trained without it")
         if self.ds.size != tcfg.image_size:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but {self.parent.path} is for "
                              f"{tcfg.image_size}px")
