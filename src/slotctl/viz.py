@@ -103,7 +103,7 @@ def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = ""
         ticks = np.linspace(xlo, xhi, 5).tolist()
     for u in ticks:
         label = f"{u:g}" if abs(u) < 1e5 else f"{u:.2e}"
-        cv2.putText(img, label, (x(u) - 4 * len(label) // 2, h - bottom + 16), font, 0.4, grey, 1, cv2.LINE_AA)
+        cv2.putText(img, label, (min(x(u) - 4 * len(label) // 2, w - 8 * len(label)), h - bottom + 16), font, 0.4, grey, 1, cv2.LINE_AA)
     for f in np.linspace(0, 1, 5):
         cv2.putText(img, f"{f * ymax:.4f}", (4, y(f * ymax) + 4), font, 0.35, grey, 1, cv2.LINE_AA)
     cv2.putText(img, xlabel, (w // 2 - 50, h - 12), font, 0.45, grey, 1, cv2.LINE_AA)
