@@ -183,8 +183,8 @@ def import_(
 _EVAL_DATA = opt(TransportRun.eval_data, "--eval-data", group=BUDGET, help="The held-out checks on this dataset "
                  "(unseen seeds) with each entity's IoU: a learning curve.")
 _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue/--no-robot-cue", group=MODEL, help=inherited_help(
-    "robot_cue", "Slot 0 is drawn to the robot's own silhouette, which the robot knows from its joints and the "
-    "camera (robot_mask in the episodes; no object labels)"))
+    "robot_cue", "Slot 0 may take only the pixels of the robot's own silhouette, which the robot knows from its "
+    "joints and the camera (robot_mask in the episodes; no object labels)"))
 
 
 @app.command("train-transport")

@@ -85,11 +85,11 @@ class PairBatches(torch.utils.data.Dataset):
         ep, s, t = self.indices(step)
         out = [self.frames.get(ep, s), self.frames.get(ep, t)]
         if self.frames.with_robot:
-            out += [self.frames.get(ep, s, "robot_mask")[..., None], self.frames.get(ep, t, "robot_mask")[..., None]]
-        if self.flip:
+            out += [self.frames.get(ep, s, "robot_mask"), self.frames.get(ep, t, "robot_mask")]
+        if self.flip:  # axis 2 is the width of images (B, H, W, 3) and of silhouettes (B, H, W)
             mirror = torch.from_numpy(np.random.default_rng([self.seed, step, self.rank, 1]).random(self.batch) < 0.5)
-            out = [torch.where(mirror[:, None, None, None], x.flip(2), x) for x in out]
-        return tuple(out[:2]) if len(out) == 2 else (out[0], out[1], torch.cat(out[2:])[..., 0])
+            out = [torch.where(mirror.view(-1, *[1] * (x.dim() - 1)), x.flip(2), x) for x in out]
+        return tuple(out[:2]) if len(out) == 2 else (out[0], out[1], torch.cat(out[2:]))
 
 
 def to_float(images: torch.Tensor, device, channels_last: bool = True) -> torch.Tensor:

@@ -35,16 +35,13 @@ class SlotTable:
 
 
 @torch.no_grad()
-def encode_frames(model, images: torch.Tensor, device, batch: int = 128,
-                  robot: torch.Tensor | None = None) -> torch.Tensor:
-    """uint8 (N, H, W, 3) -> slots (N, K, d) float32, in batches, under the process's precision; robot: the frames'
-    robot silhouettes (N, H, W), for a model with the robot cue."""
+def encode_frames(model, images: torch.Tensor, device, batch: int = 128) -> torch.Tensor:
+    """uint8 (N, H, W, 3) -> slots (N, K, d) float32, in batches, under the process's precision."""
     out = []
     for i in range(0, len(images), batch):
         x = to_float(images[i:i + batch], device)
-        r = None if robot is None else robot[i:i + batch].to(device)
         with precision.autocast(device):
-            out.append(model.slots(x, r).float().cpu())
+            out.append(model.slots(x).float().cpu())
     return torch.cat(out) if out else torch.zeros(0)
 
 
@@ -66,10 +63,8 @@ def slot_table(ds: episodes.Dataset, transport, transport_fp: str, device, cache
         except (OSError, ValueError, KeyError):
             pass  # unreadable cache: rebuild it
     chunks = []
-    cue = getattr(transport.cfg, "robot_cue", False) and ds.has("robot_mask")
     for i, e in enumerate(eps):
-        robot = torch.from_numpy(ds.read(e, "robot_mask")) if cue else None
-        chunks.append(encode_frames(transport, torch.from_numpy(ds.read(e, "images")), device, robot=robot))
+        chunks.append(encode_frames(transport, torch.from_numpy(ds.read(e, "images")), device))
         if progress:
             progress(i + 1, len(eps))
     slots = torch.cat(chunks)

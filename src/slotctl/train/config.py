@@ -141,7 +141,7 @@ class TransportRun:
     dec_upsamples: int | None = None
     slot_frames: bool | None = None
     bilevel: bool | None = None
-    robot_cue: bool | None = None  # slot 0 drawn to the robot's own silhouette (needs robot_mask in the data)
+    robot_cue: bool | None = None  # slot 0 confined to the robot's own silhouette (needs robot_mask in the data)
     transport_warmup: float | None = None
     key_fade: float | None = None
     flip: bool | None = None  # mirror a random half of the pairs left-right
