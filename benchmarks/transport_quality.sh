@@ -15,7 +15,7 @@
 #   CAMERA=top OBJECTS=5 OBJECT_SET=household COLLECT="--size 96" MODELS=transport SEEDS=0 OUT=results/table1-96 bash benchmarks/transport_quality.sh  # a larger image
 #   CURVE=3000 MINUTES=120 MODELS="transport slot-attention" SEEDS=0 CAMERA=top OBJECTS=5 OBJECT_SET=household \
 #     OUT=results/curve SAVE=table1-curve-avx2 bash benchmarks/transport_quality.sh   # a held-out learning curve
-#   MODELS="transport cue" SEEDS=0 CAMERA=top OBJECTS=5 OBJECT_SET=household OUT=results/cue bash benchmarks/transport_quality.sh  # --robot-cue
+#   MODELS="transport cue" SEEDS=0 CAMERA=top OBJECTS=5 OBJECT_SET=household OUT=results/cue bash benchmarks/transport_quality.sh  # --robot-cue gate
 # CURVE=N runs the held-out checks every N steps on test.h5 (--eval-data), each entity's IoU with the time: the
 # record then holds the curve and results/bench/NAME.png its plot.
 # SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).
@@ -40,10 +40,12 @@ for seed in $SEEDS; do
   for model in $MODELS; do
     case $model in
       transport) flags=(--transport-warmup "$WARMUP") ;;
-      cue) flags=(--transport-warmup "$WARMUP" --robot-cue) ;;  # SlotTransport with slot 0 on the robot's silhouette
+      cue) flags=(--transport-warmup "$WARMUP" --robot-cue gate) ;;  # slot 0 may take only the robot's silhouette
+      cue-target) flags=(--transport-warmup "$WARMUP" --robot-cue target) ;;  # slot 0's mask learns the silhouette
+      slot-attention-target) flags=(--no-transport --robot-cue target) ;;
       slot-attention) flags=(--no-transport) ;;
       locatello) flags=(--recipe locatello2020) ;;
-      *) echo "unknown model $model (transport, cue, slot-attention, locatello)" >&2; exit 2 ;;
+      *) echo "unknown model $model (transport, cue, cue-target, slot-attention, slot-attention-target, locatello)" >&2; exit 2 ;;
     esac
     run=$model-s$seed
     "$BIN/slotctl" train-transport "$OUT/train.h5" --out "$OUT/$run" --seed "$seed" --time-limit "$MINUTES" \

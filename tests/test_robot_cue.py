@@ -1,4 +1,5 @@
-"""The robot cue: slot 0 drawn to the robot's own silhouette (robot_mask), collected, stored, trained and evaluated."""
+"""The robot cue: slot 0 and the robot's own silhouette (robot_mask), collected, stored, trained and evaluated, as a
+gate (slot 0 confined to it) and as a target (slot 0's mask taught it, then RGB alone)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from slotctl.data import Frames, PairBatches
 from slotctl.loaders import load_transport
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport
+from slotctl.train.transport import ROBOT_WEIGHT, silhouette_loss
 
 
 def _pair():
@@ -33,7 +35,7 @@ def test_the_cued_slot_is_confined_to_the_pushers_pixels_wherever_it_moves():
     it like any slot; training then gives it the robot (test_train_and_evaluate_with_the_cue)."""
     torch.manual_seed(0)
     k = 4
-    model = SlotTransport(TransportConfig(image_size=32, num_slots=k, robot_cue=True)).eval()
+    model = SlotTransport(TransportConfig(image_size=32, num_slots=k, robot_cue="gate")).eval()
     img, robot = _pair()
     with torch.no_grad():
         one = model(img, robot=robot)["masks"][:, 0, 0]
@@ -79,10 +81,10 @@ def test_pair_batches_carry_the_silhouettes_through_the_flip(small_dataset):
 def test_train_and_evaluate_with_the_cue(small_dataset, tmp_path):
     run = tmp_path / "cue"
     result = slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "30", "--batch", "4",
-                          "--robot-cue", "--eval-every", "15")
-    assert result["model"]["robot_cue"] is True
+                          "--robot-cue", "gate", "--eval-every", "15")
+    assert result["model"]["robot_cue"] == "gate"
     ev = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
-    assert ev["robot_cue"] is True
+    assert ev["robot_cue"] == "gate" and ev["silhouettes"] is True
     model = load_transport(checkpoint.load(run)).eval()
     ds = episodes.Dataset.open(small_dataset[0])
     ep = ds.split("all")[0]
@@ -92,7 +94,7 @@ def test_train_and_evaluate_with_the_cue(small_dataset, tmp_path):
         m = model(img, robot=robot)["masks"][:, 0, 0]
     assert m[robot == 0].max() < 1e-6 and m[robot > 0].mean() > 0.5 / model.cfg.num_slots  # the robot's, and all of it
     resumed = slotctl("train-transport", small_dataset[0], "--out", run, "--steps", "30", "--resume",
-                      "--no-robot-cue", check=False)
+                      "--robot-cue", "off", check=False)
     assert resumed.returncode == 2 and "--robot-cue" in resumed.stderr
     gnn = slotctl("train-gnn", small_dataset[0], "--transport", run, "--out", tmp_path / "gnn", "--steps", "2",
                   check=False)  # the dynamics and the planner would see slot 0 without its silhouette
@@ -106,11 +108,11 @@ def test_a_file_without_silhouettes_trains_as_before_and_the_cue_is_refused(smal
         for key in f["data"]:
             del f["data"][key]["robot_mask"]
     assert episodes.check(old) == [] and not episodes.Dataset.open(old).has("robot_mask")
-    refused = slotctl("train-transport", old, "--out", tmp_path / "cue", "--steps", "5", "--robot-cue", check=False)
+    refused = slotctl("train-transport", old, "--out", tmp_path / "cue", "--steps", "5", "--robot-cue", "target", check=False)
     assert refused.returncode == 2 and "robot_mask" in refused.stderr
     assert len(refused.stderr.strip().splitlines()) == 1 and not (tmp_path / "cue").exists()
     plain = slotctl_json("train-transport", old, "--out", tmp_path / "plain", "--steps", "5", "--batch", "4")
-    assert plain["model"]["robot_cue"] is False
+    assert plain["model"]["robot_cue"] == "off"
 
 
 def test_a_bad_silhouette_is_reported_by_check(small_dataset, tmp_path):
@@ -142,7 +144,7 @@ def test_import_reads_the_robots_silhouettes_and_refuses_them_in_some_episodes_o
     got, want = rec.read(rec.episodes[0], "robot_mask"), src.read(src.episodes[0], "robot_mask")
     assert got.shape == (len(want), 32, 32) and np.array_equal(got, want[:, ::2, ::2])  # nearest: every other pixel
     slotctl_json("train-transport", tmp_path / "rec.h5", "--out", tmp_path / "cue", "--steps", "3", "--batch", "2",
-                 "--robot-cue")
+                 "--robot-cue", "target")
     for f in sorted(tmp_path.glob("rec/*"))[-1].glob("robot_*.png"):
         f.unlink()
     proc = slotctl("import", tmp_path / "rec", "--out", tmp_path / "mixed.h5", check=False)
@@ -152,5 +154,57 @@ def test_import_reads_the_robots_silhouettes_and_refuses_them_in_some_episodes_o
 
 def test_a_fine_tune_may_add_the_cue_to_a_parent_without_it(small_dataset, trained, tmp_path):
     result = slotctl_json("train-transport", small_dataset[0], "--out", tmp_path / "tune", "--steps", "3",
-                          "--batch", "2", "--init", trained[0], "--robot-cue")
-    assert result["model"]["robot_cue"] is True
+                          "--batch", "2", "--init", trained[0], "--robot-cue", "target")
+    assert result["model"]["robot_cue"] == "target"
+
+
+def _moving_pusher(n: int, seed: int):
+    """n frames of a dark pusher square at random places beside a red object that stays, and its silhouettes."""
+    g = torch.Generator().manual_seed(seed)
+    img, robot = torch.full((n, 3, 32, 32), 0.9), torch.zeros(n, 32, 32)
+    img[:, 0, 22:28, 2:8], img[:, 1:, 22:28, 2:8] = 1.0, 0.1
+    for i, (y, x) in enumerate(torch.randint(0, 20, (n, 2), generator=g).tolist()):
+        x = x + 10  # clear of the object
+        robot[i, y:y + 10, x:x + 10] = 1
+        img[i, :, y:y + 10, x:x + 10] = 0.2
+    return img, robot
+
+
+def test_the_target_teaches_slot_0_the_pusher_and_it_then_follows_it_from_rgb_alone():
+    """--robot-cue target: trained with L_rec + ROBOT_WEIGHT L_robot on frames of a moving pusher, slot 0's mask
+    takes the pusher's pixels in frames it has not seen, at new places, with no silhouette given."""
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(image_size=32, num_slots=3, robot_cue="target", transport=False))
+    assert model.robot_cue is None  # no gate: nothing to feed at inference
+    img, robot = _moving_pusher(32, seed=0)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    for step in range(150):
+        out = model(img)
+        loss = ((out["recon"] - img) ** 2).mean() + ROBOT_WEIGHT * silhouette_loss(out["masks"][:, 0, 0], robot)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    test, test_robot = _moving_pusher(8, seed=1)
+    with torch.no_grad():
+        m0 = model.eval()(test)["masks"][:, 0, 0] > 0.5
+    iou = (m0 & (test_robot > 0)).sum((1, 2)) / (m0 | (test_robot > 0)).sum((1, 2))
+    assert iou.mean() > 0.7, iou  # untrained: about 1 / K of the pusher at best
+
+
+def test_train_with_the_target_then_train_gnn_on_its_slots(small_dataset, tmp_path):
+    run = tmp_path / "target"
+    result = slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "20", "--batch", "4",
+                          "--robot-cue", "target", "--eval-every", "10")
+    assert result["model"]["robot_cue"] == "target"
+    ev = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
+    assert ev["robot_cue"] == "target" and ev["silhouettes"] is False  # evaluated from RGB alone
+    gnn = slotctl_json("train-gnn", small_dataset[0], "--transport", run, "--out", tmp_path / "gnn", "--steps", "2")
+    assert gnn["steps"] == 2
+
+
+def test_a_bad_cue_mode_is_refused_and_old_checkpoints_read_as_the_gate(small_dataset, tmp_path):
+    proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", "--steps", "2", "--robot-cue",
+                   "maybe", check=False)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "off, gate, target" in proc.stderr
+    assert not (tmp_path / "x").exists()
+    assert TransportConfig(robot_cue=True).robot_cue == "gate" and TransportConfig(robot_cue=False).robot_cue == "off"

@@ -182,9 +182,11 @@ def import_(
 
 _EVAL_DATA = opt(TransportRun.eval_data, "--eval-data", group=BUDGET, help="The held-out checks on this dataset "
                  "(unseen seeds) with each entity's IoU: a learning curve.")
-_ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue/--no-robot-cue", group=MODEL, help=inherited_help(
-    "robot_cue", "Slot 0 may take only the pixels of the robot's own silhouette, which the robot knows from its "
-    "joints and the camera (robot_mask in the episodes; no object labels)"))
+_ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inherited_help(
+    "robot_cue", "Slot 0 and the robot's own silhouette, which the robot knows from its joints and the camera "
+    "(robot_mask in the episodes; no object labels): off; target, slot 0's mask learns the silhouette in training "
+    "and the model then needs RGB alone; gate, slot 0 may take only the silhouette's pixels, so every image it "
+    "encodes needs one (no train-gnn, no goal images)"))
 
 
 @app.command("train-transport")
@@ -205,7 +207,7 @@ def train_transport(
     recipe: str = opt(TransportRun.recipe, group=MODEL, help="slotctl (today's defaults) or locatello2020: the "
                       "original Slot Attention autoencoder, the paper's Table I baseline (sampled initial slots, "
                       "position in the keys, no slot frames, no bi-level iterations, no transport)."),
-    robot_cue: Optional[bool] = _ROBOT_CUE,
+    robot_cue: Optional[str] = _ROBOT_CUE,
     batch: int = opt(TRANSPORT_LOOP.batch, group=SCHEDULE, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
     warmup: float = _WARMUP,

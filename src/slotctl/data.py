@@ -31,7 +31,7 @@ class Frames:
         self.images = self.masks = self.robot = None
         if with_robot and not ds.has("robot_mask"):
             raise ValueError(f"{ds.path}: no robot_mask (the robot's own silhouette) in its episodes, which "
-                             "--robot-cue needs; collect it again with this slotctl, or train with --no-robot-cue")
+                             "--robot-cue needs; collect it again with this slotctl, or train with --robot-cue off")
         self.with_robot = with_robot
         if self.cached:
             self.images = torch.from_numpy(np.concatenate([ds.read(e, "images") for e in self.episodes]))

@@ -34,7 +34,7 @@ def print_dataset_summary(s: dict) -> None:
         ("ground truth", "masks, object poses, pusher position" if s.get("ground_truth", True) else
          f"none (imported from {s.get('source')}): evaluate reports MSE, not mIoU; no --sim"),
         ("robot silhouette", "yes (train-transport --robot-cue can use it)" if s.get("robot_mask") else
-         "none (older or imported without robot_NNNN.png: no --robot-cue)"),
+         "none (older or imported without robot_NNNN.png: --robot-cue off only)"),
         ("versions", ", ".join(f"{k} {v}" for k, v in (s.get("versions") or {}).items())),
         ("size on disk", _bytes(s["size_bytes"])),
     ]

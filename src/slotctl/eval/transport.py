@@ -41,7 +41,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     model = load_transport(ck).to(device)
     if ds.size != model.cfg.image_size:
         raise ValueError(f"{data}: images are {ds.size}px but {ck.path} was trained on {model.cfg.image_size}px")
-    cue = model.cfg.robot_cue and ds.has("robot_mask")  # without silhouettes a cue model's slot 0 is one more slot
+    cue = model.cfg.gated and ds.has("robot_mask")  # without silhouettes a gated slot 0 is one more slot
     frames = Frames(ds, split, "memory", with_masks=True, with_robot=cue)
     episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)
     net, why = lpips_model()
@@ -54,7 +54,8 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     masks = frames.masks is not None
     return {"kind": "transport", "checkpoint": str(ck.path), "data": str(data), "split": split,
             "precision": precision.active(dev),
-            "transport": model.cfg.transport, "robot_cue": cue, "step": ck.meta["step"], "mse": round(m["mse"], 6),
+            "transport": model.cfg.transport, "robot_cue": model.cfg.robot_cue, "silhouettes": cue,
+            "step": ck.meta["step"], "mse": round(m["mse"], 6),
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
             "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
             "miou_error": None if masks else NO_MASKS.format(data=data),

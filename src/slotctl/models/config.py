@@ -8,6 +8,15 @@ from dataclasses import asdict, dataclass
 # I_hat_T from the transported maps Phi_{T<-S}^i: target-masks sum_i M_T^i f_rec(Phi^i) (the paper's, as read in
 # issue 3); source-masks sum_i M_S^i f_rec(Phi^i); refine f_rec(sum_i M_T^i Phi^i), one f_rec over the composed map
 TRANSPORT_VARIANTS = ("target-masks", "source-masks", "refine")
+# slot 0 and the robot's own silhouette r: off; gate, slot 0 may take only r's pixels (r needed wherever the model
+# encodes); target, slot 0's mask learns r in training (a loss), so the model encodes from RGB alone
+ROBOT_CUES = ("off", "gate", "target")
+
+
+def cue_mode(value) -> str:
+    """A stored robot_cue as a mode: checkpoints from before the modes hold True (the gate) or False (off)."""
+    return {True: "gate", False: "off", None: "off"}.get(value, value) if isinstance(value, (bool, type(None))) \
+        else value
 
 
 @dataclass(frozen=True)
@@ -30,14 +39,22 @@ class TransportConfig:
     rec_kernel: int = 1  # f_rec's first kernel: 1 per pixel, 3 with a 3x3 context
     sampled_init: bool = False  # slots drawn per image from one learned Gaussian (Locatello et al.); False: K vectors
     transport_variant: str = "target-masks"  # how I_hat_T is made from the transported maps (TRANSPORT_VARIANTS)
-    robot_cue: bool = False  # slot 0 is drawn to the robot's own silhouette (the episodes' robot_mask) where given
+    robot_cue: str = "off"  # slot 0 and the robot's silhouette (the episodes' robot_mask): ROBOT_CUES
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
               "rec_kernel": 3}
 
+    def __post_init__(self):
+        object.__setattr__(self, "robot_cue", cue_mode(self.robot_cue))
+
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @property
+    def gated(self) -> bool:
+        """Slot 0 gated by the silhouette: every encode needs one (training, evaluate; not goal images)."""
+        return self.robot_cue == "gate"
 
     @property
     def z_dim(self) -> int:
@@ -54,6 +71,8 @@ class TransportConfig:
             raise ValueError(f"f_rec's kernel must be 1 or 3, got {self.rec_kernel}")
         if self.num_slots < 2:
             raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
+        if self.robot_cue not in ROBOT_CUES:
+            raise ValueError(f"--robot-cue must be one of {', '.join(ROBOT_CUES)}, got {self.robot_cue!r}")
         if self.transport_variant not in TRANSPORT_VARIANTS:
             raise ValueError(f"--transport-variant must be one of {', '.join(TRANSPORT_VARIANTS)}, "
                              f"got {self.transport_variant!r}")

@@ -169,7 +169,7 @@ class SlotTransport(nn.Module):
         self.f_dec = Decoder(cfg)
         self.f_rec = Reconstructor(cfg)
         self.apply(_glorot)
-        self.robot_cue = RobotCue() if cfg.robot_cue else None
+        self.robot_cue = RobotCue() if cfg.gated else None
         if cfg.slot_frames:
             h = cfg.image_size // 2
             self.register_buffer("token_coords", centres(h, h).flatten(0, 1), persistent=False)
@@ -180,7 +180,7 @@ class SlotTransport(nn.Module):
 
     def slots(self, img: torch.Tensor, robot: torch.Tensor | None = None) -> torch.Tensor:
         """z_{1:K} (B, K, cfg.z_dim) of images (B, 3, H, W) in [0, 1]; with slot_frames [z, p, s], the frame from
-        the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for cfg.robot_cue."""
+        the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for the gate (cfg.gated)."""
         w, w_keys = self.f_enc(img)
         cue = self._cue(robot)
         bias = None if cue is None else cue.attention(robot, img.shape[-1] // 2, self.cfg.num_slots)

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from slotctl.models.config import DynamicsConfig, TransportConfig
+from slotctl.models.config import ROBOT_CUES, DynamicsConfig, TransportConfig
 
 # SlotTransport's schedules as fractions of the run's planned steps, and their defaults (docs/architecture.md):
 # plain slot attention before the transport fades in; position in slot attention's keys before it fades out.
@@ -141,7 +141,7 @@ class TransportRun:
     dec_upsamples: int | None = None
     slot_frames: bool | None = None
     bilevel: bool | None = None
-    robot_cue: bool | None = None  # slot 0 confined to the robot's own silhouette (needs robot_mask in the data)
+    robot_cue: str | None = None  # slot 0 and the robot's own silhouette: off, gate or target (ROBOT_CUES)
     transport_warmup: float | None = None
     key_fade: float | None = None
     flip: bool | None = None  # mirror a random half of the pairs left-right
@@ -157,6 +157,8 @@ class TransportRun:
     def validate(self) -> None:
         if self.recipe not in RECIPES:
             raise ValueError(f"--recipe must be one of {', '.join(RECIPES)}, got {self.recipe!r}")
+        if self.robot_cue is not None and self.robot_cue not in ROBOT_CUES:
+            raise ValueError(f"--robot-cue must be one of {', '.join(ROBOT_CUES)}, got {self.robot_cue!r}")
         for name, want in RECIPES[self.recipe].items():  # --no-transport and --key-position only agree with it
             given = getattr(self, name, None)
             if name in INHERITED and given is not None and given != want:

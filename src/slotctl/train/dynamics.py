@@ -39,9 +39,10 @@ class DynamicsTask:
 
         transport = load_transport(self.parent)
         tcfg = transport.cfg
-        if tcfg.robot_cue:
-            raise ValueError(f"{self.parent.path} was trained with --robot-cue, whose silhouettes the dynamics, "
-                             "rollout and planner do not feed yet; give train-gnn a SlotTransport trained without it")
+        if tcfg.gated:
+            raise ValueError(f"{self.parent.path} was trained with --robot-cue gate, whose silhouettes the dynamics, "
+                             "rollout and planner do not feed; give train-gnn one trained with --robot-cue target "
+                             "(slot 0 learns the arm from RGB) or off")
         if self.ds.size != tcfg.image_size:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but {self.parent.path} is for "
                              f"{tcfg.image_size}px")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from slotctl import episodes
 from slotctl.precision import use as use_precision
-from slotctl.models.config import BASELINES
+from slotctl.models.config import BASELINES, cue_mode
 from slotctl.train.config import (DYNAMICS_LOOP, INHERITED, RECIPES, TRANSPORT_LOOP, DynamicsRun, LoopConfig,
                                   TransportRun, inherit)
 from slotctl.train.loop import train
@@ -67,7 +67,8 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     if ck is None:
         return {}
     theirs = ck.meta.get("model") or {}
-    added = ("robot_cue",) if cfg.get("robot_cue") and not theirs.get("robot_cue") else ()  # it has no weights
+    theirs = {**theirs, "robot_cue": cue_mode(theirs.get("robot_cue"))}
+    added = ("robot_cue",) if theirs["robot_cue"] == "off" else ()  # the cue has no weights: any mode may be added
     diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items() if theirs.get(k, v) != v and k not in added]
     if diff:
         raise ValueError(f"--init {ck.path}: another model shape than this run's: {', '.join(diff)}; pass the flags "

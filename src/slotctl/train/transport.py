@@ -32,6 +32,14 @@ def schedule_steps(fraction: float, planned: int) -> int:
     return max(1, round(fraction * planned)) if fraction > 0 else 0
 
 
+ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + ROBOT_WEIGHT L_robot (docs/architecture.md, Robot cue)
+
+
+def silhouette_loss(mask0: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
+    """L_robot = mean_x BCE(M^0(x), r(x)): slot 0's mask (B, H, W) learns the robot's silhouette r (B, H, W)."""
+    return torch.nn.functional.binary_cross_entropy(mask0.float().clamp(1e-6, 1 - 1e-6), robot.float())
+
+
 STUCK_EXPLAINED = 0.08  # slots explaining less of the colour variance are stuck (docs/architecture.md, Restarts)
 
 
@@ -69,7 +77,7 @@ class TransportTask:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but the model is for {self.model_cfg.image_size}px")
         torch.manual_seed(self.seed)
         self.model = SlotTransport(self.model_cfg)
-        self.frames = Frames(self.ds, "train", self.cache, with_robot=self.model_cfg.robot_cue)
+        self.frames = Frames(self.ds, "train", self.cache, with_robot=self.model_cfg.robot_cue != "off")
         self._valid = None
         self.fingerprint = self.ds.fingerprint()
         # N of each schedule, once the run is planned; a schedule that is off (0) is off from the first step
@@ -83,22 +91,28 @@ class TransportTask:
         return PairBatches(self.frames, self.batch, self.seed, rank, self.max_gap, self.flip)
 
     def loss(self, model, batch, device, step: int = 0):
-        """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T)."""
+        """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T); with
+        --robot-cue target, + ROBOT_WEIGHT L_robot on both images' slot 0."""
         src, tgt = (to_float(b, device) for b in batch[:2])
         robot = batch[2].to(device) if len(batch) > 2 else None  # the robot's silhouettes (--robot-cue)
         mix = transport_mix(step, self.steps["transport_warmup"])  # the model ignores it under --no-transport
         kp = key_pos(step, self.steps["key_fade"])
         self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
-        out = model(src, tgt, mix=mix, robot=robot)  # through DDP's forward when distributed, so gradients are all-reduced
+        # through DDP's forward when distributed, so gradients are all-reduced; the gate takes the silhouettes
+        out = model(src, tgt, mix=mix, robot=robot if self.model_cfg.gated else None)
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         logs = {"transport_mix": round(mix, 4)} if self.model_cfg.transport else {}
+        if self.model_cfg.robot_cue == "target":
+            robot_loss = silhouette_loss(out["masks"][:, 0, 0], robot)
+            loss = loss + ROBOT_WEIGHT * robot_loss
+            logs["robot_bce"] = round(float(robot_loss.detach()), 4)
         return loss, ({**logs, "key_pos": round(kp, 4)} if self.key_fade and not self.model_cfg.key_position else logs)
 
     @torch.no_grad()
     def stuck(self, model, device) -> str | None:
         """Why the slots are stuck, or None: stuck when the masks explain under STUCK_EXPLAINED of the images'
         colour variance (one slot owns everything, or each slot a fixed region whatever the image shows); with the
-        robot cue, off the robot's silhouette. The same 256 training frames at every check; no labels."""
+        robot cue, off the robot's silhouette (given, or taught by L_robot). The same 256 training frames at every check; no labels."""
         f = self.frames
         idx, ep = f.spread(256)
         model.eval()
@@ -108,8 +122,8 @@ class TransportTask:
             img = to_float(f.get(e, t), device)
             robot = f.get(e, t, "robot_mask").to(device) if f.with_robot else None
             with precision.autocast(device):
-                masks = model(img, robot=robot)["masks"]
-            off_robot = None if robot is None or model.robot_cue is None else 1 - robot.float()
+                masks = model(img, robot=robot if self.model_cfg.gated else None)["masks"]
+            off_robot = None if robot is None else 1 - robot.float()
             parts.append(colour_explained(img.float(), masks.float(), off_robot))
         explained = float(torch.cat(parts).mean())
         if explained >= STUCK_EXPLAINED:
@@ -129,10 +143,10 @@ class TransportTask:
                 if ds.size != self.ds.size or ds.legend != self.ds.legend:
                     raise ValueError(f"--eval-data {self.eval_data}: another scene than {self.data} ({ds.size}px, "
                                      f"{len(ds.legend)} entities against {self.ds.size}px, {len(self.ds.legend)})")
-                self._valid = Frames(ds, "all", "memory", with_masks=True, with_robot=self.model_cfg.robot_cue)
+                self._valid = Frames(ds, "all", "memory", with_masks=True, with_robot=self.model_cfg.gated)
             else:
                 split = "valid" if self.ds.split("valid") else "train"
-                self._valid = Frames(self.ds, split, "memory", with_masks=True, with_robot=self.model_cfg.robot_cue)
+                self._valid = Frames(self.ds, split, "memory", with_masks=True, with_robot=self.model_cfg.gated)
         return self._valid
 
     @torch.no_grad()
@@ -155,7 +169,8 @@ class TransportTask:
 
     def picture(self, model, batch, device, path: Path) -> None:
         b = len(batch[1])
-        slot_picture(model, batch[1][:4], device, path, robot=batch[2][b:b + 4] if len(batch) > 2 else None)
+        gate = len(batch) > 2 and self.model_cfg.gated
+        slot_picture(model, batch[1][:4], device, path, robot=batch[2][b:b + 4] if gate else None)
 
     def meta(self) -> dict:
         return {"model": self.model_cfg.to_dict(), "schedules": {"transport_warmup": self.transport_warmup,
