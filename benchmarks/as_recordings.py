@@ -1,6 +1,6 @@
 """A collected dataset as a robot's recordings would be: per episode, frame_NNNN.png and actions.csv and, where the
 dataset has them, robot_NNNN.png (the robot's own silhouette, which a real robot draws from its joints and camera
-calibration); no masks, poses or camera. `slotctl import` reads it back like a real robot's.
+calibration) and depth_NNNN.png (16-bit millimetres, as an RGB-D camera writes them); no masks, poses or camera. `slotctl import` reads it back like a real robot's.
 Usage: as_recordings.py DATA OUT [--no-silhouettes]"""
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ def main(data: str, out: str, *flags: str) -> None:
             cv2.imwrite(str(d / f"frame_{t:04d}.png"), np.ascontiguousarray(im[:, :, ::-1]))
         for t, m in enumerate(ds.read(e, "robot_mask") if silhouettes else []):
             cv2.imwrite(str(d / f"robot_{t:04d}.png"), m * 255)
+        for t, z in enumerate(ds.read(e, "depth") if ds.has("depth") else []):
+            cv2.imwrite(str(d / f"depth_{t:04d}.png"), z)
         rows = (",".join(repr(float(x)) for x in a) for a in ds.read(e, "actions"))
         (d / "actions.csv").write_text("u0,v0,u1,v1\n" + "\n".join(rows) + "\n")
     print(f"{len(ds.episodes)} episodes -> {out}")

@@ -67,8 +67,9 @@ def test_collect_stores_the_robots_silhouette(small_dataset):
 
 def test_pair_batches_carry_the_silhouettes_through_the_flip(small_dataset):
     ds = episodes.Dataset.open(small_dataset[0])
-    frames = Frames(ds, "all", "memory", with_robot=True)
-    src, tgt, robot = PairBatches(frames, 6, seed=0, flip=True)[3]
+    frames = Frames(ds, "all", "memory", extras=("robot_mask",))
+    src, tgt, extra = PairBatches(frames, 6, seed=0, flip=True)[3]
+    robot = extra["robot_mask"]
     assert robot.shape == (12, *src.shape[1:3])
     ep, s, t = PairBatches(frames, 6, seed=0, flip=True).indices(3)
     plain_src = frames.get(ep, s)

@@ -125,6 +125,8 @@ def collect(
     directed: float = opt(CollectConfig.directed, group=SCENE, help="Share of pushes aimed through an object's centre."),
     retract: bool = opt(CollectConfig.retract, group=SCENE, help="Return the arm to its rest pose (out of view) "
                         "after each push, so frames show the objects unoccluded and no robot."),
+    depth: bool = opt(CollectConfig.depth, group=SCENE, help="Record each frame's depth too (millimetres along "
+                      "the camera's axis, as an RGB-D camera gives it): train-transport --depth-target learns from it."),
 ):
     """Collect robosuite pushing episodes (I_t, a_t, I_t+1) into an HDF5 dataset."""
     flags = dict(locals())
@@ -187,6 +189,9 @@ _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inheri
     "(robot_mask in the episodes; no object labels): off; target, slot 0's mask learns the silhouette in training "
     "and the model then needs RGB alone; gate, slot 0 may take only the silhouette's pixels, so every image it "
     "encodes needs one (no train-gnn, no goal images)"))
+_DEPTH_TARGET = opt(TransportRun.depth_target, "--depth-target/--no-depth-target", group=MODEL, help=inherited_help(
+    "depth_target", "f_rec draws each slot's depth beside its colour and training reconstructs both (depth in the "
+    "episodes: collect --depth, or an RGB-D camera's depth_NNNN.png); the model still encodes RGB alone"))
 
 
 @app.command("train-transport")
@@ -208,6 +213,7 @@ def train_transport(
                       "original Slot Attention autoencoder, the paper's Table I baseline (sampled initial slots, "
                       "position in the keys, no slot frames, no bi-level iterations, no transport)."),
     robot_cue: Optional[str] = _ROBOT_CUE,
+    depth_target: Optional[bool] = _DEPTH_TARGET,
     batch: int = opt(TRANSPORT_LOOP.batch, group=SCHEDULE, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
     warmup: float = _WARMUP,

@@ -12,14 +12,19 @@ import torch
 from slotctl.episodes import Dataset
 
 CACHE_BYTES = 4 << 30  # splits up to 4 GiB of frames are held in memory; larger ones stream from HDF5
+NEEDS = {"robot_mask": "the robot's own silhouette, which --robot-cue needs",
+         "depth": "each frame's depth, which --depth-target needs"}
+REMEDY = {"robot_mask": "collect it again with this slotctl, or train with --robot-cue off",
+          "depth": "collect it again with --depth (or import depth_NNNN.png), or train with --no-depth-target"}
 
 
 class Frames:
     """Every frame of a split, addressed by (episode position, frame); in memory when small, else read lazily."""
 
     def __init__(self, ds: Dataset, split: str, cache: str = "auto", with_masks: bool = False,
-                 with_robot: bool = False):
-        """with_robot: the robot's silhouettes too (robot_mask), refused where the dataset lacks them."""
+                 extras: tuple[str, ...] = ()):
+        """extras: optional arrays per frame held too (robot_mask, depth: episodes.OPTIONAL), refused where the
+        dataset lacks one."""
         self.ds, self.episodes = ds, ds.split(split)
         if not self.episodes:
             raise ValueError(f"{ds.path}: split '{split}' holds no episodes")
@@ -28,18 +33,27 @@ class Frames:
         size = ds.size
         nbytes = int(self.lengths.sum()) * size * size * 3
         self.cached = cache == "memory" or (cache == "auto" and nbytes <= CACHE_BYTES)
-        self.images = self.masks = self.robot = None
-        if with_robot and not ds.has("robot_mask"):
-            raise ValueError(f"{ds.path}: no robot_mask (the robot's own silhouette) in its episodes, which "
-                             "--robot-cue needs; collect it again with this slotctl, or train with --robot-cue off")
-        self.with_robot = with_robot
+        self.images = self.masks = None
+        for name in extras:
+            if not ds.has(name):
+                raise ValueError(f"{ds.path}: no {name} ({NEEDS[name]}) in its episodes; {REMEDY[name]}")
+        self.extras, self.held = tuple(extras), {}
         if self.cached:
             self.images = torch.from_numpy(np.concatenate([ds.read(e, "images") for e in self.episodes]))
             if with_masks and ds.has_ground_truth:  # imported recordings have none: masks stay None
                 self.masks = torch.from_numpy(np.concatenate([ds.read(e, "masks") for e in self.episodes]))
-            if with_robot:
-                self.robot = torch.from_numpy(np.concatenate([ds.read(e, "robot_mask") for e in self.episodes]))
+            for name in extras:
+                self.held[name] = torch.from_numpy(np.concatenate([ds.read(e, name) for e in self.episodes]))
         ds.close()  # lazy readers reopen per process (DataLoader workers)
+
+    @property
+    def robot(self) -> torch.Tensor | None:
+        """The robot's silhouettes (N, H, W) uint8 where held in memory."""
+        return self.held.get("robot_mask")
+
+    @property
+    def with_robot(self) -> bool:
+        return "robot_mask" in self.extras
 
     def __len__(self) -> int:
         return int(self.lengths.sum())
@@ -50,18 +64,18 @@ class Frames:
         return idx, np.searchsorted(self.offsets, idx, side="right") - 1
 
     def get(self, ep: np.ndarray, frame: np.ndarray, name: str = "images") -> torch.Tensor:
-        """uint8 (n, H, W, 3) images, or (n, H, W) robot silhouettes (name robot_mask), for episode positions ep
-        and frame indices frame."""
+        """uint8 (n, H, W, 3) images, or (n, H, W) of an extra (robot_mask, depth), for episode positions ep and
+        frame indices frame."""
         if self.cached:
-            held = self.images if name == "images" else self.robot
+            held = self.images if name == "images" else self.held[name]
             return held[torch.from_numpy(self.offsets[ep] + frame)]
         return torch.from_numpy(np.stack([self.ds.read(self.episodes[e], name, int(f)) for e, f in zip(ep, frame)]))
 
 
 class PairBatches(torch.utils.data.Dataset):
     """Item `step` -> (src, tgt) uint8 (B, H, W, 3): B random frame pairs, each from one episode, |s - t| <= max_gap;
-    with flip, a random half of the pairs mirrored left-right (both images of a pair alike). Frames read with_robot
-    add the robot's silhouettes: (src, tgt, robot (2B, H, W), src's then tgt's)."""
+    with flip, a random half of the pairs mirrored left-right (both images of a pair alike). Frames with extras
+    add them: (src, tgt, {name: (2B, H, W), src's then tgt's}), e.g. the robot's silhouettes and depth."""
 
     def __init__(self, frames: Frames, batch: int, seed: int, rank: int = 0, max_gap: int | None = None,
                  flip: bool = False):
@@ -83,13 +97,14 @@ class PairBatches(torch.utils.data.Dataset):
 
     def __getitem__(self, step: int) -> tuple[torch.Tensor, ...]:
         ep, s, t = self.indices(step)
+        names = self.frames.extras
         out = [self.frames.get(ep, s), self.frames.get(ep, t)]
-        if self.frames.with_robot:
-            out += [self.frames.get(ep, s, "robot_mask"), self.frames.get(ep, t, "robot_mask")]
-        if self.flip:  # axis 2 is the width of images (B, H, W, 3) and of silhouettes (B, H, W)
+        out += [torch.cat([self.frames.get(ep, s, n), self.frames.get(ep, t, n)]) for n in names]
+        if self.flip:  # axis 2 is the width of images (B, H, W, 3) and of extras (2B, H, W)
             mirror = torch.from_numpy(np.random.default_rng([self.seed, step, self.rank, 1]).random(self.batch) < 0.5)
-            out = [torch.where(mirror.view(-1, *[1] * (x.dim() - 1)), x.flip(2), x) for x in out]
-        return tuple(out[:2]) if len(out) == 2 else (out[0], out[1], torch.cat(out[2:]))
+            out = [torch.where(mirror.repeat(len(x) // self.batch).view(-1, *[1] * (x.dim() - 1)), x.flip(2), x)
+                   for x in out]
+        return (out[0], out[1]) if not names else (out[0], out[1], dict(zip(names, out[2:])))
 
 
 def to_float(images: torch.Tensor, device, channels_last: bool = True) -> torch.Tensor:

@@ -28,10 +28,12 @@ ARRAYS = {  # name: (dtype, per-frame shape from (H, W, N), frames offset: T+1 -
     "object_quat": (np.float32, lambda h, w, n: (n, 4), 1),
     "eef_pos": (np.float32, lambda h, w, n: (3,), 1),
     "robot_mask": (np.uint8, lambda h, w, n: (h, w), 1),
+    "depth": (np.uint16, lambda h, w, n: (h, w), 1),
 }
 GROUND_TRUTH = ("masks", "object_pos", "object_quat", "eef_pos")  # absent from files with ground_truth = false
-# optional in any file: the robot's own silhouette, drawn from its kinematics and the camera (files before it lack it)
-OPTIONAL = ("robot_mask",)
+# optional in any file: the robot's own silhouette, drawn from its kinematics and the camera (files before it lack
+# it), and depth in millimetres (collect --depth, an RGB-D camera's recordings)
+OPTIONAL = ("robot_mask", "depth")
 JSON_ATTRS = ("scene", "camera", "legend", "env_args", "versions")
 _DEMO = re.compile(r"^demo_(\d+)$")
 
@@ -355,7 +357,8 @@ def summary(path: str | os.PathLike) -> dict:
         "objects": ds.meta["legend"], "object_set": scene["object_set"], "camera": scene["camera"],
         "image_size": scene["size"], "seed": scene["seed"], "directed": scene["directed"],
         "retract": bool(scene.get("retract", False)), "shard": ds.meta.get("shard"),
-        "ground_truth": ds.has_ground_truth, "robot_mask": ds.has("robot_mask"), "source": ds.meta.get("source"),
+        "ground_truth": ds.has_ground_truth, "robot_mask": ds.has("robot_mask"),
+        "depth": ds.has("depth"), "source": ds.meta.get("source"),
         "versions": ds.meta.get("versions"), "size_bytes": on_disk,
     }
     ds.close()

@@ -1,6 +1,8 @@
 """The metrics the project is judged by (definitions: docs/architecture.md, "Metrics").
 
 - mse: mean over pixels and channels of squared error on [0, 1] images.
+- depth_mse (with --depth-target): mean over pixels with a reading of squared error on the depth target,
+  clip((median d - d) / 25 cm, -1, 1).
 - miou: per image, slots (argmax of the masks) matched one-to-one to the ground-truth entities present in that
   image so that the summed IoU is maximal; IoU = |A n B| / |A u B|; an unmatched entity scores 0; mean over
   entities, then over images.
@@ -25,6 +27,24 @@ from scipy.optimize import linear_sum_assignment
 
 HIDDEN = 0.8  # partly hidden: the entity's mask has under this share of its largest area in the episode
 MAX_PERMUTATIONS = 50_000  # above this many slot->entity maps, fall back to per-image Hungarian
+
+
+DEPTH_SCALE = 250.0  # millimetres: depth_target maps [-25 cm, +25 cm] about the median onto [-1, 1]
+
+
+def depth_target(depth: torch.Tensor, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """uint16 millimetres (B, H, W) -> (t, valid), each (B, 1, H, W): t = clip((median_x d - d) / DEPTH_SCALE, -1, 1),
+    the height above the image's median surface (mostly the table), valid where the camera gave a reading (d > 0)."""
+    d = depth.to(device).float()[:, None]
+    valid = d > 0
+    ref = torch.where(valid, d, torch.nan).flatten(1).nanmedian(dim=1).values.nan_to_num(0.0)
+    return ((ref[:, None, None, None] - d) / DEPTH_SCALE).clamp(-1, 1), valid
+
+
+def depth_mse(pred: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """Mean over valid pixels of (D_hat - t)^2, t = depth_target(d): pred (B, 1, H, W), depth (B, H, W) mm."""
+    t, valid = depth_target(depth, pred.device)
+    return ((pred.float() - t) ** 2 * valid).sum() / valid.sum().clamp(min=1)
 
 
 def mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -26,6 +26,7 @@ HEADER = ["u0", "v0", "u1", "v1"]
 VIDEO = "episode.mp4"
 FRAME = re.compile(r"^frame_(\d+)\.(png|jpe?g)$", re.IGNORECASE)
 SILHOUETTE = re.compile(r"^robot_(\d+)\.png$", re.IGNORECASE)
+DEPTH = re.compile(r"^depth_(\d+)\.png$", re.IGNORECASE)
 SIZES = (32, 256)  # the image sides the models take, as collect's --size
 
 
@@ -174,9 +175,32 @@ def read_silhouettes(folder: Path, n: int, shape: tuple[int, int], size: int) ->
     return np.stack(out)
 
 
+def read_depths(folder: Path, n: int, shape: tuple[int, int], size: int) -> np.ndarray | None:
+    """(T+1, S, S) uint16 depth in millimetres from 16-bit depth_NNNN.png (0: no reading), resized nearest; None if
+    none."""
+    import cv2
+    import numpy as np
+
+    files = _frame_files(folder, DEPTH, "depth")
+    if not files:
+        return None
+    if len(files) != n:
+        raise RecordingError(f"{folder}: {len(files)} depth_NNNN.png images for {n} frames (one per frame)")
+    out = []
+    for p in files:
+        d = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if d is None or d.dtype != np.uint16 or d.shape != shape:
+            got = "unreadable" if d is None else f"{d.shape[1]}x{d.shape[0]} {d.dtype}" + ("" if d.ndim == 2 else
+                                                                                           f" x{d.shape[2]}")
+            raise RecordingError(f"{p}: {got}; a depth image is a one-channel 16-bit PNG of millimetres the size of "
+                                 f"its frame ({shape[1]}x{shape[0]})")
+        out.append(cv2.resize(d, (size, size), interpolation=cv2.INTER_NEAREST))
+    return np.stack(out)
+
+
 def read_episode(folder: Path, size: int | None) -> tuple[dict, tuple[int, int]]:
-    """({images (T+1, S, S, 3) uint8, actions (T, 4) float32[, robot_mask (T+1, S, S) uint8]}, the recorded (width,
-    height)) of one episode folder."""
+    """({images (T+1, S, S, 3) uint8, actions (T, 4) float32[, robot_mask (T+1, S, S) uint8][, depth (T+1, S, S)
+    uint16]}, the recorded (width, height)) of one episode folder."""
     actions = read_actions(folder / "actions.csv")
     frames, where = read_frames(folder)
     if len(frames) != len(actions) + 1:
@@ -188,6 +212,9 @@ def read_episode(folder: Path, size: int | None) -> tuple[dict, tuple[int, int]]
     robot = read_silhouettes(folder, len(frames), (h, w), images.shape[1])
     if robot is not None:
         arrays["robot_mask"] = robot
+    depth = read_depths(folder, len(frames), (h, w), images.shape[1])
+    if depth is not None:
+        arrays["depth"] = depth
     return arrays, (w, h)
 
 
@@ -208,7 +235,7 @@ def import_episodes(cfg: ImportConfig, progress=None) -> dict:
     dirs = episode_dirs(cfg.src)
     first = read_episode(dirs[0], cfg.size)
     size, (w, h) = first[0]["images"].shape[1], first[1]
-    with_robot = "robot_mask" in first[0]
+    with_robot, with_depth = "robot_mask" in first[0], "depth" in first[0]
     notes = []
     if cfg.size is not None and (w, h) != (size, size):
         notes.append(f"resized {w}x{h} -> {size}x{size} (area interpolation"
@@ -225,6 +252,10 @@ def import_episodes(cfg: ImportConfig, progress=None) -> dict:
                 raise RecordingError(f"{d}: {'has' if not with_robot else 'lacks'} robot_NNNN.png silhouettes and "
                                      f"{dirs[0].name} {'lacks' if not with_robot else 'has'} them; give them in every "
                                      "episode or in none")
+            if ("depth" in arrays) != with_depth:
+                raise RecordingError(f"{d}: {'has' if not with_depth else 'lacks'} depth_NNNN.png images and "
+                                     f"{dirs[0].name} {'lacks' if not with_depth else 'has'} them; give them in every "
+                                     "episode or in none")
             if images.shape[1] != size:
                 raise RecordingError(f"{d}: frames are {recorded[0]}x{recorded[1]}, the first episode's {w}x{h}; "
                                      "every episode needs one size (pass --size N to resize them all)")
@@ -240,4 +271,5 @@ def import_episodes(cfg: ImportConfig, progress=None) -> dict:
     splits = {s: len(ds.split(s)) for s in ("train", "valid")}
     ds.close()
     return {"path": str(cfg.out), "episodes": n, "pushes": counts["pushes"], "frames": counts["frames"],
-            "image_size": size, "splits": splits, "ground_truth": False, "robot_mask": with_robot, "notes": notes}
+            "image_size": size, "splits": splits, "ground_truth": False, "robot_mask": with_robot, "depth": with_depth,
+            "notes": notes}

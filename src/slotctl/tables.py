@@ -35,6 +35,8 @@ def print_dataset_summary(s: dict) -> None:
          f"none (imported from {s.get('source')}): evaluate reports MSE, not mIoU; no --sim"),
         ("robot silhouette", "yes (train-transport --robot-cue can use it)" if s.get("robot_mask") else
          "none (older or imported without robot_NNNN.png: --robot-cue off only)"),
+        ("depth", "yes, millimetres (train-transport --depth-target can use it)" if s.get("depth") else
+         "none (collect --depth, or import depth_NNNN.png, records it)"),
         ("versions", ", ".join(f"{k} {v}" for k, v in (s.get("versions") or {}).items())),
         ("size on disk", _bytes(s["size_bytes"])),
     ]

@@ -40,6 +40,7 @@ class TransportConfig:
     sampled_init: bool = False  # slots drawn per image from one learned Gaussian (Locatello et al.); False: K vectors
     transport_variant: str = "target-masks"  # how I_hat_T is made from the transported maps (TRANSPORT_VARIANTS)
     robot_cue: str = "off"  # slot 0 and the robot's silhouette (the episodes' robot_mask): ROBOT_CUES
+    depth_target: bool = False  # f_rec draws each slot's depth too, a target beside RGB (SAVi++); input stays RGB
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
@@ -55,6 +56,11 @@ class TransportConfig:
     def gated(self) -> bool:
         """Slot 0 gated by the silhouette: every encode needs one (training, evaluate; not goal images)."""
         return self.robot_cue == "gate"
+
+    @property
+    def out_channels(self) -> int:
+        """Channels f_rec draws per slot: RGB, and the depth with depth_target."""
+        return 3 + self.depth_target
 
     @property
     def z_dim(self) -> int:
@@ -131,6 +137,11 @@ class ForwGNNConfig:
         return asdict(self)
 
     @property
+    def out_channels(self) -> int:
+        """Channels f_rec draws per slot: RGB, and the depth with depth_target."""
+        return 3 + self.depth_target
+
+    @property
     def z_dim(self) -> int:
         return self.app_dim + 7 + 4  # appearance, pose (position x 3, quaternion x 4), frame [p, s]
 
@@ -152,6 +163,11 @@ class KINetConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @property
+    def out_channels(self) -> int:
+        """Channels f_rec draws per slot: RGB, and the depth with depth_target."""
+        return 3 + self.depth_target
 
     @property
     def z_dim(self) -> int:

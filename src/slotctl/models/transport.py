@@ -91,18 +91,18 @@ class Decoder(nn.Module):
 
 
 class Reconstructor(nn.Module):
-    """f_rec: a slot's (transported) feature map Phi^i -> its RGB R^i, per pixel (cfg.rec_kernel 1) or with a 3x3
-    context (3)."""
+    """f_rec: a slot's (transported) feature map Phi^i -> its RGB R^i (and depth D^i with cfg.depth_target), per
+    pixel (cfg.rec_kernel 1) or with a 3x3 context (3)."""
 
     def __init__(self, cfg: TransportConfig):
         super().__init__()
-        m, k = cfg.feat_dim, cfg.rec_kernel
-        self.net = nn.Sequential(nn.Conv2d(m, m, k, padding=k // 2), nn.ReLU(inplace=True), nn.Conv2d(m, 3, 1))
+        m, k, self.c = cfg.feat_dim, cfg.rec_kernel, cfg.out_channels
+        self.net = nn.Sequential(nn.Conv2d(m, m, k, padding=k // 2), nn.ReLU(inplace=True), nn.Conv2d(m, self.c, 1))
 
     def forward(self, phi: torch.Tensor) -> torch.Tensor:
-        """(B, K, m, H, W) -> (B, K, 3, H, W)."""
+        """(B, K, m, H, W) -> (B, K, 3 [+ 1 depth], H, W)."""
         b, k = phi.shape[:2]
-        return self.net(phi.flatten(0, 1)).contiguous().reshape(b, k, 3, *phi.shape[-2:])
+        return self.net(phi.flatten(0, 1)).contiguous().reshape(b, k, self.c, *phi.shape[-2:])
 
 
 def _glorot(m: nn.Module) -> None:
@@ -198,11 +198,14 @@ class SlotTransport(nn.Module):
         return phi, logits
 
     def decode(self, slots: torch.Tensor, robot: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W)."""
+        """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W);
+        with cfg.depth_target its depth target (B, 1, H, W) too."""
         phi, logits = self.alpha(slots, robot)
         masks = slot_masks(logits)
-        rgb = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
-        return {"masks": masks, "rgb": rgb, "recon": self._render(phi, masks, rgb), "phi": phi}
+        drawn = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
+        recon = self._render(phi, masks, drawn)
+        out = {"masks": masks, "rgb": drawn[:, :, :3], "recon": recon[:, :3], "phi": phi}
+        return {**out, "depth": recon[:, 3:]} if self.cfg.depth_target else out
 
     def _render(self, phi: torch.Tensor, masks: torch.Tensor, rgb: torch.Tensor | None = None) -> torch.Tensor:
         """I_hat from maps Phi^i and composing masks M^i: sum_i M^i R^i with R^i = f_rec(Phi^i) (given or computed),
@@ -225,7 +228,7 @@ class SlotTransport(nn.Module):
         """Both images of a pair (B, 3, H, W) encoded in one batch; each reconstructed from the other's transported
         features (or from its own slots when cfg.transport is off). mix in [0, 1] fades the transport in:
         Phi = Phi_own + mix (Phi_transported - Phi_own), and with source-masks the composing masks alike.
-        Returns recon_s, recon_t and the masks."""
+        Returns recon_s, recon_t and the masks (with cfg.depth_target also depth_s, depth_t (B, 1, H, W))."""
         b = src.shape[0]
         z = self.slots(torch.cat([src, tgt]), robot)
         phi, logits = self.alpha(z, robot)
@@ -238,4 +241,5 @@ class SlotTransport(nn.Module):
             if self.cfg.transport_variant == "source-masks":  # I_hat_T = sum_i M_S^i f_rec(Phi_{T<-S}^i), faded in
                 comp = masks + mix * (torch.cat([m_t, m_s]) - masks)
         recon = self._render(phi, comp)
-        return {"recon_s": recon[:b], "recon_t": recon[b:], "masks": masks, "slots": z}
+        out = {"recon_s": recon[:b, :3], "recon_t": recon[b:, :3], "masks": masks, "slots": z}
+        return {**out, "depth_s": recon[:b, 3:], "depth_t": recon[b:, 3:]} if self.cfg.depth_target else out

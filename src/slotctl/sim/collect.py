@@ -36,11 +36,13 @@ def _worker_init(cfg: CollectConfig) -> None:
     _WORKER.update(cfg=cfg, scene=scene, pusher=pusher, sampler=PushSampler(scene, pusher, cfg.directed))
 
 
-def run_episode(scene, pusher, sampler, seed: int, steps: int) -> dict[str, np.ndarray]:
-    """Reset to a seeded layout, then `steps` sampled pushes; frames rendered once each, after the scene settles."""
+def run_episode(scene, pusher, sampler, seed: int, steps: int, depth: bool = False) -> dict[str, np.ndarray]:
+    """Reset to a seeded layout, then `steps` sampled pushes; frames rendered once each, after the scene settles;
+    with depth, each frame's depth too."""
     rng = np.random.default_rng(seed)
     scene.reset(rng)
-    out = {k: [] for k in ("images", "masks", "object_pos", "object_quat", "eef_pos", "robot_mask", "actions")}
+    names = ("images", "masks", "object_pos", "object_quat", "eef_pos", "robot_mask", "actions")
+    out = {k: [] for k in names + (("depth",) if depth else ())}
 
     def record():
         rgb, mask = scene.render()
@@ -51,6 +53,8 @@ def run_episode(scene, pusher, sampler, seed: int, steps: int) -> dict[str, np.n
         out["object_quat"].append(quat)
         out["eef_pos"].append(scene.eef_pos())
         out["robot_mask"].append(scene.robot_silhouette())
+        if depth:
+            out["depth"].append(scene.depth())
 
     record()
     for _ in range(steps):
@@ -64,7 +68,7 @@ def run_episode(scene, pusher, sampler, seed: int, steps: int) -> dict[str, np.n
 def _worker_episode(index: int) -> int:
     cfg, scene = _WORKER["cfg"], _WORKER["scene"]
     seed = episode_seed(cfg.seed, index)
-    arrays = run_episode(scene, _WORKER["pusher"], _WORKER["sampler"], seed, cfg.steps)
+    arrays = run_episode(scene, _WORKER["pusher"], _WORKER["sampler"], seed, cfg.steps, cfg.depth)
     episodes.write_part(episodes.parts_dir(cfg.out) / f"{episodes.demo_key(index)}.h5", index, arrays,
                         {"seed": seed, "object_names": scene.object_names})
     return index

@@ -51,6 +51,7 @@ class CollectConfig:
     seed: int = 0
     directed: float = 0.8
     retract: bool = False  # the arm back at rest before each frame: out of view, so frames show no robot
+    depth: bool = False  # each frame's depth too (the episodes' depth array, millimetres)
     workers: int = 1
     shard: tuple[int, int] = (0, 1)
     resume: bool = False
@@ -87,10 +88,11 @@ class CollectConfig:
             raise ValueError(f"cannot write to {parent}: permission denied")
 
     def scene_dict(self) -> dict:
-        """The dataset's `scene` attribute; `retract` only when set, so older datasets keep their fingerprint."""
+        """The dataset's `scene` attribute; `retract` and `depth` only when set, so older datasets keep their
+        fingerprint (and --resume refuses a change of either)."""
         return {"objects": self.objects, "object_set": self.object_set, "camera": self.camera, "size": self.size,
                 "seed": self.seed, "directed": self.directed, "steps": self.steps,
-                **({"retract": True} if self.retract else {})}
+                **({"retract": True} if self.retract else {}), **({"depth": True} if self.depth else {})}
 
     def shard_indices(self) -> list[int]:
         i, n = self.shard

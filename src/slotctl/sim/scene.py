@@ -92,6 +92,17 @@ class Scene:
         geom = (kinds == mujoco.mjtObj.mjOBJ_GEOM) & (ids >= 0)
         return (geom & (self.geom_entity[np.clip(ids, 0, None)] == 1)).astype(np.uint8)
 
+    def depth(self) -> np.ndarray:
+        """uint16 (H, W): each pixel's distance along the camera's axis in millimetres (an RGB-D camera's format),
+        of the scene as drawn (0 where nothing is, beyond 65.5 m)."""
+        r = self.renderer
+        r.enable_depth_rendering()
+        r.update_scene(self.data, camera=self.cam_id, scene_option=self.vis_opt)
+        metres = r.render()
+        r.disable_depth_rendering()
+        mm = np.round(metres * 1000.0)
+        return np.where((mm > 0) & (mm < 65536), mm, 0).astype(np.uint16)
+
     # --- state ---------------------------------------------------------------------------------------
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World positions (N, 3) and quaternions wxyz (N, 4) of the objects."""

@@ -92,6 +92,7 @@ INHERITED = {
     "slot_frames": Inherited(TransportConfig.slot_frames),
     "bilevel": Inherited(TransportConfig.bilevel),
     "robot_cue": Inherited(TransportConfig.robot_cue),
+    "depth_target": Inherited(TransportConfig.depth_target),
     "transport_variant": Inherited(TransportConfig.transport_variant, flag=False),
     "transport_warmup": Inherited(SCHEDULES["transport_warmup"], fine_tune=0.0),  # a fine-tune's slots already bind
     "key_fade": Inherited(SCHEDULES["key_fade"], fine_tune=0.0),
@@ -142,6 +143,7 @@ class TransportRun:
     slot_frames: bool | None = None
     bilevel: bool | None = None
     robot_cue: str | None = None  # slot 0 and the robot's own silhouette: off, gate or target (ROBOT_CUES)
+    depth_target: bool | None = None  # f_rec draws each slot's depth too, a loss beside RGB (needs depth in the data)
     transport_warmup: float | None = None
     key_fade: float | None = None
     flip: bool | None = None  # mirror a random half of the pairs left-right

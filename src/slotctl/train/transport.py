@@ -9,6 +9,7 @@ import torch
 
 from slotctl import episodes, precision
 from slotctl.data import Frames, PairBatches, to_float
+from slotctl.metrics import depth_mse
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport
 from slotctl.probes import slot_metrics, slot_picture
@@ -33,6 +34,7 @@ def schedule_steps(fraction: float, planned: int) -> int:
 
 
 ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + ROBOT_WEIGHT L_robot (docs/architecture.md, Robot cue)
+DEPTH_WEIGHT = 1.0  # --depth-target: + DEPTH_WEIGHT L_depth, L_depth = metrics.depth_mse ([-1, 1] units, as RGB)
 
 
 def silhouette_loss(mask0: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
@@ -77,7 +79,9 @@ class TransportTask:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but the model is for {self.model_cfg.image_size}px")
         torch.manual_seed(self.seed)
         self.model = SlotTransport(self.model_cfg)
-        self.frames = Frames(self.ds, "train", self.cache, with_robot=self.model_cfg.robot_cue != "off")
+        c = self.model_cfg
+        extras = (("robot_mask",) if c.robot_cue != "off" else ()) + (("depth",) if c.depth_target else ())
+        self.frames = Frames(self.ds, "train", self.cache, extras=extras)
         self._valid = None
         self.fingerprint = self.ds.fingerprint()
         # N of each schedule, once the run is planned; a schedule that is off (0) is off from the first step
@@ -92,9 +96,10 @@ class TransportTask:
 
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T); with
-        --robot-cue target, + ROBOT_WEIGHT L_robot on both images' slot 0."""
+        --robot-cue target, + ROBOT_WEIGHT L_robot on both images' slot 0; with --depth-target, + DEPTH_WEIGHT L_depth."""
         src, tgt = (to_float(b, device) for b in batch[:2])
-        robot = batch[2].to(device) if len(batch) > 2 else None  # the robot's silhouettes (--robot-cue)
+        extra = batch[2] if len(batch) > 2 else {}
+        robot = extra["robot_mask"].to(device) if "robot_mask" in extra else None  # the silhouettes (--robot-cue)
         mix = transport_mix(step, self.steps["transport_warmup"])  # the model ignores it under --no-transport
         kp = key_pos(step, self.steps["key_fade"])
         self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
@@ -106,6 +111,10 @@ class TransportTask:
             robot_loss = silhouette_loss(out["masks"][:, 0, 0], robot)
             loss = loss + ROBOT_WEIGHT * robot_loss
             logs["robot_bce"] = round(float(robot_loss.detach()), 4)
+        if self.model_cfg.depth_target:  # the depths of src then tgt, as the images are encoded
+            d = depth_mse(torch.cat([out["depth_s"], out["depth_t"]]), extra["depth"])
+            loss = loss + DEPTH_WEIGHT * d
+            logs["depth_mse"] = round(float(d.detach()), 5)
         return loss, ({**logs, "key_pos": round(kp, 4)} if self.key_fade and not self.model_cfg.key_position else logs)
 
     @torch.no_grad()
@@ -143,10 +152,12 @@ class TransportTask:
                 if ds.size != self.ds.size or ds.legend != self.ds.legend:
                     raise ValueError(f"--eval-data {self.eval_data}: another scene than {self.data} ({ds.size}px, "
                                      f"{len(ds.legend)} entities against {self.ds.size}px, {len(self.ds.legend)})")
-                self._valid = Frames(ds, "all", "memory", with_masks=True, with_robot=self.model_cfg.gated)
+                self._valid = Frames(ds, "all", "memory", with_masks=True,
+                                     extras=("robot_mask",) if self.model_cfg.gated else ())
             else:
                 split = "valid" if self.ds.split("valid") else "train"
-                self._valid = Frames(self.ds, split, "memory", with_masks=True, with_robot=self.model_cfg.gated)
+                self._valid = Frames(self.ds, split, "memory", with_masks=True,
+                                     extras=("robot_mask",) if self.model_cfg.gated else ())
         return self._valid
 
     @torch.no_grad()
@@ -170,7 +181,7 @@ class TransportTask:
     def picture(self, model, batch, device, path: Path) -> None:
         b = len(batch[1])
         gate = len(batch) > 2 and self.model_cfg.gated
-        slot_picture(model, batch[1][:4], device, path, robot=batch[2][b:b + 4] if gate else None)
+        slot_picture(model, batch[1][:4], device, path, robot=batch[2]["robot_mask"][b:b + 4] if gate else None)
 
     def meta(self) -> dict:
         return {"model": self.model_cfg.to_dict(), "schedules": {"transport_warmup": self.transport_warmup,
