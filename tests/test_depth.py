@@ -76,18 +76,22 @@ def test_a_file_without_depth_trains_as_before_and_the_target_is_refused(depth_d
     assert len(refused.stderr.strip().splitlines()) == 1 and not (tmp_path / "d").exists()
 
 
-def test_a_depth_array_of_the_wrong_shape_is_reported_by_check(depth_data, tmp_path):
+def test_a_depth_array_of_the_wrong_shape_is_reported_and_refused(depth_data, tmp_path):
     bad = tmp_path / "bad.h5"
     shutil.copy(depth_data, bad)
     with h5py.File(bad, "a") as f:
-        g = f["data"][sorted(f["data"])[0]]
-        a = g["depth"][()]
-        del g["depth"]
-        g["depth"] = a[:, :-1]
+        for key in f["data"]:  # every episode, so the training split holds one
+            g = f["data"][key]
+            a = g["depth"][()]
+            del g["depth"]
+            g["depth"] = a[:, :-1]
     problems = episodes.check(bad)
-    assert len(problems) == 1 and "depth" in problems[0]
+    assert len(problems) == 2 and all("depth" in p for p in problems)
     info = slotctl("info", bad, "--check", check=False)
     assert info.returncode != 0 and "depth" in info.stdout + info.stderr
+    refused = slotctl("train-transport", bad, "--out", tmp_path / "d", "--steps", "3", "--depth-target", check=False)
+    assert refused.returncode == 2 and "/depth is" in refused.stderr and "--check" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1 and not (tmp_path / "d").exists()
 
 
 def test_import_reads_depth_pngs_and_refuses_a_wrong_one(depth_data, tmp_path):

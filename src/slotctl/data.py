@@ -37,6 +37,10 @@ class Frames:
         for name in extras:
             if not ds.has(name):
                 raise ValueError(f"{ds.path}: no {name} ({NEEDS[name]}) in its episodes; {REMEDY[name]}")
+            for e, n in zip(self.episodes, self.lengths):
+                if ds.shape(e, name) != (n, size, size):
+                    raise ValueError(f"{ds.path}: {e.key}/{name} is {ds.shape(e, name)}, not one {size}x{size} map "
+                                     f"per frame ({n}); `slotctl info {ds.path} --check` lists every problem")
         self.extras, self.held = tuple(extras), {}
         if self.cached:
             self.images = torch.from_numpy(np.concatenate([ds.read(e, "images") for e in self.episodes]))

@@ -279,8 +279,12 @@ class Dataset:
 
     def read(self, ep: Episode, name: str, index=slice(None)) -> np.ndarray:
         """One array of an episode (or frames of it): images, actions, masks, object_pos, object_quat, eef_pos,
-        robot_mask."""
+        robot_mask, depth."""
         return self._group(ep)[name][index]
+
+    def shape(self, ep: Episode, name: str) -> tuple[int, ...]:
+        """The shape of one array of an episode, read from the file's metadata (no data)."""
+        return tuple(self._group(ep)[name].shape)
 
     def has(self, name: str) -> bool:
         """Whether every episode stores array `name` (an OPTIONAL one may be missing from older files)."""
