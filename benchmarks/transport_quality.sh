@@ -16,6 +16,9 @@
 #   CURVE=3000 MINUTES=120 MODELS="transport slot-attention" SEEDS=0 CAMERA=top OBJECTS=5 OBJECT_SET=household \
 #     OUT=results/curve SAVE=table1-curve-avx2 bash benchmarks/transport_quality.sh   # a held-out learning curve
 #   MODELS="transport cue" SEEDS=0 CAMERA=top OBJECTS=5 OBJECT_SET=household OUT=results/cue bash benchmarks/transport_quality.sh  # --robot-cue gate
+#   MODELS="cue-target slot-attention-target" EXTRA="--warmup 0.005" SEEDS=0 CAMERA=top OBJECTS=5 OBJECT_SET=household \
+#     OUT=results/cue bash benchmarks/transport_quality.sh   # --robot-cue target, with and without the transport
+#   COLLECT=--depth EXTRA=--depth-target MODELS=cue-target ... bash benchmarks/transport_quality.sh  # depth as a target
 # CURVE=N runs the held-out checks every N steps on test.h5 (--eval-data), each entity's IoU with the time: the
 # record then holds the curve and results/bench/NAME.png its plot.
 # SAVE=NAME also records the figures, with the machine and this command, as results/bench/NAME.json (docs/results.md).

@@ -15,8 +15,9 @@ ROBOT_CUES = ("off", "gate", "target")
 
 def cue_mode(value) -> str:
     """A stored robot_cue as a mode: checkpoints from before the modes hold True (the gate) or False (off)."""
-    return {True: "gate", False: "off", None: "off"}.get(value, value) if isinstance(value, (bool, type(None))) \
-        else value
+    if isinstance(value, bool) or value is None:
+        return "gate" if value else "off"
+    return value
 
 
 @dataclass(frozen=True)
