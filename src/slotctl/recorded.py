@@ -155,24 +155,34 @@ def _fit(frames: list[np.ndarray], where: Path, size: int | None) -> np.ndarray:
                      for f in frames]).astype(np.uint8)
 
 
+def _frame_maps(folder: Path, pattern: re.Pattern, name: str, what: str, n: int, size: int,
+                read) -> np.ndarray | None:
+    """(T+1, S, S): one map per frame from the folder's NAME_NNNN.png files, each read (and checked) by read(path),
+    resized nearest to size; None if the folder has none."""
+    import cv2
+    import numpy as np
+
+    files = _frame_files(folder, pattern, name)
+    if not files:
+        return None
+    if len(files) != n:
+        raise RecordingError(f"{folder}: {len(files)} {name}_NNNN.png {what} for {n} frames (one per frame)")
+    return np.stack([cv2.resize(read(p), (size, size), interpolation=cv2.INTER_NEAREST) for p in files])
+
+
 def read_silhouettes(folder: Path, n: int, shape: tuple[int, int], size: int) -> np.ndarray | None:
     """(T+1, S, S) uint8 robot silhouettes (1 where non-zero) from robot_NNNN.png, resized nearest; None if none."""
     import cv2
     import numpy as np
 
-    files = _frame_files(folder, SILHOUETTE, "robot")
-    if not files:
-        return None
-    if len(files) != n:
-        raise RecordingError(f"{folder}: {len(files)} robot_NNNN.png silhouettes for {n} frames (one per frame)")
-    out = []
-    for p in files:
+    def read(p: Path) -> np.ndarray:
         m = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
         if m is None or m.shape != shape:
             raise RecordingError(f"{p}: {'unreadable' if m is None else f'{m.shape[1]}x{m.shape[0]}'}; a silhouette "
                                  f"is a grey or black-and-white PNG the size of its frame ({shape[1]}x{shape[0]})")
-        out.append(cv2.resize((m > 0).astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST))
-    return np.stack(out)
+        return (m > 0).astype(np.uint8)
+
+    return _frame_maps(folder, SILHOUETTE, "robot", "silhouettes", n, size, read)
 
 
 def read_depths(folder: Path, n: int, shape: tuple[int, int], size: int) -> np.ndarray | None:
@@ -181,21 +191,16 @@ def read_depths(folder: Path, n: int, shape: tuple[int, int], size: int) -> np.n
     import cv2
     import numpy as np
 
-    files = _frame_files(folder, DEPTH, "depth")
-    if not files:
-        return None
-    if len(files) != n:
-        raise RecordingError(f"{folder}: {len(files)} depth_NNNN.png images for {n} frames (one per frame)")
-    out = []
-    for p in files:
+    def read(p: Path) -> np.ndarray:
         d = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
         if d is None or d.dtype != np.uint16 or d.shape != shape:
             got = "unreadable" if d is None else f"{d.shape[1]}x{d.shape[0]} {d.dtype}" + ("" if d.ndim == 2 else
                                                                                            f" x{d.shape[2]}")
             raise RecordingError(f"{p}: {got}; a depth image is a one-channel 16-bit PNG of millimetres the size of "
                                  f"its frame ({shape[1]}x{shape[0]})")
-        out.append(cv2.resize(d, (size, size), interpolation=cv2.INTER_NEAREST))
-    return np.stack(out)
+        return d
+
+    return _frame_maps(folder, DEPTH, "depth", "images", n, size, read)
 
 
 def read_episode(folder: Path, size: int | None) -> tuple[dict, tuple[int, int]]:

@@ -42,14 +42,16 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     if ds.size != model.cfg.image_size:
         raise ValueError(f"{data}: images are {ds.size}px but {ck.path} was trained on {model.cfg.image_size}px")
     cue = model.cfg.gated and ds.has("robot_mask")  # without silhouettes a gated slot 0 is one more slot
-    frames = Frames(ds, split, "memory", with_masks=True, extras=("robot_mask",) if cue else ())
+    depth = model.cfg.depth_target and ds.has("depth")
+    frames = Frames(ds, split, "memory", with_masks=True,
+                    extras=(("robot_mask",) if cue else ()) + (("depth",) if depth else ()))
     episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)
     net, why = lpips_model()
     dev = torch.device(device)
     torch.manual_seed(0)  # --recipe locatello2020 samples its initial slots: the same draws at every evaluation
     m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net,
                      robot=frames.robot)
-    depth = _depth_error(model, ds, split, dev) if model.cfg.depth_target and ds.has("depth") else None
+    depth_error = _depth_error(model, frames, dev) if depth else None
     if picture is not None:
         _picture(model, frames, dev, picture)
     masks = frames.masks is not None
@@ -58,7 +60,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
             "transport": model.cfg.transport, "robot_cue": model.cfg.robot_cue, "silhouettes": cue,
             "step": ck.meta["step"], "mse": round(m["mse"], 6),
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
-            "depth_mse": depth, "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
+            "depth_mse": depth_error, "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
             "miou_error": None if masks else NO_MASKS.format(data=data),
             "visibility": _visibility(m["visibility"]) if masks else None,
             "entities": [{"name": ds.legend.get(e, str(e)), "iou": _round(m["entity_iou"][e]),
@@ -68,18 +70,17 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
 
 
 @torch.no_grad()
-def _depth_error(model, ds, split: str, device, batch: int = 64) -> float:
-    """MSE of the drawn depth against depth_target (valid pixels), over every frame of the split."""
+def _depth_error(model, frames: Frames, device, batch: int = 64) -> float:
+    """MSE of the drawn depth against depth_target (valid pixels), over every frame (held with its depth)."""
     from slotctl.data import to_float
     from slotctl.metrics import depth_mse
 
-    f = Frames(ds, split, "memory", extras=("depth",))
     total = 0.0
-    for i in range(0, len(f), batch):
+    for i in range(0, len(frames), batch):
         with precision.autocast(device):
-            pred = model(to_float(f.images[i:i + batch], device))["depth"]
-        total += float(depth_mse(pred, f.held["depth"][i:i + batch])) * len(pred)
-    return round(total / len(f), 6)
+            pred = model(to_float(frames.images[i:i + batch], device))["depth"]
+        total += float(depth_mse(pred, frames.held["depth"][i:i + batch])) * len(pred)
+    return round(total / len(frames), 6)
 
 
 def _visibility(v: dict, e: int | None = None) -> dict:

@@ -180,7 +180,8 @@ class SlotTransport(nn.Module):
 
     def slots(self, img: torch.Tensor, robot: torch.Tensor | None = None) -> torch.Tensor:
         """z_{1:K} (B, K, cfg.z_dim) of images (B, 3, H, W) in [0, 1]; with slot_frames [z, p, s], the frame from
-        the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for the gate (cfg.gated)."""
+        the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for the gate
+        (cfg.gated)."""
         w, w_keys = self.f_enc(img)
         cue = self._cue(robot)
         bias = None if cue is None else cue.attention(robot, img.shape[-1] // 2, self.cfg.num_slots)

@@ -96,7 +96,8 @@ class TransportTask:
 
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T); with
-        --robot-cue target, + ROBOT_WEIGHT L_robot on both images' slot 0; with --depth-target, + DEPTH_WEIGHT L_depth."""
+        --robot-cue target, + ROBOT_WEIGHT L_robot on both images' slot 0; with --depth-target,
+        + DEPTH_WEIGHT L_depth."""
         src, tgt = (to_float(b, device) for b in batch[:2])
         extra = batch[2] if len(batch) > 2 else {}
         robot = extra["robot_mask"].to(device) if "robot_mask" in extra else None  # the silhouettes (--robot-cue)
@@ -121,7 +122,8 @@ class TransportTask:
     def stuck(self, model, device) -> str | None:
         """Why the slots are stuck, or None: stuck when the masks explain under STUCK_EXPLAINED of the images'
         colour variance (one slot owns everything, or each slot a fixed region whatever the image shows); with the
-        robot cue, off the robot's silhouette (given, or taught by L_robot). The same 256 training frames at every check; no labels."""
+        robot cue, off the robot's silhouette (given, or taught by L_robot). The same 256 training frames at every
+        check; no labels."""
         f = self.frames
         idx, ep = f.spread(256)
         model.eval()
@@ -147,17 +149,16 @@ class TransportTask:
     def valid_frames(self) -> Frames | None:
         """The held-out check's frames: every frame of --eval-data, else the training file's valid split."""
         if self._valid is None:
+            gate = ("robot_mask",) if self.model_cfg.gated else ()  # the checks encode as inference does
             if self.eval_data is not None:
                 ds = episodes.Dataset.open(self.eval_data)
                 if ds.size != self.ds.size or ds.legend != self.ds.legend:
                     raise ValueError(f"--eval-data {self.eval_data}: another scene than {self.data} ({ds.size}px, "
                                      f"{len(ds.legend)} entities against {self.ds.size}px, {len(self.ds.legend)})")
-                self._valid = Frames(ds, "all", "memory", with_masks=True,
-                                     extras=("robot_mask",) if self.model_cfg.gated else ())
+                self._valid = Frames(ds, "all", "memory", with_masks=True, extras=gate)
             else:
                 split = "valid" if self.ds.split("valid") else "train"
-                self._valid = Frames(self.ds, split, "memory", with_masks=True,
-                                     extras=("robot_mask",) if self.model_cfg.gated else ())
+                self._valid = Frames(self.ds, split, "memory", with_masks=True, extras=gate)
         return self._valid
 
     @torch.no_grad()
