@@ -152,7 +152,8 @@ def test_init_transport_starts_from_the_weights_and_records_them(small_dataset, 
     info = slotctl_json("info", tmp_path / "tuned")
     assert info["init_from"]["fingerprint"] == parent.fingerprint
     assert info["init_from"]["step"] == parent.meta["step"] and info["init_from"]["path"] == str(parent.path)
-    assert info["schedule_steps"] == {"transport_warmup": 0, "key_fade": 0}  # a fine-tune: no warm-up, no fade
+    # a fine-tune: no warm-up, no fade, the robot cue's target from the first step
+    assert info["schedule_steps"] == {"transport_warmup": 0, "key_fade": 0, "cue_delay": 0}
     assert info["flip"] is True and checkpoint.load(tmp_path / "fresh").meta["flip"] is False  # mirrored pairs
     assert "started from" in slotctl("info", tmp_path / "tuned").stderr
     proc = slotctl(*common, "--out", tmp_path / "k3", "--slots", "3", "--init", trained[0], "--steps", "1",

@@ -16,6 +16,7 @@ from slotctl.data import Frames, PairBatches
 from slotctl.loaders import load_transport
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport
+from slotctl.train.config import LR_WARMUP
 from slotctl.train.transport import ROBOT_WEIGHT, silhouette_loss
 
 
@@ -153,10 +154,11 @@ def test_import_reads_the_robots_silhouettes_and_refuses_them_in_some_episodes_o
     assert not (tmp_path / "mixed.h5").exists()
 
 
-def test_a_fine_tune_may_add_the_cue_to_a_parent_without_it(small_dataset, trained, tmp_path):
+def test_a_fine_tune_may_take_another_cue_than_its_parents(small_dataset, trained, tmp_path):
+    assert checkpoint.load(trained[0]).meta["model"]["robot_cue"] == "target"  # the default on data with silhouettes
     result = slotctl_json("train-transport", small_dataset[0], "--out", tmp_path / "tune", "--steps", "3",
-                          "--batch", "2", "--init", trained[0], "--robot-cue", "target")
-    assert result["model"]["robot_cue"] == "target"
+                          "--batch", "2", "--init", trained[0], "--robot-cue", "gate")
+    assert result["model"]["robot_cue"] == "gate"
 
 
 def _moving_pusher(n: int, seed: int):
@@ -171,8 +173,8 @@ def _moving_pusher(n: int, seed: int):
     return img, robot
 
 
-def test_the_target_teaches_slot_0_the_pusher_and_it_then_follows_it_from_rgb_alone():
-    """--robot-cue target: trained with L_rec + ROBOT_WEIGHT L_robot on frames of a moving pusher, slot 0's mask
+def test_the_target_teaches_one_slot_the_pusher_and_it_then_follows_it_from_rgb_alone():
+    """--robot-cue target: trained with L_rec + ROBOT_WEIGHT L_robot on frames of a moving pusher, one slot's mask
     takes the pusher's pixels in frames it has not seen, at new places, with no silhouette given."""
     torch.manual_seed(0)
     model = SlotTransport(TransportConfig(image_size=32, num_slots=3, robot_cue="target", transport=False))
@@ -181,15 +183,16 @@ def test_the_target_teaches_slot_0_the_pusher_and_it_then_follows_it_from_rgb_al
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     for step in range(150):
         out = model(img)
-        loss = ((out["recon"] - img) ** 2).mean() + ROBOT_WEIGHT * silhouette_loss(out["masks"][:, 0, 0], robot)
+        loss = ((out["recon"] - img) ** 2).mean() + ROBOT_WEIGHT * silhouette_loss(out["masks"][:, :, 0], robot)
         opt.zero_grad()
         loss.backward()
         opt.step()
     test, test_robot = _moving_pusher(8, seed=1)
     with torch.no_grad():
-        m0 = model.eval()(test)["masks"][:, 0, 0] > 0.5
-    iou = (m0 & (test_robot > 0)).sum((1, 2)) / (m0 | (test_robot > 0)).sum((1, 2))
-    assert iou.mean() > 0.7, iou  # untrained: about 1 / K of the pusher at best
+        m = model.eval()(test)["masks"][:, :, 0] > 0.5  # (8, K, H, W)
+    r = (test_robot > 0)[:, None]
+    iou = (m & r).sum((2, 3)) / (m | r).sum((2, 3)).clamp(min=1)  # (8, K)
+    assert iou.mean(0).max() > 0.7, iou  # one slot, the same in every frame; untrained: about 1 / K at best
 
 
 def test_train_with_the_target_then_train_gnn_on_its_slots(small_dataset, tmp_path):
@@ -209,3 +212,31 @@ def test_a_bad_cue_mode_is_refused_and_old_checkpoints_read_as_the_gate(small_da
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "off, gate, target" in proc.stderr
     assert not (tmp_path / "x").exists()
     assert TransportConfig(robot_cue=True).robot_cue == "gate" and TransportConfig(robot_cue=False).robot_cue == "off"
+
+
+def test_the_default_cue_follows_the_data_and_sets_the_warm_up(small_dataset, tmp_path):
+    """--robot-cue auto (the default): target where the episodes hold silhouettes, with the cue's shorter learning-rate
+    warm-up; the original recipe keeps none; a --warmup given is kept; a fine-tune of a cued parent on data without
+    silhouettes trains with the cue off (it has no weights)."""
+    def warmup(run):
+        return checkpoint.load(run).meta["train"]["warmup"]
+
+    auto = slotctl_json("train-transport", small_dataset[0], "--out", tmp_path / "auto", "--steps", "2", "--batch", "2")
+    assert auto["model"]["robot_cue"] == "target" and warmup(tmp_path / "auto") == LR_WARMUP["target"]
+    given = slotctl_json("train-transport", small_dataset[0], "--out", tmp_path / "given", "--steps", "2", "--batch",
+                         "2", "--warmup", "0.02")
+    assert given["model"]["robot_cue"] == "target" and warmup(tmp_path / "given") == 0.02
+    original = slotctl_json("train-transport", small_dataset[0], "--out", tmp_path / "orig", "--steps", "2",
+                            "--batch", "2", "--recipe", "locatello2020")
+    assert original["model"]["robot_cue"] == "off" and warmup(tmp_path / "orig") == LR_WARMUP["off"]
+    old = tmp_path / "old.h5"
+    shutil.copy(small_dataset[0], old)
+    with h5py.File(old, "a") as f:
+        for key in f["data"]:
+            del f["data"][key]["robot_mask"]
+    tune = slotctl_json("train-transport", old, "--out", tmp_path / "tune", "--steps", "2", "--batch", "2",
+                        "--init", tmp_path / "auto")
+    assert tune["model"]["robot_cue"] == "off"
+    refused = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", "--steps", "2", "--recipe",
+                      "locatello2020", "--robot-cue", "target", check=False)
+    assert refused.returncode == 2 and "robot-cue" in refused.stderr and not (tmp_path / "x").exists()

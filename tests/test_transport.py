@@ -262,8 +262,10 @@ def test_checkpoint_metadata_and_info(trained, small_dataset):
     assert ck.meta["dataset"]["path"] == str(small_dataset[0]) and len(ck.meta["dataset"]["fingerprint"]) == 16
     info = slotctl_json("info", run)
     assert info["kind"] == "transport" and info["step"] == 60
-    # the plan and the schedules in steps: 60 steps, warm-up and key fade at a third of them (the fixture's 0.333)
-    assert info["planned_steps"] == 60 and info["schedule_steps"] == {"transport_warmup": 20, "key_fade": 20}
+    # the plan and the schedules in steps: 60 steps, warm-up and key fade at a third of them (the fixture's 0.333),
+    # the robot cue's target (on: the data has silhouettes) after the default 0.05
+    assert info["planned_steps"] == 60
+    assert info["schedule_steps"] == {"transport_warmup": 20, "key_fade": 20, "cue_delay": 3}
     assert info["precision"] in ("bf16", "fp32") and "planned steps" in slotctl("info", run).stderr
     model = SlotTransport(TransportConfig(**ck.meta["model"]))
     model.load_state_dict(ck.model)  # round trip into a fresh model
@@ -291,8 +293,8 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     shutil.copytree(tmp_path / "full", tmp_path / "half")
     (tmp_path / "half" / "step_0000006.pt").unlink()
     (tmp_path / "half" / "latest").write_text("step_0000003.pt\n")
-    for changed in (["--transport-warmup", "0.1"], ["--key-fade", "0.1"], ["--lr", "0.01"], ["--batch", "2"],
-                    ["--flip"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
+    for changed in (["--transport-warmup", "0.1"], ["--key-fade", "0.1"], ["--cue-delay", "0.2"], ["--lr", "0.01"],
+                    ["--batch", "2"], ["--flip"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
         proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
                        check=False)
@@ -302,7 +304,8 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
     assert a.meta["step"] == b.meta["step"] == 6 and a.meta["planned_steps"] == b.meta["planned_steps"] == 6
-    assert a.meta["schedule_steps"] == b.meta["schedule_steps"] == {"transport_warmup": 2, "key_fade": 2}
+    want = {"transport_warmup": 2, "key_fade": 2, "cue_delay": 1}
+    assert a.meta["schedule_steps"] == b.meta["schedule_steps"] == want
     # Equal up to float rounding: oneDNN may pick another summation order in a fresh process (buffer alignment),
     # which shows as ~1e-9 differences; a wrong batch, lost optimizer state or a skipped step shows as >= 1e-6.
     for k in a.model:

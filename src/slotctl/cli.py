@@ -185,10 +185,17 @@ def import_(
 _EVAL_DATA = opt(TransportRun.eval_data, "--eval-data", group=BUDGET, help="The held-out checks on this dataset "
                  "(unseen seeds) with each entity's IoU: a learning curve.")
 _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inherited_help(
-    "robot_cue", "Slot 0 and the robot's own silhouette, which the robot knows from its joints and the camera "
-    "(robot_mask in the episodes; no object labels): off; target, slot 0's mask learns the silhouette in training "
-    "and the model then needs RGB alone; gate, slot 0 may take only the silhouette's pixels, so every image it "
-    "encodes needs one (no train-gnn, no goal images)"))
+    "robot_cue", "A slot for the robot from its own silhouette, which the robot knows from its joints and the "
+    "camera (robot_mask in the episodes; no object labels): auto, target where the episodes have it, else off; "
+    "off; target, the slot nearest the silhouette learns it in training (after --cue-delay) and the model then "
+    "needs RGB alone; gate, slot 0 may take only the silhouette's pixels, so every image it encodes needs one (no "
+    "train-gnn, no goal images)"))
+_CUE_DELAY = opt(TransportRun.cue_delay, group=SCHEDULE, help=inherited_help(
+    "cue_delay", "With the robot cue as a target: fraction of the run the slots bind without it, then as much to fade "
+    "it in"))
+_CUE_WARMUP = opt(TRANSPORT_LOOP.warmup, show_default=False, group=SCHEDULE, help="Linear learning-rate warm-up "
+                  "over this first fraction of the run (default 0.02; 0.005 with the robot cue as a target, as it "
+                  "was measured).")
 _DEPTH_TARGET = opt(TransportRun.depth_target, "--depth-target/--no-depth-target", group=MODEL, help=inherited_help(
     "depth_target", "f_rec draws each slot's depth beside its colour and training reconstructs both (depth in the "
     "episodes: collect --depth, or an RGB-D camera's depth_NNNN.png); the model still encodes RGB alone"))
@@ -216,7 +223,7 @@ def train_transport(
     depth_target: Optional[bool] = _DEPTH_TARGET,
     batch: int = opt(TRANSPORT_LOOP.batch, group=SCHEDULE, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
-    warmup: float = _WARMUP,
+    warmup: Optional[float] = _CUE_WARMUP,
     decay: float = _DECAY,
     seed: int = _SEED,
     transport_warmup: Optional[float] = opt(TransportRun.transport_warmup, group=SCHEDULE, help=inherited_help(
@@ -225,6 +232,7 @@ def train_transport(
     key_fade: Optional[float] = opt(TransportRun.key_fade, group=SCHEDULE, help=inherited_help(
         "key_fade", "Fraction of the run whose slot-attention keys see the position (it breaks the slots' "
         "symmetry), then as much to fade it out; 0: never")),
+    cue_delay: Optional[float] = _CUE_DELAY,
     flip: Optional[bool] = opt(TransportRun.flip, "--flip/--no-flip", show_default=False, group=SCHEDULE,
                                help=inherited_help("flip", "Mirror a random half of the pairs left-right, both "
                                                    "images alike: twice the scenes from few episodes")),

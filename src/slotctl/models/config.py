@@ -8,8 +8,8 @@ from dataclasses import asdict, dataclass
 # I_hat_T from the transported maps Phi_{T<-S}^i: target-masks sum_i M_T^i f_rec(Phi^i) (the paper's, as read in
 # issue 3); source-masks sum_i M_S^i f_rec(Phi^i); refine f_rec(sum_i M_T^i Phi^i), one f_rec over the composed map
 TRANSPORT_VARIANTS = ("target-masks", "source-masks", "refine")
-# slot 0 and the robot's own silhouette r: off; gate, slot 0 may take only r's pixels (r needed wherever the model
-# encodes); target, slot 0's mask learns r in training (a loss), so the model encodes from RGB alone
+# a slot for the robot from its own silhouette r: off; gate, slot 0 may take only r's pixels (r needed wherever the
+# model encodes); target, the slot nearest r learns it in training (a loss), so the model encodes from RGB alone
 ROBOT_CUES = ("off", "gate", "target")
 
 
@@ -40,7 +40,7 @@ class TransportConfig:
     rec_kernel: int = 1  # f_rec's first kernel: 1 per pixel, 3 with a 3x3 context
     sampled_init: bool = False  # slots drawn per image from one learned Gaussian (Locatello et al.); False: K vectors
     transport_variant: str = "target-masks"  # how I_hat_T is made from the transported maps (TRANSPORT_VARIANTS)
-    robot_cue: str = "off"  # slot 0 and the robot's silhouette (the episodes' robot_mask): ROBOT_CUES
+    robot_cue: str = "off"  # a slot for the robot from its silhouette (the episodes' robot_mask): ROBOT_CUES
     depth_target: bool = False  # f_rec draws each slot's depth too, a target beside RGB (SAVi++); input stays RGB
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)

@@ -9,8 +9,15 @@ from pathlib import Path
 from slotctl.models.config import ROBOT_CUES, DynamicsConfig, TransportConfig
 
 # SlotTransport's schedules as fractions of the run's planned steps, and their defaults (docs/architecture.md):
-# plain slot attention before the transport fades in; position in slot attention's keys before it fades out.
-SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04}
+# plain slot attention before the transport fades in; position in slot attention's keys before it fades out; the
+# slots bind on their own before the robot cue's target fades in (taught from step 0, the default scene's slots
+# split its table into regions instead: docs/experiments.md).
+SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05}
+
+# --robot-cue auto (the default): the cue as a target where the data has the robot's silhouettes, else off. With it
+# the learning rate warms up over a quarter of the usual share, as it was measured (docs/experiments.md).
+CUE_AUTO = "auto"
+LR_WARMUP = {"off": 0.02, "gate": 0.02, "target": 0.005}
 
 
 @dataclass(frozen=True)
@@ -19,7 +26,7 @@ class LoopConfig:
     time_limit: float | None = None  # minutes of training; then checkpoint and exit 0
     batch: int = 32
     lr: float = 1e-3  # peak (Adam)
-    warmup: float = 0.02  # linear learning-rate warm-up over this first fraction of the run
+    warmup: float | None = LR_WARMUP["off"]  # linear lr warm-up over this first fraction of the run; None: by the cue
     decay: float = 0.2  # then flat, then a cosine to 0 over this last fraction of the run (steps or time limit)
     clip: float = 1.0  # gradient-norm clipping
     seed: int = 0
@@ -47,7 +54,7 @@ class LoopConfig:
                              f"--restart-after >= 1 step, got {self.restarts}, {self.restart_check} and "
                              f"{self.restart_after}")
         for name in ("warmup", "decay"):
-            if not 0 <= getattr(self, name) <= 1:
+            if getattr(self, name) is not None and not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"--{name} must be a fraction of the run in [0, 1], got {getattr(self, name)}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ValueError(f"--time-limit must be positive minutes, got {self.time_limit}")
@@ -58,8 +65,9 @@ class LoopConfig:
 
 
 # Each command's loop defaults: SlotTransport takes 8 pairs a step (on 2 CPU cores more, smaller steps train further
-# in the same minutes: docs/experiments.md) and may restart stuck slots once; dynamics takes 32 windows a step.
-TRANSPORT_LOOP = LoopConfig(batch=8, restarts=1)
+# in the same minutes: docs/experiments.md), may restart stuck slots once and warms up as its robot cue says
+# (LR_WARMUP); dynamics takes 32 windows a step.
+TRANSPORT_LOOP = LoopConfig(batch=8, restarts=1, warmup=None)
 DYNAMICS_LOOP = LoopConfig(batch=32)
 
 
@@ -70,7 +78,8 @@ DYNAMICS_LOOP = LoopConfig(batch=32)
 RECIPES = {
     "slotctl": {},
     "locatello2020": {"transport": False, "key_position": True, "slot_frames": False, "bilevel": False,
-                      "sampled_init": True, "transport_warmup": 0.0, "key_fade": 0.0},
+                      "sampled_init": True, "transport_warmup": 0.0, "key_fade": 0.0, "robot_cue": "off",
+                      "cue_delay": 0.0},
 }
 
 PARENT = "the parent's own"  # Inherited.fine_tune: a fine-tune takes its --init checkpoint's value
@@ -91,11 +100,12 @@ INHERITED = {
     "dec_upsamples": Inherited(TransportConfig.dec_upsamples),
     "slot_frames": Inherited(TransportConfig.slot_frames),
     "bilevel": Inherited(TransportConfig.bilevel),
-    "robot_cue": Inherited(TransportConfig.robot_cue),
+    "robot_cue": Inherited(CUE_AUTO, fine_tune=CUE_AUTO),  # by the data (resolve_cue); the cue has no weights
     "depth_target": Inherited(TransportConfig.depth_target),
     "transport_variant": Inherited(TransportConfig.transport_variant, flag=False),
     "transport_warmup": Inherited(SCHEDULES["transport_warmup"], fine_tune=0.0),  # a fine-tune's slots already bind
     "key_fade": Inherited(SCHEDULES["key_fade"], fine_tune=0.0),
+    "cue_delay": Inherited(SCHEDULES["cue_delay"], fine_tune=0.0),
     "flip": Inherited(False, fine_tune=True),  # mirrored pairs: twice the scenes of a few episodes
     "max_gap": Inherited(None, fine_tune=None, flag=False),
 }
@@ -115,6 +125,11 @@ def inherit(flags: dict, resumed: dict | None = None, parent: dict | None = None
         else:
             out[name] = rule.default
     return out
+
+
+def resolve_cue(mode: str, silhouettes: bool) -> str:
+    """--robot-cue auto: target where the data holds the robot's silhouettes (robot_mask), else off."""
+    return ("target" if silhouettes else "off") if mode == CUE_AUTO else mode
 
 
 def inherited_help(name: str, what: str) -> str:
@@ -142,10 +157,11 @@ class TransportRun:
     dec_upsamples: int | None = None
     slot_frames: bool | None = None
     bilevel: bool | None = None
-    robot_cue: str | None = None  # slot 0 and the robot's own silhouette: off, gate or target (ROBOT_CUES)
+    robot_cue: str | None = None  # a slot for the robot from its silhouette: auto, off, gate or target (ROBOT_CUES)
     depth_target: bool | None = None  # f_rec draws each slot's depth too, a loss beside RGB (needs depth in the data)
     transport_warmup: float | None = None
     key_fade: float | None = None
+    cue_delay: float | None = None  # fraction of the run before the robot cue's target, then as much to fade it in
     flip: bool | None = None  # mirror a random half of the pairs left-right
     init: Path | None = None  # start from this trained checkpoint's weights (same model), new optimiser state
     recipe: str = "slotctl"  # slotctl (today's defaults) or locatello2020 (the original Slot Attention, RECIPES)
@@ -159,13 +175,14 @@ class TransportRun:
     def validate(self) -> None:
         if self.recipe not in RECIPES:
             raise ValueError(f"--recipe must be one of {', '.join(RECIPES)}, got {self.recipe!r}")
-        if self.robot_cue is not None and self.robot_cue not in ROBOT_CUES:
-            raise ValueError(f"--robot-cue must be one of {', '.join(ROBOT_CUES)}, got {self.robot_cue!r}")
+        if self.robot_cue is not None and self.robot_cue not in (CUE_AUTO, *ROBOT_CUES):
+            raise ValueError(f"--robot-cue must be one of {', '.join((CUE_AUTO, *ROBOT_CUES))}, got "
+                             f"{self.robot_cue!r}")
         for name, want in RECIPES[self.recipe].items():  # --no-transport and --key-position only agree with it
             given = getattr(self, name, None)
             if name in INHERITED and given is not None and given != want:
                 raise ValueError(f"--recipe {self.recipe} has {name.replace('_', '-')} {want}; drop that flag")
-        for name in ("transport_warmup", "key_fade"):
+        for name in ("transport_warmup", "key_fade", "cue_delay"):
             value = getattr(self, name)
             if value is not None and not 0 <= value <= 0.5:
                 raise ValueError(f"--{name.replace('_', '-')} must be a fraction of the run in [0, 0.5], got {value}")

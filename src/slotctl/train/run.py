@@ -8,9 +8,9 @@ from pathlib import Path
 
 from slotctl import episodes
 from slotctl.precision import use as use_precision
-from slotctl.models.config import BASELINES, cue_mode
-from slotctl.train.config import (DYNAMICS_LOOP, INHERITED, RECIPES, TRANSPORT_LOOP, DynamicsRun, LoopConfig,
-                                  TransportRun, inherit)
+from slotctl.models.config import BASELINES
+from slotctl.train.config import (DYNAMICS_LOOP, INHERITED, LR_WARMUP, RECIPES, TRANSPORT_LOOP, DynamicsRun,
+                                  LoopConfig, TransportRun, inherit, resolve_cue)
 from slotctl.train.loop import train
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
@@ -67,9 +67,9 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     if ck is None:
         return {}
     theirs = ck.meta.get("model") or {}
-    theirs = {**theirs, "robot_cue": cue_mode(theirs.get("robot_cue"))}
-    added = ("robot_cue",) if theirs["robot_cue"] == "off" else ()  # the cue has no weights: any mode may be added
-    diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items() if theirs.get(k, v) != v and k not in added]
+    # the cue has no weights: a fine-tune takes any mode, whatever its parent's
+    diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items()
+            if theirs.get(k, v) != v and k != "robot_cue"]
     if diff:
         raise ValueError(f"--init {ck.path}: another model shape than this run's: {', '.join(diff)}; pass the flags "
                          "it was trained with")
@@ -89,7 +89,7 @@ def _transport_settings(old, init) -> tuple[dict | None, dict | None]:
     resumed = parent = None
     if old is not None:
         m = old.meta
-        resumed = {**checkpoint.model_config(TransportConfig, old).to_dict(), **m["schedules"],
+        resumed = {**checkpoint.model_config(TransportConfig, old).to_dict(), "cue_delay": 0.0, **m["schedules"],
                    "max_gap": m.get("max_gap"), "flip": m.get("flip", False)}
     if init is not None:
         parent = checkpoint.model_config(TransportConfig, init).to_dict()
@@ -103,7 +103,8 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     from slotctl.train.transport import TransportTask
 
     use_precision(loop.precision)  # before any parallel work: its threads inherit the denormal flush
-    meta = episodes.Dataset.open(run.data).meta
+    data = episodes.Dataset.open(run.data)
+    meta = data.meta
     _refuse_existing(run.out, loop)
     run.validate()
     loop.validate()
@@ -113,6 +114,9 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     old = _resumed(run.out, loop, "transport")
     resumed, parent = _transport_settings(old, init)
     got = inherit(run.flags(), resumed, parent)
+    got["robot_cue"] = resolve_cue(got["robot_cue"], data.has("robot_mask"))
+    if loop.warmup is None:  # the learning-rate warm-up the cue wants (LR_WARMUP)
+        loop = replace(loop, warmup=LR_WARMUP[got["robot_cue"]])
     # a fine-tune starts from slots that already bind, the original recipe has none: no stuck restarts
     if init is not None or (old is not None and "init_from" in old.meta) or run.recipe != "slotctl":
         loop = replace(loop, restarts=0)
@@ -128,6 +132,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
             k: getattr(loop, k) for k in ("restarts", "restart_check", "restart_after")}})
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=got["max_gap"],
                          flip=got["flip"], transport_warmup=got["transport_warmup"], key_fade=got["key_fade"],
+                         cue_delay=got["cue_delay"],
                          eval_data=run.eval_data)
     if run.eval_data is not None:  # refused now, not at the first check
         if not loop.eval_every:

@@ -33,13 +33,17 @@ def schedule_steps(fraction: float, planned: int) -> int:
     return max(1, round(fraction * planned)) if fraction > 0 else 0
 
 
-ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + ROBOT_WEIGHT L_robot (docs/architecture.md, Robot cue)
+SCHEDULED = ("transport_warmup", "key_fade", "cue_delay")  # the task's schedules, fractions of the planned steps
+ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + w ROBOT_WEIGHT L_robot, w faded in after --cue-delay
 DEPTH_WEIGHT = 1.0  # --depth-target: + DEPTH_WEIGHT L_depth, L_depth = metrics.depth_mse ([-1, 1] units, as RGB)
 
 
-def silhouette_loss(mask0: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
-    """L_robot = mean_x BCE(M^0(x), r(x)): slot 0's mask (B, H, W) learns the robot's silhouette r (B, H, W)."""
-    return torch.nn.functional.binary_cross_entropy(mask0.float().clamp(1e-6, 1 - 1e-6), robot.float())
+def silhouette_loss(masks: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
+    """L_robot = min_k mean_x BCE(M^k(x), r(x)) over the batch: the slot whose masks (B, K, H, W) lie nearest the
+    robot's silhouette r (B, H, W) learns it; no slot is made to give up what it has bound."""
+    m = masks.float().clamp(1e-6, 1 - 1e-6)
+    bce = torch.nn.functional.binary_cross_entropy(m, robot[:, None].float().expand_as(m), reduction="none")
+    return bce.mean((0, 2, 3)).min()
 
 
 STUCK_EXPLAINED = 0.08  # slots explaining less of the colour variance are stuck (docs/architecture.md, Restarts)
@@ -70,6 +74,7 @@ class TransportTask:
     cache: str = "auto"
     transport_warmup: float = 0.0  # fraction of the run without transport, then as much to fade it in
     key_fade: float = 0.0  # fraction of the run with position in the keys, then as much to fade it out
+    cue_delay: float = 0.0  # fraction of the run before the robot cue's target, then as much to fade it in
     kind: str = "transport"
     images_per_item: int = 2  # each pair is two images, both encoded and reconstructed
 
@@ -85,10 +90,10 @@ class TransportTask:
         self._valid = None
         self.fingerprint = self.ds.fingerprint()
         # N of each schedule, once the run is planned; a schedule that is off (0) is off from the first step
-        self.steps = {name: 0 if getattr(self, name) == 0 else None for name in ("transport_warmup", "key_fade")}
+        self.steps = {name: 0 if getattr(self, name) == 0 else None for name in SCHEDULED}
 
     def plan(self, planned: int) -> None:
-        """Place the transport warm-up and the key fade on the run's planned steps."""
+        """Place the schedules (SCHEDULED: the transport warm-up, the key fade, the cue delay) on the planned steps."""
         self.steps = {name: schedule_steps(getattr(self, name), planned) for name in self.steps}
 
     def batches(self, rank: int) -> PairBatches:
@@ -96,7 +101,7 @@ class TransportTask:
 
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T); with
-        --robot-cue target, + ROBOT_WEIGHT L_robot on both images' slot 0; with --depth-target,
+        --robot-cue target, + ROBOT_WEIGHT L_robot on both images (faded in after --cue-delay); with --depth-target,
         + DEPTH_WEIGHT L_depth."""
         src, tgt = (to_float(b, device) for b in batch[:2])
         extra = batch[2] if len(batch) > 2 else {}
@@ -109,8 +114,8 @@ class TransportTask:
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         logs = {"transport_mix": round(mix, 4)} if self.model_cfg.transport else {}
         if self.model_cfg.robot_cue == "target":
-            robot_loss = silhouette_loss(out["masks"][:, 0, 0], robot)
-            loss = loss + ROBOT_WEIGHT * robot_loss
+            robot_loss = silhouette_loss(out["masks"][:, :, 0], robot)
+            loss = loss + ROBOT_WEIGHT * transport_mix(step, self.steps["cue_delay"]) * robot_loss
             logs["robot_bce"] = round(float(robot_loss.detach()), 4)
         if self.model_cfg.depth_target:  # the depths of src then tgt, as the images are encoded
             d = depth_mse(torch.cat([out["depth_s"], out["depth_t"]]), extra["depth"])
@@ -185,8 +190,7 @@ class TransportTask:
         slot_picture(model, batch[1][:4], device, path, robot=batch[2]["robot_mask"][b:b + 4] if gate else None)
 
     def meta(self) -> dict:
-        return {"model": self.model_cfg.to_dict(), "schedules": {"transport_warmup": self.transport_warmup,
-                                                                  "key_fade": self.key_fade},
+        return {"model": self.model_cfg.to_dict(), "schedules": {name: getattr(self, name) for name in SCHEDULED},
                 "schedule_steps": self.steps, "max_gap": self.max_gap, "flip": self.flip,
                 "eval_data": None if self.eval_data is None else str(self.eval_data),
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
