@@ -190,6 +190,7 @@ _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inheri
     "off; target, the slot nearest the silhouette learns it in training (after --cue-delay) and the model then "
     "needs RGB alone; gate, slot 0 may take only the silhouette's pixels, so every image it encodes needs one (no "
     "train-gnn, no goal images)"))
+_SLOTS = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and robot).")
 _CUE_DELAY = opt(TransportRun.cue_delay, group=SCHEDULE, help=inherited_help(
     "cue_delay", "With the robot cue as a target: fraction of the run the slots bind without it, then as much to fade "
     "it in"))
@@ -214,8 +215,7 @@ def train_transport(
                           "never)."),
     ckpt_every: int = _CKPT_EVERY,
     eval_data: Optional[Path] = _EVAL_DATA,
-    slots: Optional[int] = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and "
-                               "robot)."),
+    slots: Optional[int] = _SLOTS,
     recipe: str = opt(TransportRun.recipe, group=MODEL, help="slotctl (today's defaults) or locatello2020: the "
                       "original Slot Attention autoencoder, the paper's Table I baseline (sampled initial slots, "
                       "position in the keys, no slot frames, no bi-level iterations, no transport)."),

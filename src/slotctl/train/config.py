@@ -182,7 +182,7 @@ class TransportRun:
             given = getattr(self, name, None)
             if name in INHERITED and given is not None and given != want:
                 raise ValueError(f"--recipe {self.recipe} has {name.replace('_', '-')} {want}; drop that flag")
-        for name in ("transport_warmup", "key_fade", "cue_delay"):
+        for name in SCHEDULES:
             value = getattr(self, name)
             if value is not None and not 0 <= value <= 0.5:
                 raise ValueError(f"--{name.replace('_', '-')} must be a fraction of the run in [0, 0.5], got {value}")

@@ -13,6 +13,7 @@ from slotctl.metrics import depth_mse
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport
 from slotctl.probes import slot_metrics, slot_picture
+from slotctl.train.config import SCHEDULES
 
 
 def transport_mix(step: int, warmup: int | None) -> float:
@@ -33,7 +34,7 @@ def schedule_steps(fraction: float, planned: int) -> int:
     return max(1, round(fraction * planned)) if fraction > 0 else 0
 
 
-SCHEDULED = ("transport_warmup", "key_fade", "cue_delay")  # the task's schedules, fractions of the planned steps
+SCHEDULED = tuple(SCHEDULES)  # the task's schedules, fractions of the planned steps (train/config.py)
 ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + w ROBOT_WEIGHT L_robot, w faded in after --cue-delay
 DEPTH_WEIGHT = 1.0  # --depth-target: + DEPTH_WEIGHT L_depth, L_depth = metrics.depth_mse ([-1, 1] units, as RGB)
 
