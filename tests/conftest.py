@@ -23,6 +23,22 @@ def slotctl(*args: str, check: bool = True, timeout: float = 600) -> subprocess.
     return proc
 
 
+def sigterm_once_logging(*args, run: Path) -> subprocess.CompletedProcess:
+    """Start `slotctl ARGS`, send it SIGTERM once its run directory's log has a loss line (a cluster's time limit
+    mid-run), and return the finished process (returncode, stderr)."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "slotctl", *map(str, args)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    log, deadline = run / "metrics.jsonl", time.time() + 300
+    while time.time() < deadline and not (log.exists() and '"loss"' in log.read_text()):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, "", stderr)
+
+
 def slotctl_json(*args: str) -> dict:
     proc = slotctl(*args, "--json")
     lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]

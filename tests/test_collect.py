@@ -99,9 +99,11 @@ def test_kill_leaves_valid_file_and_resume_matches(tmp_path):
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_ctrl_c_keeps_completed_episodes(tmp_path, workers):
-    """Ctrl-C in a terminal reaches the whole process group, spawned simulators included: the driver stops
-    cleanly (no worker prints a traceback) and what was finished is kept."""
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_ctrl_c_keeps_completed_episodes(tmp_path, workers, sig, code):
+    """Ctrl-C in a terminal, or a cluster's SIGTERM, reaches the whole process group, spawned simulators included:
+    the driver stops cleanly once its episode is on disk (no worker prints a traceback), exits 130 or 143, and
+    what was finished is kept."""
     out = tmp_path / "interrupted.h5"
     proc = subprocess.Popen([sys.executable, "-m", "slotctl", "collect", "--out", str(out), "--episodes", "12",
                              "--steps", "3", "--workers", str(workers)], stdout=subprocess.DEVNULL,
@@ -110,11 +112,14 @@ def test_ctrl_c_keeps_completed_episodes(tmp_path, workers):
     deadline = time.time() + 120
     while time.time() < deadline and len(list(parts.glob("demo_*.h5")) if parts.exists() else []) < 1:
         time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGINT)
+    os.killpg(proc.pid, sig)
     _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "--resume" in stderr and "Traceback" not in stderr
+    assert proc.returncode == code and "--resume" in stderr and "Traceback" not in stderr, stderr
     info = slotctl_json("info", out, "--check")
     assert info["check"]["ok"] and info["episodes"] >= 1
+    if sig == signal.SIGTERM:  # and --resume then completes it
+        slotctl("collect", "--out", out, "--episodes", "12", "--steps", "3", "--workers", str(workers), "--resume")
+        assert slotctl_json("info", out, "--check")["episodes"] == 12
 
 
 def test_ctrl_c_while_the_simulators_start(tmp_path):

@@ -24,6 +24,7 @@ LIBRARY = {
     "train-transport": [TransportRun, TRANSPORT_LOOP],
     "train-gnn": [DynamicsRun, DYNAMICS_LOOP],
     "plan": [PlanConfig, TrialConfig],
+    "serve": [PlanConfig],
     "evaluate": [EvalConfig],
     "rollout": [RolloutConfig],
 }

@@ -24,9 +24,12 @@ DATED = re.compile(r"\b20\d\d-\d\d-\d\d\b")
 
 def command_lines(path: Path) -> list[str]:
     """The slotctl invocations in a doc's code blocks: `$ slotctl ...` in console blocks, `slotctl ...` (or
-    `torchrun ... -m slotctl ...`) in bash blocks, with comments, pipes, redirections and `&&` tails cut off."""
+    `torchrun ... -m slotctl ...`) in bash and other blocks but Python's, with comments, pipes, redirections and `&&`
+    tails cut off."""
     found = []
     for lang, body in FENCE.findall(path.read_text()):
+        if lang == "python":  # Python examples import slotctl; they are not command lines
+            continue
         for line in re.sub(r"\\\n\s*", " ", body).splitlines():  # continuation lines joined
             line = line.strip()
             if lang == "console":

@@ -10,7 +10,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import SMALL, slotctl, slotctl_json
+from conftest import SMALL, sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint
 from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import SlotGNN, SlotMLP, build
@@ -338,3 +338,15 @@ def test_slotgnn_gets_the_push_in_each_slots_frame_by_default(dyn):
     run = DynamicsRun(data=Path("d.h5"), transport=Path("t"))
     assert run.action_frame_for(slot_frames=True) and not run.action_frame_for(slot_frames=False)
     assert not DynamicsRun(data=Path("d.h5"), transport=Path("t"), action_frame=False).action_frame_for(True)
+
+
+def test_sigterm_saves_the_dynamics_step_and_resumes(dyn, trained, small_dataset, tmp_path):
+    """train-gnn under a cluster's time limit: SIGTERM saves the step it is at, exit 143, --resume finishes it."""
+    run = tmp_path / "gnn"
+    args = ["train-gnn", small_dataset[0], "--transport", trained[0], "--out", run, "--steps", "400", "--batch", "8",
+            "--ckpt-every", "1000", "--cache-dir", dyn[1]]
+    proc = sigterm_once_logging(*args, run=run)
+    assert proc.returncode == 143 and "--resume" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert 25 <= checkpoint.load(run).meta["step"] < 400
+    slotctl(*args, "--resume")
+    assert checkpoint.load(run).meta["step"] == 400

@@ -12,7 +12,7 @@ import sys
 import pytest
 import torch
 
-from conftest import slotctl, slotctl_json
+from conftest import sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
@@ -311,6 +311,22 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     for k in a.model:
         diff = float((a.model[k] - b.model[k]).abs().max())
         assert torch.allclose(a.model[k], b.model[k], rtol=1e-6, atol=1e-9), (k, diff)
+
+
+def test_sigterm_saves_the_current_step_and_resumes_to_the_same_weights(small_dataset, tmp_path):
+    """A cluster's time limit sends SIGTERM: the run saves the step it is at (no --ckpt-every checkpoint reached),
+    exits 143, and --resume ends on the weights of an uninterrupted run."""
+    data, args = small_dataset[0], ["--steps", "150", *FAST]  # FAST checkpoints every 1,000 steps: none on the way
+    run = tmp_path / "term"
+    proc = sigterm_once_logging("train-transport", data, "--out", run, *args, run=run)
+    assert proc.returncode == 143 and "--resume" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert 25 <= checkpoint.load(run).meta["step"] < 150
+    slotctl("train-transport", data, "--out", run, "--resume", *args)
+    slotctl("train-transport", data, "--out", tmp_path / "full", *args)
+    a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(run)
+    assert a.meta["step"] == b.meta["step"] == 150
+    for k in a.model:  # up to float rounding, as in the resume test above
+        assert torch.allclose(a.model[k], b.model[k], rtol=1e-6, atol=1e-9), k
 
 
 def test_flip_mirrors_both_images_of_half_the_pairs(small_dataset):

@@ -7,6 +7,7 @@ that takes CKPT accepts a run directory (meaning its latest) or a checkpoint fil
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import pickle
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from slotctl import __version__
+from slotctl import __version__, storage
 
 SCHEMA_VERSION = 1
 KINDS = ("transport", "dynamics")
@@ -60,21 +61,13 @@ def save(run_dir: Path, kind: str, step: int, meta: dict, model_state: dict, sta
     full = {"schema_version": SCHEMA_VERSION, "kind": kind, "slotctl_version": __version__, "step": step,
             **meta, "fingerprint": _fingerprint(model_state)}
     path = run_dir / f"step_{step:07d}.pt"
-    tmp = run_dir / f".{path.name}.tmp-{os.getpid()}"
-    torch.save({"meta": json.dumps(full), "model": model_state, "state": state}, tmp)
-    _fsync_replace(tmp, path)
-    pointer = run_dir / f".latest.tmp-{os.getpid()}"
-    pointer.write_text(path.name + "\n")
-    _fsync_replace(pointer, run_dir / "latest")
+    buf = io.BytesIO()  # the whole file first: a full disk then fails one plain write (storage.DiskFull)
+    torch.save({"meta": json.dumps(full), "model": model_state, "state": state}, buf)
+    storage.write_atomic(path, buf.getbuffer())
+    storage.write_atomic(run_dir / "latest", (path.name + "\n").encode())
     for old in sorted(run_dir.glob("step_*.pt"))[:-KEEP]:
         old.unlink(missing_ok=True)
     return path
-
-
-def _fsync_replace(tmp: Path, dst: Path) -> None:
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, dst)
 
 
 def resolve(path: str | os.PathLike) -> Path:

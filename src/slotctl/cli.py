@@ -190,6 +190,7 @@ _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inheri
     "off; target, the slot nearest the silhouette learns it in training (after --cue-delay) and the model then "
     "needs RGB alone; gate, slot 0 may take only the silhouette's pixels, so every image it encodes needs one (no "
     "train-gnn, no goal images)"))
+_EVAL_EVERY = opt(TRANSPORT_LOOP.eval_every, group=BUDGET, help="Held-out MSE and mIoU every N steps (0: never).")
 _SLOTS = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and robot).")
 _CUE_DELAY = opt(TransportRun.cue_delay, group=SCHEDULE, help=inherited_help(
     "cue_delay", "With the robot cue as a target: fraction of the run the slots bind without it, then as much to fade "
@@ -211,8 +212,7 @@ def train_transport(
     json_out: bool = _JSON,
     steps: int = _STEPS,
     time_limit: Optional[float] = _TIME_LIMIT,
-    eval_every: int = opt(TRANSPORT_LOOP.eval_every, group=BUDGET, help="Held-out MSE and mIoU every N steps (0: "
-                          "never)."),
+    eval_every: int = _EVAL_EVERY,
     ckpt_every: int = _CKPT_EVERY,
     eval_data: Optional[Path] = _EVAL_DATA,
     slots: Optional[int] = _SLOTS,
@@ -390,6 +390,21 @@ def rollout(
             emit_json(result)
 
 
+# The planner's flags, shared by plan and serve.
+_HORIZON = opt(PlanConfig.horizon, group=PLANNER, help="Pushes per planned sequence (1 to 3 is sensible).")
+_SAMPLES = opt(PlanConfig.samples, group=PLANNER, help="Sampled sequences per optimiser iteration.")
+_ITERS = opt(PlanConfig.iters, group=PLANNER, help="Optimiser iterations per replanning step.")
+_OPTIMIZER = opt(PlanConfig.optimizer, group=PLANNER, help="cem or mppi.")
+_COST = opt(PlanConfig.cost, group=PLANNER, help="frames: the distance of the object slots' centres to the goal's "
+            "(slots without frames: slots); slots: L_slot over every slot but the arm's (the paper's).")
+_PROPOSALS = opt(PlanConfig.proposals, group=PLANNER_TUNING, help="Share of the first iteration's samples whose first "
+                 "push is aimed at an object slot, from behind it toward its goal position (0: none).")
+_MAX_LENGTH = opt(PlanConfig.max_length, "--max-length", group=PLANNER_TUNING, help="Longest push (normalised): the "
+                  "collection's pushes reach 0.33, and a model is not to be trusted beyond what it saw.")
+_ARM_SLOT = opt(PlanConfig.arm_slot, "--arm-slot", group=PLANNER_TUNING, help="Slot left out of the cost: auto (the "
+                "one a push moves most: the robot's, which no goal image can place), none, or a slot index.")
+
+
 @app.command()
 def plan(
     ckpt: Path = arg(..., help="Dynamics checkpoint file or run directory."),
@@ -416,21 +431,14 @@ def plan(
                               "iteration for --oracle (each one simulated, about 0.1 s a push)."),
     min_start: float = opt(TrialConfig.min_start, "--min-start", group=SIM, help="Goals whose objects lie closer to "
                            "the start than this times --success-cm are drawn again."),
-    horizon: int = opt(PlanConfig.horizon, group=PLANNER, help="Pushes per planned sequence (1 to 3 is sensible)."),
-    samples: int = opt(PlanConfig.samples, group=PLANNER, help="Sampled sequences per optimiser iteration."),
-    iters: int = opt(PlanConfig.iters, group=PLANNER, help="Optimiser iterations per replanning step."),
-    optimizer: str = opt(PlanConfig.optimizer, group=PLANNER, help="cem or mppi."),
-    cost: str = opt(PlanConfig.cost, group=PLANNER, help="frames: the distance of the object slots' centres to the "
-                    "goal's (slots without frames: slots); slots: L_slot over every slot but the arm's (the paper's)."),
-    proposals: float = opt(PlanConfig.proposals, group=PLANNER_TUNING, help="Share of the first iteration's samples "
-                           "whose first push is aimed at an object slot, from behind it toward its goal position (0: "
-                           "none)."),
-    max_length: float = opt(PlanConfig.max_length, "--max-length", group=PLANNER_TUNING, help="Longest push "
-                            "(normalised): the collection's pushes reach 0.33, and a model is not to be trusted "
-                            "beyond what it saw."),
-    arm_slot: str = opt(PlanConfig.arm_slot, "--arm-slot", group=PLANNER_TUNING, help="Slot left out of the cost: "
-                        "auto (the one a push moves most: the robot's, which no goal image can place), none, or a "
-                        "slot index."),
+    horizon: int = _HORIZON,
+    samples: int = _SAMPLES,
+    iters: int = _ITERS,
+    optimizer: str = _OPTIMIZER,
+    cost: str = _COST,
+    proposals: float = _PROPOSALS,
+    max_length: float = _MAX_LENGTH,
+    arm_slot: str = _ARM_SLOT,
     device: str = _DEVICE,
     precision: str = _PRECISION,
 ):
@@ -452,6 +460,45 @@ def plan(
         print_sim(result) if sim else print_plan(result)
         if json_out:
             emit_json(result)
+
+
+@app.command()
+def serve(
+    ckpt: Path = arg(..., help="Dynamics checkpoint file or run directory."),
+    goal: Optional[Path] = opt(None, "--goal", group=IMAGES, help="Goal image (PNG) to start with; a request may set "
+                               "another."),
+    horizon: int = _HORIZON,
+    samples: int = _SAMPLES,
+    iters: int = _ITERS,
+    optimizer: str = _OPTIMIZER,
+    cost: str = _COST,
+    proposals: float = _PROPOSALS,
+    max_length: float = _MAX_LENGTH,
+    arm_slot: str = _ARM_SLOT,
+    seed: int = opt(PlanConfig.seed, group=PLANNER_TUNING, help="The planner's seed (the first push after a goal or a "
+                    "reset uses it, as plan --image does)."),
+    device: str = _DEVICE,
+    precision: str = _PRECISION,
+):
+    """Plan pushes for a robot stack in one process: one JSON request per line on stdin, one JSON answer per line on
+    stdout.
+
+    Requests: {"goal": "goal.png"} sets the goal; {"image": "now.png"} asks for the next push (both in one request
+    allowed); goal_b64 / image_b64 carry the PNG's bytes in base64; {"reset": true} forgets the warm start; an "id" is
+    echoed. Answers: to an image the push, with at least "action" (u0, v0, u1, v1, normalised), "action_px" and
+    "replan_ms"; to a goal alone {"ok": true}; to a bad request {"error": "..."}, and the process keeps serving.
+    The end of the input ends it (exit 0). The protocol in full: docs/cli.md."""
+    options = from_flags(PlanConfig, locals()).to_dict()
+    with guarded():
+        from slotctl.plan.api import Planner
+        from slotctl.plan.serve import serve as run
+
+        planner = Planner.load(ckpt, device=device, precision=precision,
+                               warn=lambda m: err.print(f"[yellow]warning:[/] {m}"), **options)
+        if goal is not None:
+            planner.set_goal(goal)
+        err.print(f"serving {planner.checkpoint}: one JSON request per line on stdin (protocol: docs/cli.md)")
+        run(planner)
 
 
 @app.command()

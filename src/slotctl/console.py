@@ -11,9 +11,12 @@ from contextlib import contextmanager
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from slotctl.signals import Terminated, terminate_as_interrupt
+from slotctl.storage import NO_SPACE, DiskFull
+
 err = Console(stderr=True, highlight=False)
 
-EXIT_INTERNAL, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
+EXIT_INTERNAL, EXIT_USAGE, EXIT_NO_SPACE, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 74, 130, 143  # 74: EX_IOERR
 
 
 def emit_json(obj: dict) -> None:
@@ -30,17 +33,27 @@ def fail(message: str, code: int = EXIT_USAGE) -> None:
 
 @contextmanager
 def guarded():
-    """Map exceptions to the CLI contract: bad input -> exit 2, Ctrl-C -> 130, anything else -> exit 1."""
+    """Map exceptions to the CLI contract: bad input -> exit 2, Ctrl-C -> 130, SIGTERM (handled as Ctrl-C) -> 143,
+    a full disk -> 74, anything else -> exit 1."""
     try:
-        yield
+        with terminate_as_interrupt():
+            yield
+    except Terminated:
+        err.print("[yellow]terminated[/] (SIGTERM): what was finished is saved; rerun with --resume to continue")
+        raise SystemExit(EXIT_TERMINATED)
     except KeyboardInterrupt:
         err.print("[yellow]interrupted[/]: what was finished is saved; rerun with --resume to continue")
         raise SystemExit(EXIT_INTERRUPTED)
+    except DiskFull as exc:  # what was written before is intact (storage.write_atomic)
+        fail(str(exc), EXIT_NO_SPACE)
     except (ValueError, FileNotFoundError, PermissionError, FileExistsError, IsADirectoryError) as exc:
         fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     except SystemExit:
         raise
     except Exception as exc:  # an internal failure: say so; the traceback only on request
+        if isinstance(exc, OSError) and exc.errno in NO_SPACE:  # a write outside storage (a log line)
+            fail(f"no space left on the disk for {exc.filename or 'a file'}; free some and rerun with --resume",
+                 EXIT_NO_SPACE)
         if os.environ.get("SLOTCTL_DEBUG"):
             traceback.print_exc()
         fail(f"internal error: {type(exc).__name__}: {exc} (set SLOTCTL_DEBUG=1 for a traceback)", EXIT_INTERNAL)

@@ -18,6 +18,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from slotctl import storage
+
 FORMAT = "slotctl-episodes"
 FORMAT_VERSION = 1
 ARRAYS = {  # name: (dtype, per-frame shape from (H, W, N), frames offset: T+1 -> 1, T -> 0)
@@ -56,21 +58,21 @@ def parts_dir(path: Path) -> Path:
 
 
 def _atomic_h5(path: Path):
-    """Context manager: an h5py.File written at a temporary name and renamed onto path when it closes cleanly."""
+    """Context manager: an h5py.File built in memory and written onto path whole when it closes cleanly
+    (storage.write_atomic: a full disk raises DiskFull naming the file and leaves path as it was)."""
     class _Atomic:
         def __enter__(self):
-            self.tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-            self.f = h5py.File(self.tmp, "w", libver=("v110", "latest"))
+            self.f = h5py.File(f"{path.name}-{os.getpid()}", "w", libver=("v110", "latest"), driver="core",
+                               backing_store=False)
             return self.f
 
         def __exit__(self, exc_type, exc, tb):
+            if exc_type is None:
+                self.f.flush()
+                image = self.f.id.get_file_image()
             self.f.close()
             if exc_type is None:
-                with open(self.tmp, "rb+") as fh:
-                    os.fsync(fh.fileno())
-                os.replace(self.tmp, path)
-            else:
-                self.tmp.unlink(missing_ok=True)
+                storage.write_atomic(path, image)
             return False
 
     return _Atomic()

@@ -7,6 +7,7 @@ changed checkpoint or dataset never reads a stale cache: it misses and is rebuil
 
 from __future__ import annotations
 
+import io
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slotctl import episodes, precision
+from slotctl import episodes, precision, storage
 from slotctl.data import to_float
 
 
@@ -69,7 +70,7 @@ def slot_table(ds: episodes.Dataset, transport, transport_fp: str, device, cache
             progress(i + 1, len(eps))
     slots = torch.cat(chunks)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    tmp = cache_dir / f".{path.name}.tmp-{os.getpid()}.npz"
-    np.savez(tmp, slots=slots.numpy(), lengths=lengths, keys=np.array(keys))
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    np.savez(buf, slots=slots.numpy(), lengths=lengths, keys=np.array(keys))
+    storage.write_atomic(path, buf.getbuffer())
     return SlotTable(slots, offsets, lengths, keys, path, hit=False)

@@ -129,17 +129,19 @@ def save_gif(path: Path, frames: list[np.ndarray], ms: int = 400) -> None:
     tmp.replace(path)
 
 
-def load_image(path: Path) -> np.ndarray:
-    """uint8 RGB (H, W, 3) of an image file; a ValueError naming the file if it cannot be read."""
+def load_image(path, name: str | None = None) -> np.ndarray:
+    """uint8 RGB (H, W, 3) of an image file (a path, or a binary file object called `name`); a ValueError naming
+    it if it cannot be read."""
     from PIL import Image, UnidentifiedImageError
 
+    name = name or str(path)
     try:
         with Image.open(path) as im:
             return np.asarray(im.convert("RGB"))
     except FileNotFoundError:
-        raise ValueError(f"{path}: no such image file")
+        raise ValueError(f"{name}: no such image file")
     except (UnidentifiedImageError, OSError) as exc:
-        raise ValueError(f"{path}: not a readable image ({type(exc).__name__})")
+        raise ValueError(f"{name}: not a readable image ({type(exc).__name__})")
 
 
 def resize(img: np.ndarray, size: int) -> np.ndarray:

@@ -18,7 +18,7 @@ import torch
 
 from slotctl import precision
 from slotctl.plan.config import PlanConfig, TrialConfig
-from slotctl.plan.mpc import SlotPlanner, optimise
+from slotctl.plan.mpc import SlotPlanner, optimise, warm_start
 
 MAX_GOAL_DRAWS = 50  # after this many goals too close to the start, the farthest one drawn is kept
 
@@ -73,14 +73,6 @@ def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
             "start_error_cm": round(errors[0], 3), "errors_cm": [round(e, 3) for e in errors],
             "pushes": len(actions), "stopped": stopped, "actions": [a.astype(np.float64).round(4).tolist() for a in actions],
             "replan_ms": ms, "arm_slots": arms, "_frames": frames, "_preds": preds}
-
-
-def warm_start(prev: torch.Tensor | None) -> torch.Tensor | None:
-    """The next replanning's initial mean: the rest of the last plan, its last push repeated (a feasible sequence,
-    so the mean itself is scored: a zero-length push at the centre never is)."""
-    if prev is None or len(prev) < 2:
-        return None
-    return torch.cat([prev[1:], prev[-1:]])
 
 
 def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int, scene=None, goal_gt: dict | None = None):
@@ -181,7 +173,7 @@ def _strip(path: Path, goal: np.ndarray, run: dict) -> None:
 
 def _planners(ckpts: list[str | Path], cfg: PlanConfig, device) -> list:
     """(name, planner, checkpoint) of every checkpoint, all trained on one simulated scene."""
-    from slotctl.plan.step import load_planner
+    from slotctl.plan.api import load_planner
 
     planners = [load_planner(c, cfg, device, truth=True) for c in ckpts]
     scene_meta = planners[0][1].meta["dataset"]["scene"]

@@ -117,6 +117,14 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
     return {"actions": best, "cost": best_cost, "history": history}
 
 
+def warm_start(prev: torch.Tensor | None) -> torch.Tensor | None:
+    """The next replanning's initial mean: the rest of the last plan, its last push repeated (a feasible sequence,
+    so the mean itself is scored: a zero-length push at the centre never is)."""
+    if prev is None or len(prev) < 2:
+        return None
+    return torch.cat([prev[1:], prev[-1:]])
+
+
 class SlotPlanner:
     """MPC with a dynamics WorldModel: encode the current and goal images, optimise, return the plan."""
 

@@ -12,50 +12,23 @@ from slotctl.plan.config import PlanConfig
 from slotctl.plan.mpc import SlotPlanner
 
 
-def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", truth: bool = False):
-    """The planner of a dynamics checkpoint on `device`, its models run at the process's precision.
-    A ForwGNN needs each view's ground truth: only where the caller has it (`truth`: the simulator)."""
-    from slotctl.loaders import load_world
-
-    world, ck = load_world(ckpt)
-    if world.needs_gt and not truth:
-        raise ValueError(f"{ck.path} is a ForwGNN: it encodes every frame from its ground truth (masks, poses), which "
-                         "images lack; plan it with --sim, or plan with a SlotGNN, SlotMLP or KINet checkpoint")
-    return SlotPlanner(world.to(device), cfg, ck.meta.get("workspace_uv"), device), ck
-
-
-def read_image(path: Path, size: int, warn=None) -> np.ndarray:
-    """An RGB image at the checkpoint's size; another size is resized, with a warning."""
-    from slotctl.viz import load_image, resize
-
-    img = load_image(path)
-    if img.shape[:2] != (size, size):
-        if warn:
-            warn(f"{path}: image is {img.shape[1]}x{img.shape[0]}, resized to the checkpoint's {size}x{size}")
-        img = resize(img, size)
-    return img
-
-
-def px(actions: np.ndarray, size: int) -> list:
-    """Normalised pushes (..., 4) -> pixel coordinates (column, row) of the image the robot sees."""
-    return (np.asarray(actions, dtype=np.float64) * size).round(2).tolist()
-
-
 def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: str = "cpu", out: Path | None = None,
                 warn=None) -> dict:
-    planner, ck = load_planner(ckpt, cfg, device)
-    size = planner.world.image_size
-    cur, tgt = read_image(image, size, warn), read_image(goal, size, warn)
-    z, zg = planner.encode(torch.from_numpy(cur.copy())), planner.encode(torch.from_numpy(tgt.copy()))
-    res = planner.plan(z, zg)
-    seq = res["actions"].double().numpy().round(5)
-    result = {"checkpoint": str(ck.path), "action": seq[0].tolist(), "action_px": px(seq[0], size),
-              "plan": seq.tolist(), "plan_px": px(seq, size), "predicted_cost": round(res["cost"], 6),
-              "current_cost": round(res["start_cost"], 6), "arm_slot": res["arm_slot"], "replan_ms": res["replan_ms"],
-              "cost": cfg.cost, "optimizer": cfg.optimizer, "horizon": cfg.horizon, "samples": cfg.samples,
-              "iters": cfg.iters, "image_size": size, "precision": precision.active(device)}
+    """`plan --image --goal`: one push from the Planner a robot loop keeps (plan/api.py), as one JSON object."""
+    from slotctl.plan.api import Planner, as_rgb, load_planner
+
+    mpc, ck = load_planner(ckpt, cfg, device)
+    planner = Planner(mpc, ck.path, cfg, warn)
+    cur = as_rgb(image, planner.size, warn)
+    planner.set_goal(goal)
+    push = planner.next_push(cur)
+    result = {"checkpoint": str(ck.path), **push.to_dict(), "cost": cfg.cost, "optimizer": cfg.optimizer,
+              "horizon": cfg.horizon, "samples": cfg.samples, "iters": cfg.iters, "image_size": planner.size,
+              "precision": precision.active(device)}
     if out is not None:
-        result["picture"] = str(plan_picture(planner, cur, tgt, z, res["actions"], out))
+        tgt = as_rgb(goal, planner.size)
+        z = planner.encode(cur)
+        result["picture"] = str(plan_picture(mpc, cur, tgt, z, torch.tensor(push.plan, dtype=torch.float32), out))
     return result
 
 

@@ -9,12 +9,14 @@ import threading
 import time
 from contextlib import contextmanager
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 from queue import Queue
 
 import numpy as np
 
 from slotctl import __version__, episodes
+from slotctl.signals import interrupt_for
 from slotctl.sim.config import CollectConfig
 
 # The simulator (robosuite, EGL) loads only inside worker functions: importing this module stays cheap.
@@ -29,11 +31,21 @@ def episode_seed(seed: int, index: int) -> int:
 _WORKER: dict = {}
 
 
-def _worker_init(cfg: CollectConfig) -> None:
+def _worker_init(cfg: CollectConfig, closing=None) -> None:
+    """Build this process's simulator; a spawned one (`closing`, the pool's event) leaves SIGTERM to the driver."""
+    if closing is not None:
+        signal.signal(signal.SIGTERM, partial(_on_sigterm, closing))
     from slotctl.sim.push import PushSampler, rig
 
     scene, pusher = rig(cfg.scene_dict())
     _WORKER.update(cfg=cfg, scene=scene, pusher=pusher, sampler=PushSampler(scene, pusher, cfg.directed))
+
+
+def _on_sigterm(closing, signum, frame) -> None:
+    """A spawned simulator's SIGTERM ends it only once the driver closes the pool (`closing` set): one sent to the
+    whole process group (a cluster's time limit) is the driver's to act on, after its episode is on disk."""
+    if closing.is_set():
+        os._exit(0)
 
 
 def run_episode(scene, pusher, sampler, seed: int, steps: int, depth: bool = False) -> dict[str, np.ndarray]:
@@ -76,17 +88,26 @@ def _worker_episode(index: int) -> int:
 
 # --- driver side ---------------------------------------------------------------------------------------
 
+@contextmanager
 def _spawned_ignoring_ctrl_c(helpers: int, cfg: CollectConfig):
-    """A pool of spawned simulators that ignore SIGINT: Ctrl-C reaches the whole process group, and the driver
-    alone decides what stops (a worker interrupted mid-render only printed a traceback). An ignored signal stays
-    ignored across exec, and Python keeps it so, so the workers are spawned while the driver ignores it too."""
+    """A pool of spawned simulators that ignore SIGINT and SIGTERM: both reach the whole process group, and the
+    driver alone decides what stops (a worker interrupted mid-render only printed a traceback). An ignored signal
+    stays ignored across exec, and Python keeps it so, so the workers are spawned while the driver ignores SIGINT
+    too; SIGTERM, which the pool itself sends to close, a worker obeys once the driver sets `closing`."""
     on_main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if on_main else None
+    ctx = mp.get_context("spawn")
+    closing = ctx.Event()
     try:
-        return mp.get_context("spawn").Pool(helpers, initializer=_worker_init, initargs=(cfg,))
+        pool = ctx.Pool(helpers, initializer=_worker_init, initargs=(cfg, closing))
     finally:
         if on_main:
             signal.signal(signal.SIGINT, old)
+    with pool:
+        try:
+            yield pool
+        finally:
+            closing.set()
 
 
 def _run_all(cfg: CollectConfig, todo: list[int]):
@@ -164,27 +185,33 @@ def _existing(cfg: CollectConfig, meta: dict) -> dict[int, Path]:
     return episodes.completed_sources(cfg.out)
 
 
+STOPS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C, and a cluster's time limit or `kill`
+
+
 @contextmanager
 def _ctrl_c_between_episodes():
-    """Ctrl-C stops collection once the episode being simulated is on disk (a second Ctrl-C stops at once).
+    """Ctrl-C or SIGTERM stops collection once the episode being simulated is on disk (a second one stops at once).
 
     A KeyboardInterrupt raised at an arbitrary point can land in a finaliser of h5py or the renderer, where Python
-    ignores it and collection would go on; checking a flag between episodes always stops."""
-    hit = {"n": 0}
+    ignores it and collection would go on; checking a flag between episodes always stops. hit["signal"] is the
+    first signal's number (0 while none came)."""
+    hit = {"n": 0, "signal": 0}
     if threading.current_thread() is not threading.main_thread():
         yield hit
         return
 
     def handler(signum, frame):
         hit["n"] += 1
+        hit["signal"] = hit["signal"] or signum
         if hit["n"] > 1:
-            raise KeyboardInterrupt
+            raise interrupt_for(hit["signal"])
 
-    old = signal.signal(signal.SIGINT, handler)
+    old = {sig: signal.signal(sig, handler) for sig in STOPS}
     try:
         yield hit
     finally:
-        signal.signal(signal.SIGINT, old)
+        for sig, was in old.items():
+            signal.signal(sig, was)
 
 
 def collect(cfg: CollectConfig, progress=None) -> dict:
@@ -217,7 +244,7 @@ def collect(cfg: CollectConfig, progress=None) -> dict:
             if progress:
                 progress.advance(new)
             if ctrl_c["n"]:
-                raise KeyboardInterrupt
+                raise interrupt_for(ctrl_c["signal"])
     seconds = time.perf_counter() - t0
     if todo or not all(p == cfg.out for p in done.values()):
         episodes.merge(cfg.out, meta, done)
