@@ -86,9 +86,6 @@ def main(argv=None) -> int:
                     help="SlotTransport's gradients through slot attention's last iteration only (BO-QSA)")
     ap.add_argument("--dec-refine", action=argparse.BooleanOptionalAction, default=TransportConfig.dec_refine,
                     help="f_dec's full-resolution 16-channel layer and 3x3 conv (and f_rec's 3x3 kernel)")
-    ap.add_argument("--glimpse", type=float, default=TransportConfig.glimpse,
-                    help="f_dec draws each slot on a window of this many spreads (0: off)")
-    ap.add_argument("--slots", type=int, default=TransportConfig.num_slots, help="K (Table I's setting: 7)")
     ap.add_argument("--mix", type=float, default=1.0,
                     help="transport weight of the timed step: 1 the transport, 0 the plain decode, between: the fade-in")
     ap.add_argument("--compile", action="store_true", help="torch.compile the SlotTransport forward, as train-transport does")
@@ -112,8 +109,7 @@ def main(argv=None) -> int:
     ref_s = _time(ref_step, args.steps)[0]
     res = {"reference_fp32_img_per_s": round(32 / ref_s, 1), "batch_pairs": args.batch}
     cfg = TransportConfig(key_position=args.key_position, dec_upsamples=args.dec_upsamples, slot_frames=args.slot_frames,
-                          bilevel=args.bilevel, dec_refine=args.dec_refine, rec_kernel=3 if args.dec_refine else 1,
-                          glimpse=args.glimpse, num_slots=args.slots)
+                          bilevel=args.bilevel, dec_refine=args.dec_refine, rec_kernel=3 if args.dec_refine else 1)
     b = args.batch
     for name in args.precisions.split(","):
         dtype = precision.dtype(name, "cpu")

@@ -22,12 +22,11 @@ from slotctl.train.transport import colour_explained
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
 
 
-@pytest.mark.parametrize("ups, refine, glimpse", [(3, False, 0), (2, False, 0), (0, False, 0), (2, True, 0),
-                                                  (0, True, 0), (2, False, 3.0)])
-def test_shapes_and_masks_sum_to_one(ups, refine, glimpse):
+@pytest.mark.parametrize("ups, refine", [(3, False), (2, False), (0, False), (2, True), (0, True)])
+def test_shapes_and_masks_sum_to_one(ups, refine):
     torch.manual_seed(0)
     model = SlotTransport(TransportConfig(num_slots=4, dec_upsamples=ups, dec_refine=refine,
-                                          rec_kernel=3 if refine else 1, glimpse=glimpse))
+                                          rec_kernel=3 if refine else 1))
     # the last layer emits Phi and the logit (no ReLU after it); with dec_refine a 3x3 conv at full size does
     assert isinstance(model.f_dec.net[-1], torch.nn.Conv2d if refine or ups == 0 else torch.nn.ConvTranspose2d)
     assert model.f_rec.net[0].kernel_size == ((3, 3) if refine else (1, 1))
@@ -40,27 +39,6 @@ def test_shapes_and_masks_sum_to_one(ups, refine, glimpse):
     assert torch.allclose(out["masks"].sum(1), torch.ones(2, 1, 64, 64), atol=1e-5)
     pair = model.pair(img, img.flip(0))
     assert pair["recon_s"].shape == pair["recon_t"].shape == (2, 3, 64, 64)
-
-
-def test_glimpse_draws_each_slot_on_its_window():
-    """--glimpse c: f_dec's grid spans the window p + c s w, w in (-1, 1)^2; sampled into the image, a slot keeps
-    its drawing inside the window and has no features and no alpha outside it."""
-    from slotctl.models.slot_attention import centres
-    from slotctl.models.transport import GLIMPSE_FLOOR, glimpse, window
-
-    drawn = torch.zeros(1, 2, 8, 8)
-    drawn[:, 0], drawn[:, 1] = 1.0, 5.0  # Phi 1 and alpha logit 5 over the whole window
-    pixels, p, s, c = centres(32, 32), torch.tensor([0.25, -0.5]), torch.tensor([0.1, 0.05]), 2.0
-    w = ((pixels - p) / (c * s))[None, None]
-    out = glimpse(drawn, w)[0]
-    inside, outside = (w[0, 0].abs() < 0.8).all(-1), ~(w[0, 0].abs() < 1).all(-1)  # the rim blends with the outside
-    assert inside.sum() >= 4 and outside.sum() > 900
-    assert torch.allclose(out[0][inside], torch.ones(())) and torch.allclose(out[1][inside], torch.full((), 5.0))
-    assert (out[0][outside] == 0).all() and (out[1][outside] == GLIMPSE_FLOOR).all()
-    # c spreads, but a slot as wide as the image stops at its far edge: drawn on the image's own grid
-    assert torch.allclose(window(torch.tensor([0.3, -0.2]), torch.tensor([0.5, 0.01]), 5.0), torch.tensor([1.3, 0.05]))
-    with pytest.raises(ValueError, match="glimpse"):
-        TransportConfig(glimpse=3.0, slot_frames=False).validate()
 
 
 def test_same_image_gives_same_slots_in_the_same_order():

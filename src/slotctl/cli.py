@@ -198,9 +198,6 @@ _CUE_DELAY = opt(TransportRun.cue_delay, group=SCHEDULE, help=inherited_help(
 _CUE_WARMUP = opt(TRANSPORT_LOOP.warmup, show_default=False, group=SCHEDULE, help="Linear learning-rate warm-up "
                   "over this first fraction of the run (default 0.02; 0.005 with the robot cue as a target, as it "
                   "was measured).")
-_GLIMPSE = opt(TransportRun.glimpse, group=MODEL, help=inherited_help(
-    "glimpse", "f_dec draws each slot on a window of this many spreads around its centre, sampled into the image, "
-    "not on a grid over the whole image: small objects drawn finer (0: off; needs --slot-frames)"))
 _DEPTH_TARGET = opt(TransportRun.depth_target, "--depth-target/--no-depth-target", group=MODEL, help=inherited_help(
     "depth_target", "f_rec draws each slot's depth beside its colour and training reconstructs both (depth in the "
     "episodes: collect --depth, or an RGB-D camera's depth_NNNN.png); the model still encodes RGB alone"))
@@ -224,7 +221,6 @@ def train_transport(
                       "position in the keys, no slot frames, no bi-level iterations, no transport)."),
     robot_cue: Optional[str] = _ROBOT_CUE,
     depth_target: Optional[bool] = _DEPTH_TARGET,
-    glimpse: Optional[float] = _GLIMPSE,
     batch: int = opt(TRANSPORT_LOOP.batch, group=SCHEDULE, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
     warmup: Optional[float] = _CUE_WARMUP,

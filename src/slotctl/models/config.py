@@ -42,7 +42,6 @@ class TransportConfig:
     transport_variant: str = "target-masks"  # how I_hat_T is made from the transported maps (TRANSPORT_VARIANTS)
     robot_cue: str = "off"  # a slot for the robot from its silhouette (the episodes' robot_mask): ROBOT_CUES
     depth_target: bool = False  # f_rec draws each slot's depth too, a target beside RGB (SAVi++); input stays RGB
-    glimpse: float = 0.0  # > 0: f_dec draws each slot on a window of this many spreads around its centre (slot_frames)
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
@@ -75,9 +74,6 @@ class TransportConfig:
         if self.image_size % max(2, 2 ** self.dec_upsamples):
             raise ValueError(f"image size {self.image_size} must be a multiple of {max(2, 2 ** self.dec_upsamples)} "
                              f"for --dec-upsamples {self.dec_upsamples}")
-        if self.glimpse < 0 or (self.glimpse > 0 and not self.slot_frames):
-            raise ValueError(f"--glimpse {self.glimpse:g}: a window of that many spreads around each slot's centre "
-                             "needs a positive number and the slots' frames (drop --no-slot-frames)")
         if self.rec_kernel not in (1, 3):
             raise ValueError(f"f_rec's kernel must be 1 or 3, got {self.rec_kernel}")
         if self.num_slots < 2:

@@ -43,11 +43,6 @@ def _key_pos_default(module, state_dict, prefix, *args) -> None:
     state_dict.setdefault(prefix + "key_pos", torch.zeros(()))
 
 
-def _window_mix_default(module, state_dict, prefix, *args) -> None:
-    """Checkpoints from before --glimpse have no window_mix: a trained model's windows are fully in (1)."""
-    state_dict.setdefault(prefix + "window_mix", torch.ones(()))
-
-
 class Decoder(nn.Module):
     """f_dec: z_i -> (Phi^i (m, H, W), alpha logit (1, H, W)), a spatial broadcast decoder shared by all slots.
 
@@ -55,24 +50,18 @@ class Decoder(nn.Module):
     layers of widths c, c, m + 1: the last n of them 4x4 transposed convs of stride 2, the ones before 3x3 convs.
     cfg.dec_refine: widths c, c, 16, then a 3x3 conv to m + 1 at full resolution.
     With cfg.slot_frames z_i = [z, p, s] and the embedding is Linear((x - p) / s): the slot drawn in its own frame,
-    so one shape is learned once, wherever the object is (Invariant Slot Attention, Biza et al. 2023).
-    With cfg.glimpse c the grid spans the slot's window x = p + h w, w in (-1, 1)^2, h = min(c s / mix, 1 + |p|),
-    rather than the image, and the drawing is sampled into the image (`glimpse`): a small object gets the whole grid.
-    mix (the buffer window_mix) is 1 once trained; training shrinks the windows in with the transport's fade."""
+    so one shape is learned once, wherever the object is (Invariant Slot Attention, Biza et al. 2023)."""
 
     def __init__(self, cfg: TransportConfig):
         super().__init__()
         d, c, ups = cfg.slot_dim, cfg.dec_channels, cfg.dec_upsamples
         self.g = g = cfg.image_size // 2 ** ups
-        self.d, self.slot_frames, self.glimpse = d, cfg.slot_frames, cfg.glimpse
+        self.d, self.slot_frames = d, cfg.slot_frames
         if cfg.slot_frames:
             self.rel = nn.Linear(2, d)
             self.register_buffer("coords", centres(g, g), persistent=False)
-            self.register_buffer("pixels", centres(cfg.image_size, cfg.image_size), persistent=False)
         else:
             self.pos = SoftPositionEmbed(d, g, g)
-        self.register_buffer("window_mix", torch.ones(()))  # set by training: the glimpse's windows shrink in
-        self.register_load_state_dict_pre_hook(_window_mix_default)
         out = cfg.feat_dim + 1
         widths, layers = [d, c, c, 16 if cfg.dec_refine else out], []
         for i in range(3):
@@ -92,39 +81,13 @@ class Decoder(nn.Module):
         if self.slot_frames:
             p = slots[:, :, None, None, d:d + 2]  # (B, K, 1, 1, 2): the slot's centre
             s = slots[:, :, None, None, d + 2:].clamp(min=MIN_SCALE)  # (B, K, 1, 1, 2): its spread
-            # z broadcast on the g x g grid plus Linear((x - p) / s): (B, K, g, g, d) -> (B K, g, g, d); the grid's
-            # points x are the image's, or with a glimpse the slot's window's, x = p + h w
-            h = window(p, s, self.glimpse / self.window_mix.clamp(min=1e-4)) if self.glimpse else None
-            rel = (self.coords - p) / s if h is None else self.coords * h / s
-            x = (slots[:, :, None, None, :d] + self.rel(rel)).flatten(0, 1)
+            # z broadcast on the g x g grid plus Linear((x - p) / s): (B, K, g, g, d) -> (B K, g, g, d)
+            x = (slots[:, :, None, None, :d] + self.rel((self.coords - p) / s)).flatten(0, 1)
         else:
             x = self.pos(slots.reshape(b * k, 1, 1, d).expand(-1, self.g, self.g, -1))  # (B K, g, g, d)
         out = self.net(x.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last)).contiguous()
-        if self.glimpse:
-            out = glimpse(out, (self.pixels - p) / h)
         out = out.reshape(b, k, *out.shape[1:])  # (B, K, m + 1, H, W)
         return out[:, :, :-1], out[:, :, -1:]
-
-
-GLIMPSE_FLOOR = -30.0  # the alpha logit of a slot outside its window: e^-30 of a share there
-
-
-def window(p: torch.Tensor, s: torch.Tensor, c: float) -> torch.Tensor:
-    """A slot's window half-widths h = min(c s, 1 + |p|) per axis, around its centre p: c spreads, but no wider than
-    reaching the image's far edge (a slot as wide as the image is drawn on the image's own grid)."""
-    return torch.minimum(c * s, 1 + p.abs())
-
-
-def glimpse(drawn: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """A slot drawn on its window, (B K, m + 1, H, W) over w in (-1, 1)^2, sampled at each pixel's window
-    coordinates w = (x - p) / (c s) (B, K, H, W, 2), bilinearly; outside the window Phi is 0 and the alpha logit
-    GLIMPSE_FLOOR. In fp32 (a window's coordinates are small differences)."""
-    w = w.flatten(0, 1).float()  # (B K, H, W, [y, x])
-    out = nn.functional.grid_sample(drawn.float(), w.flip(-1), mode="bilinear", padding_mode="zeros",
-                                    align_corners=False)
-    inside = (w.abs() < 1).all(dim=-1)[:, None]  # (B K, 1, H, W)
-    alpha = torch.where(inside, out[:, -1:], torch.full_like(out[:, -1:], GLIMPSE_FLOOR))
-    return torch.cat([out[:, :-1] * inside, alpha], dim=1).to(drawn.dtype).contiguous()
 
 
 class Reconstructor(nn.Module):

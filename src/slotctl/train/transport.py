@@ -110,8 +110,6 @@ class TransportTask:
         mix = transport_mix(step, self.steps["transport_warmup"])  # the model ignores it under --no-transport
         kp = key_pos(step, self.steps["key_fade"])
         self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
-        if self.model_cfg.glimpse:  # the windows shrink from the whole image to c spreads as the transport fades in
-            self.model.f_dec.window_mix.fill_(max(mix, 1e-4))
         # through DDP's forward when distributed, so gradients are all-reduced; the gate takes the silhouettes
         out = model(src, tgt, mix=mix, robot=robot if self.model_cfg.gated else None)
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
