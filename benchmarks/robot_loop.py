@@ -8,7 +8,9 @@ latency tail.
 
 CKPT: a dynamics run (SlotGNN); DATA: an episode file of scenes it was not trained on. Every figure is in
 milliseconds of wall time per push at the planner's defaults: `process_*` from the subprocess's start to its exit,
-`api_*` around Planner.next_push(frame array), `serve_*` from writing the request line to reading its answer.
+`api_*` around Planner.next_push(frame array), `serve_*` from writing the request line to reading its answer
+(`serve_with_goal_*`: the requests that also carry a new goal), after a first goal request that waits for the
+model to load. `serve_rss_*`: the server's resident memory after the first --goal-every pushes and at the end.
 """
 
 from __future__ import annotations
@@ -94,6 +96,9 @@ def serve(ckpt: Path, frames, goals, pushes: int, goal_every: int, precision: st
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     ms, errors, rss = [], 0, {}
     try:
+        proc.stdin.write(json.dumps({"goal_b64": base64.b64encode(_png(goals[0])).decode()}) + "\n")
+        proc.stdin.flush()
+        proc.stdout.readline()  # answered once the model is loaded: start-up is not the loop's latency
         for i in range(pushes):
             req = {"image_b64": base64.b64encode(_png(frames[i % len(frames)])).decode()}
             if i % goal_every == 0:
@@ -134,7 +139,8 @@ def main() -> None:
     result.update(_stats("api", api(args.ckpt, frames, goals[0], args.api_calls, args.precision)))
     result.update(serve(args.ckpt, frames, goals, args.pushes, args.goal_every, args.precision))
     result["speedup_api_over_process"] = round(result["process_median_ms"] / result["api_median_ms"], 1)
-    emit(result, args.json, args.save, title="Robot loop: a push per frame, one process against one per push")
+    emit(result, args.json, args.save,
+         title=f"Robot loop, precision {args.precision}: a push per frame in one process against a process per push")
 
 
 if __name__ == "__main__":

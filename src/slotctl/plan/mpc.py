@@ -93,8 +93,9 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
             x[-m:, 0] = (pick + 0.02 * torch.randn(m, 4, generator=g)).clamp(0, 1)
             ok = feasible(x, ws, cfg.min_length, cfg.max_length).all(-1)
         cost = torch.full((cfg.samples,), float("inf"))
-        if ok.any():
-            cost[ok] = cost_fn(x[ok].to(device)).float().cpu()
+        if ok.any():  # every sample through the model, so each call has the same shapes (a long-running loop's
+            # kernels and caches then stop growing); the infeasible ones' costs are dropped
+            cost = torch.where(ok, cost_fn(x.to(device)).float().cpu(), cost)
         i = int(cost.argmin())
         if cost[i] < best_cost:
             best, best_cost = x[i].clone(), float(cost[i])
@@ -163,10 +164,11 @@ class SlotPlanner:
             return int(choice)
         g = torch.Generator(device="cpu").manual_seed(cfg.seed)
         a = torch.rand(cfg.arm_probes, 1, 4, generator=g)
-        a = a[feasible(a, self.workspace, cfg.min_length, cfg.max_length).all(-1)]
-        if len(a) < 2:
+        ok = feasible(a, self.workspace, cfg.min_length, cfg.max_length).all(-1)
+        if int(ok.sum()) < 2:
             return None
-        return int(self.predict(z, a).var(dim=0).mean(dim=-1).argmax())
+        pred = self.predict(z, a)[ok.to(self.device)]  # all probes through the model: the same shapes every call
+        return int(pred.var(dim=0).mean(dim=-1).argmax())
 
     def weights(self, k: int, arm: int | None, background: int | None = None) -> torch.Tensor:
         """Per-slot weights of the cost (K,): 1, and 0 for the arm's slot (and the background's, when given)."""
