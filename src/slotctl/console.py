@@ -44,16 +44,14 @@ def guarded():
     except KeyboardInterrupt:
         err.print("[yellow]interrupted[/]: what was finished is saved; rerun with --resume to continue")
         raise SystemExit(EXIT_INTERRUPTED)
-    except DiskFull as exc:  # what was written before is intact (storage.write_atomic)
-        fail(str(exc), EXIT_NO_SPACE)
     except (ValueError, FileNotFoundError, PermissionError, FileExistsError, IsADirectoryError) as exc:
         fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     except SystemExit:
         raise
     except Exception as exc:  # an internal failure: say so; the traceback only on request
-        if isinstance(exc, OSError) and exc.errno in NO_SPACE:  # a write outside storage (a log line)
-            fail(f"no space left on the disk for {exc.filename or 'a file'}; free some and rerun with --resume",
-                 EXIT_NO_SPACE)
+        if isinstance(exc, OSError) and exc.errno in NO_SPACE:  # storage's DiskFull, or a write outside it (a log)
+            fail(str(exc) if isinstance(exc, DiskFull) else f"no space left on the disk for {exc.filename or 'a file'}"
+                 "; free some and rerun with --resume", EXIT_NO_SPACE)
         if os.environ.get("SLOTCTL_DEBUG"):
             traceback.print_exc()
         fail(f"internal error: {type(exc).__name__}: {exc} (set SLOTCTL_DEBUG=1 for a traceback)", EXIT_INTERNAL)

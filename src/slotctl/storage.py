@@ -31,12 +31,6 @@ def no_space(path: Path, needed: int) -> DiskFull:
                                   "are free; free some and rerun with --resume (what was finished is kept)")
 
 
-def require_space(path: Path, needed: int) -> None:
-    """DiskFull now, before anything is written, if the disk under path has less than `needed` bytes free."""
-    if shutil.disk_usage(path.parent).free < needed:
-        raise no_space(path, needed)
-
-
 def write_atomic(path: Path, data: bytes | memoryview) -> None:
     """data -> path through a temporary name: written, fsynced, then os.replace; on a failed write the temporary is
     removed, path is as it was, and a full disk raises DiskFull."""

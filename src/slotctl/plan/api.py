@@ -91,8 +91,8 @@ class Planner:
     own seed; reset() forgets it, so the next call plans from scratch with the configured seed, exactly as
     `slotctl plan --image --goal` does."""
 
-    def __init__(self, planner, checkpoint: Path, cfg: PlanConfig, warn=None):
-        self.mpc, self.checkpoint, self.cfg, self.warn = planner, checkpoint, cfg, warn
+    def __init__(self, planner: SlotPlanner, checkpoint: Path, warn=None):
+        self.mpc, self.checkpoint, self.cfg, self.warn = planner, checkpoint, planner.cfg, warn
         self.size: int = planner.world.image_size
         self.goal_slots: torch.Tensor | None = None
         self.reset()
@@ -109,7 +109,7 @@ class Planner:
         cfg = replace(PlanConfig(), **options)
         cfg.validate()
         mpc, ck = load_planner(checkpoint, cfg, prec.pick_device(device))
-        return cls(mpc, ck.path, cfg, warn)
+        return cls(mpc, ck.path, warn)
 
     def set_goal(self, image: Image) -> None:
         """Encode the goal image once; every next_push plans toward it until the next set_goal. Resets the warm start."""
@@ -126,9 +126,12 @@ class Planner:
 
     def next_push(self, image: Image) -> Push:
         """The next push from the current camera frame toward the goal."""
+        return self.push_from(self.encode(image))
+
+    def push_from(self, z: torch.Tensor) -> Push:
+        """The next push from the current frame's slots z (K, d), as next_push gives it."""
         if self.goal_slots is None:
             raise ValueError("no goal yet: set_goal(image) first")
-        z = self.encode(image)
         seed = self.cfg.seed if self._calls == 0 else self.cfg.seed * 1000 + self._calls
         res = self.mpc.plan(z, self.goal_slots, seed=seed, init_mean=warm_start(self._last))
         self._last, self._calls = res["actions"], self._calls + 1

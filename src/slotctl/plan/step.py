@@ -18,16 +18,15 @@ def plan_images(ckpt: Path, image: Path, goal: Path, cfg: PlanConfig, device: st
     from slotctl.plan.api import Planner, as_rgb, load_planner
 
     mpc, ck = load_planner(ckpt, cfg, device)
-    planner = Planner(mpc, ck.path, cfg, warn)
-    cur = as_rgb(image, planner.size, warn)
-    planner.set_goal(goal)
-    push = planner.next_push(cur)
+    planner = Planner(mpc, ck.path, warn)
+    cur, tgt = as_rgb(image, planner.size, warn), as_rgb(goal, planner.size, warn)
+    planner.set_goal(tgt)
+    z = planner.encode(cur)
+    push = planner.push_from(z)
     result = {"checkpoint": str(ck.path), **push.to_dict(), "cost": cfg.cost, "optimizer": cfg.optimizer,
               "horizon": cfg.horizon, "samples": cfg.samples, "iters": cfg.iters, "image_size": planner.size,
               "precision": precision.active(device)}
     if out is not None:
-        tgt = as_rgb(goal, planner.size)
-        z = planner.encode(cur)
         result["picture"] = str(plan_picture(mpc, cur, tgt, z, torch.tensor(push.plan, dtype=torch.float32), out))
     return result
 
