@@ -31,11 +31,14 @@ def _untrained(net):
     return net
 
 
-@pytest.mark.parametrize("rounds,action_frame", [(1, False), (2, False), (1, True)])
-def test_slotgnn_is_permutation_equivariant(rounds, action_frame):
+GATED = dict(gate=True, frame_dim=4)
+
+
+@pytest.mark.parametrize("rounds,action_frame,gate", [(1, False, {}), (2, False, {}), (1, True, {}), (1, True, GATED)])
+def test_slotgnn_is_permutation_equivariant(rounds, action_frame, gate):
     torch.manual_seed(0)
     net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds,
-                                            action_frame=action_frame)))
+                                            action_frame=action_frame, **gate)))
     z, a = _inputs()
     perm = torch.tensor([3, 0, 4, 1, 2])
     out, out_perm = net(z, a), net(z[:, perm], a)
@@ -207,13 +210,31 @@ def test_bad_rollout_and_training_input_is_refused(dyn, trained, small_dataset, 
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)
 
 
-@pytest.mark.parametrize("rounds,action_frame", [(1, False), (2, False), (2, True)])
-def test_fast_slotgnn_equals_the_edge_by_edge_form(rounds, action_frame):
+@pytest.mark.parametrize("rounds,action_frame,gate", [(1, False, {}), (2, False, {}), (2, True, {}), (2, True, GATED)])
+def test_fast_slotgnn_equals_the_edge_by_edge_form(rounds, action_frame, gate):
     torch.manual_seed(0)
     net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds,
-                                            action_frame=action_frame)))
+                                            action_frame=action_frame, **gate)))
     z, a = _inputs()
     assert torch.allclose(net(z, a), net.reference(z, a), atol=1e-5)
+
+
+def test_a_closed_gate_keeps_a_slot_exactly_itself():
+    """Hand-made: the gate shut for slot 2 (its node state drives f_gate far negative), open for the others; slot 2
+    passes through the push unchanged, appearance and frame, while the rest move."""
+    torch.manual_seed(0)
+    net = _untrained(SlotGNN(DynamicsConfig(num_slots=4, slot_dim=16, hidden=32, action_frame=True, **GATED)))
+    z, a = _inputs(k=4)
+    with torch.no_grad():  # f_node's output feeds f_gate; make slot 2's node state the only one f_gate sees as shut
+        net.f_gate.weight.zero_()
+        net.f_gate.bias.fill_(30.0)
+        out_open = net(z, a)
+        hook = net.f_gate.register_forward_hook(lambda m, i, o: o.index_fill(1, torch.tensor([2]), -1e4))
+        out = net(z, a)
+        hook.remove()
+    assert torch.equal(out[:, 2], z[:, 2])
+    assert torch.allclose(out[:, [0, 1, 3]], out_open[:, [0, 1, 3]])
+    assert not torch.allclose(out[:, [0, 1, 3]], z[:, [0, 1, 3]], atol=1e-3)
 
 
 def test_multi_step_rollout_training(dyn, trained, small_dataset, tmp_path):

@@ -302,6 +302,9 @@ def train_gnn(
                                        show_default=False, group=MODEL, help="SlotGNN: each node also gets the push "
                                        "relative to its slot's centre, so it sees whether the push passes through "
                                        "its object (default: on for SlotGNN over slots that carry frames)."),
+    gate: bool = opt(DynamicsRun.gate, "--gate/--no-gate", group=MODEL, help="SlotGNN: each slot's update times a "
+                     "learned gate in (0, 1), one for its appearance and one for its frame, so a slot the push does "
+                     "not reach can stay itself."),
     keypoints: int = opt(DynamicsRun.keypoints, group=MODEL, help="kinet: keypoints K."),
     batch: int = opt(DYNAMICS_LOOP.batch, group=SCHEDULE, help="Windows per step."),
     lr: float = _LR,

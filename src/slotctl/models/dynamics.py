@@ -40,6 +40,8 @@ class SlotGNN(nn.Module):
         self.f_edge = mlp(h + 2 * d, h, h)
         self.f_node = mlp(d + h + a * (1 + cfg.action_frame), h, d)
         self.f_out = _zero(nn.Linear(d, d))
+        # f_gate: one gate for the appearance, one for the frame; opened by training from half open
+        self.f_gate = nn.Linear(d, 2 if cfg.frame_dim else 1) if cfg.gate else None
         # edges receiver-major: row k holds the K - 1 edges i -> k, i != k
         send = torch.tensor([i for r in range(k) for i in range(k) if i != r])
         self.register_buffer("send", send, persistent=False)
@@ -68,7 +70,19 @@ class SlotGNN(nn.Module):
                 e = lin3(hid).flatten(1, 2)  # (B, K(K-1), h)
                 incoming = e.reshape(b, k, k - 1, h).sum(2)  # (B, K, h)
             n = self.f_node(torch.cat([n, incoming, act], dim=-1))  # (B, K, d + h + 4) -> (B, K, d)
-        return z + self.f_out(n)
+        return z + self.update(n)
+
+    def update(self, n: torch.Tensor) -> torch.Tensor:
+        """Delta z = f_out(n'), with cfg.gate g * f_out(n'), g = sigmoid(f_gate(n')) per slot: for the appearance
+        entries and the frame's apart, so a slot the push does not reach can stay exactly itself (g -> 0)."""
+        delta = self.f_out(n)
+        if self.f_gate is None:
+            return delta
+        g = torch.sigmoid(self.f_gate(n))  # (B, K, 1 or 2)
+        f = self.cfg.frame_dim
+        if not f:
+            return g * delta
+        return torch.cat([g[..., :1] * delta[..., :-f], g[..., 1:] * delta[..., -f:]], dim=-1)
 
     def push_features(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """What each node k gets of the push a_t (B, 4) = (u0, v0, u1, v1): 2a - 1 in the image's (-1, 1) frame,
@@ -92,7 +106,7 @@ class SlotGNN(nn.Module):
         for _ in range(self.cfg.rounds):
             e = self.f_edge(torch.cat([e, n_i(n), n_j(n)], dim=-1))
             n = self.f_node(torch.cat([n, (e * off_diag).sum(dim=1), act], dim=-1))
-        return z + self.f_out(n)
+        return z + self.update(n)
 
 
 class SlotMLP(nn.Module):
