@@ -6,6 +6,8 @@
 # on the fine-tuned slots). Held out: 10 household episodes of seed 1, collected with ground truth.
 #   BASE_TRANSPORT=checkpoints/transport BASE_GNN=checkpoints/gnn bash benchmarks/finetune_quality.sh
 # Runs one after another, each with the machine's cores. SAVE=NAME records the figures (benchmarks/record_run.py).
+# STAGES=transport stops after the SlotTransport stages (the slots alone, 20 minutes of training in all):
+#   STAGES=transport BASE_TRANSPORT=results/transport-quality/transport-s0 bash benchmarks/finetune_quality.sh
 set -euo pipefail
 OUT=${OUT:-results/finetune}
 BASE_TRANSPORT=${BASE_TRANSPORT:-checkpoints/transport}
@@ -37,6 +39,12 @@ for run in init scratch base; do  # base: the default scene's model on the house
   "$S" evaluate "$ck" "$OUT/test.h5" --split all --out "$OUT/eval_transport_$run.png" --json \
     > "$OUT/eval_transport_$run.json"
 done
+STAGES=${STAGES:-all}
+if [ "$STAGES" = transport ]; then
+  for run in base init scratch; do "$BIN/python" -c "import json, sys; r = json.load(open(sys.argv[1])); \
+print(sys.argv[2], r['miou_consistent'], [(e['name'], e['iou']) for e in r['entities']])" \
+    "$OUT/eval_transport_$run.json" "$run"; done
+else
 tg gnn-init --transport "$OUT/transport-init" --init "$BASE_GNN"
 tg gnn-scratch --transport "$OUT/transport-scratch"
 tg gnn-scratch-on-init --transport "$OUT/transport-init"
@@ -57,8 +65,9 @@ for name in ("eval_dynamics_init", "eval_dynamics_scratch"):
         print(f"{name} {x['checkpoint']}: 1-step MSE {x['mse_1step']}, mIoU {x['miou_1step']}, "
               f"no change {x['no_change']['mse_1step']}, ceiling {x['ceiling']['mse_1step']}")
 PY
+fi
 if [ -n "${SAVE:-}" ]; then
   "$BIN/python" benchmarks/record_run.py "$OUT" --name "$SAVE" --title "${TITLE:-Fine-tuning on $EPISODES imported episodes, $MINUTES minutes per run}" \
     --what "household stand-in for a real robot: $EPISODES x $STEPS imported episodes, $MINUTES minutes per run, --init $BASE_TRANSPORT / $BASE_GNN against from scratch; held out: 10 household episodes of seed 1" \
-    --command "OUT=$OUT BASE_TRANSPORT=$BASE_TRANSPORT BASE_GNN=$BASE_GNN MINUTES=$MINUTES bash benchmarks/finetune_quality.sh"
+    --command "OUT=$OUT STAGES=$STAGES BASE_TRANSPORT=$BASE_TRANSPORT BASE_GNN=$BASE_GNN MINUTES=$MINUTES bash benchmarks/finetune_quality.sh"
 fi
