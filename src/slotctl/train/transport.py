@@ -39,17 +39,6 @@ ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + w ROBOT_WEIGHT L_robot, w 
 DEPTH_WEIGHT = 1.0  # --depth-target: + DEPTH_WEIGHT L_depth, L_depth = metrics.depth_mse ([-1, 1] units, as RGB)
 
 
-AREA_FLOOR = 1 / 512  # a slot's share of the image below this counts as this (an empty slot's weight stays bounded)
-
-
-def area_weights(masks: torch.Tensor, alpha: float) -> torch.Tensor:
-    """w(x) = sum_k M^k(x) a_k^-alpha / mean_x(...), a_k = mean_x M^k(x) the slot's share: each pixel counted up by
-    how small its slot is (masks (B, K, 1, H, W) -> (B, H, W), mean 1 per image; no gradient through it)."""
-    m = masks.detach().float()[:, :, 0]
-    w = (m * m.mean((2, 3), keepdim=True).clamp(min=AREA_FLOOR) ** -alpha).sum(1)
-    return w / w.mean((1, 2), keepdim=True)
-
-
 def silhouette_loss(masks: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
     """L_robot = min_k mean_x BCE(M^k(x), r(x)) over the batch: the slot whose masks (B, K, H, W) lie nearest the
     robot's silhouette r (B, H, W) learns it; no slot is made to give up what it has bound."""
@@ -123,14 +112,7 @@ class TransportTask:
         self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
         # through DDP's forward when distributed, so gradients are all-reduced; the gate takes the silhouettes
         out = model(src, tgt, mix=mix, robot=robot if self.model_cfg.gated else None)
-        import os
-        alpha = float(os.environ.get("SLOTCTL_AREA_WEIGHT", "0"))
-        if alpha > 0:
-            b = len(src)
-            w_s, w_t = area_weights(out["masks"][:b], alpha)[:, None], area_weights(out["masks"][b:], alpha)[:, None]
-        else:
-            w_s = w_t = 1.0
-        loss = 0.5 * ((w_t * (out["recon_t"].float() - tgt) ** 2).mean() + (w_s * (out["recon_s"].float() - src) ** 2).mean())
+        loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         logs = {"transport_mix": round(mix, 4)} if self.model_cfg.transport else {}
         if self.model_cfg.robot_cue == "target":
             robot_loss = silhouette_loss(out["masks"][:, :, 0], robot)
