@@ -40,32 +40,29 @@ for run in init scratch base; do  # base: the default scene's model on the house
     > "$OUT/eval_transport_$run.json"
 done
 STAGES=${STAGES:-all}
-if [ "$STAGES" = transport ]; then
-  for run in base init scratch; do "$BIN/python" -c "import json, sys; r = json.load(open(sys.argv[1])); \
-print(sys.argv[2], r['miou_consistent'], [(e['name'], e['iou']) for e in r['entities']])" \
-    "$OUT/eval_transport_$run.json" "$run"; done
-else
-tg gnn-init --transport "$OUT/transport-init" --init "$BASE_GNN"
-tg gnn-scratch --transport "$OUT/transport-scratch"
-tg gnn-scratch-on-init --transport "$OUT/transport-init"
-"$S" evaluate "$OUT/gnn-init" "$OUT/test.h5" --split all --compare "$OUT/gnn-scratch-on-init" \
-  --out "$OUT/rollout_error_init.png" --json > "$OUT/eval_dynamics_init.json"
-"$S" evaluate "$OUT/gnn-scratch" "$OUT/test.h5" --split all --out "$OUT/rollout_error_scratch.png" --json \
-  > "$OUT/eval_dynamics_scratch.json"
-"$BIN/python" - "$OUT" <<'PY'
+if [ "$STAGES" != transport ]; then
+  tg gnn-init --transport "$OUT/transport-init" --init "$BASE_GNN"
+  tg gnn-scratch --transport "$OUT/transport-scratch"
+  tg gnn-scratch-on-init --transport "$OUT/transport-init"
+  "$S" evaluate "$OUT/gnn-init" "$OUT/test.h5" --split all --compare "$OUT/gnn-scratch-on-init" \
+    --out "$OUT/rollout_error_init.png" --json > "$OUT/eval_dynamics_init.json"
+  "$S" evaluate "$OUT/gnn-scratch" "$OUT/test.h5" --split all --out "$OUT/rollout_error_scratch.png" --json \
+    > "$OUT/eval_dynamics_scratch.json"
+fi
+"$BIN/python" - "$OUT" "$STAGES" <<'PY'
 import json, sys
-out = sys.argv[1]
+out, stages = sys.argv[1:]
 load = lambda name: json.load(open(f"{out}/{name}.json"))
 for name in ("eval_transport_base", "eval_transport_init", "eval_transport_scratch"):
     r = load(name)
-    print(f"{name}: consistent mIoU {r['miou_consistent']}, mIoU {r['miou']}, MSE {r['mse']}")
-for name in ("eval_dynamics_init", "eval_dynamics_scratch"):
+    print(f"{name}: consistent mIoU {r['miou_consistent']}, mIoU {r['miou']}, MSE {r['mse']}; per entity "
+          + ", ".join(f"{e['name']} {e['iou']}" for e in r["entities"]))
+for name in () if stages == "transport" else ("eval_dynamics_init", "eval_dynamics_scratch"):
     r = load(name)
     for x in r.get("compare") or [r]:
         print(f"{name} {x['checkpoint']}: 1-step MSE {x['mse_1step']}, mIoU {x['miou_1step']}, "
               f"no change {x['no_change']['mse_1step']}, ceiling {x['ceiling']['mse_1step']}")
 PY
-fi
 if [ -n "${SAVE:-}" ]; then
   "$BIN/python" benchmarks/record_run.py "$OUT" --name "$SAVE" --title "${TITLE:-Fine-tuning on $EPISODES imported episodes, $MINUTES minutes per run}" \
     --what "household stand-in for a real robot: $EPISODES x $STEPS imported episodes, $MINUTES minutes per run, --init $BASE_TRANSPORT / $BASE_GNN against from scratch; held out: 10 household episodes of seed 1" \

@@ -220,12 +220,12 @@ def test_fast_slotgnn_equals_the_edge_by_edge_form(rounds, action_frame, gate):
 
 
 def test_a_closed_gate_keeps_a_slot_exactly_itself():
-    """Hand-made: the gate shut for slot 2 (its node state drives f_gate far negative), open for the others; slot 2
-    passes through the push unchanged, appearance and frame, while the rest move."""
+    """Hand-made: f_gate's output set shut (-1e4) for slot 2 by a hook, open (+30) for the others; slot 2 passes
+    through the push unchanged, appearance and frame, while the rest move as they do ungated."""
     torch.manual_seed(0)
     net = _untrained(SlotGNN(DynamicsConfig(num_slots=4, slot_dim=16, hidden=32, action_frame=True, **GATED)))
     z, a = _inputs(k=4)
-    with torch.no_grad():  # f_node's output feeds f_gate; make slot 2's node state the only one f_gate sees as shut
+    with torch.no_grad():
         net.f_gate.weight.zero_()
         net.f_gate.bias.fill_(30.0)
         out_open = net(z, a)
