@@ -407,6 +407,26 @@ def test_stuck_slots_restart_from_a_fresh_initialisation(small_dataset, tmp_path
         assert torch.allclose(ck.model[k], b.model[k], rtol=1e-6, atol=1e-9), k
 
 
+def test_candidates_keep_the_lowest_held_out_reconstruction_error(small_dataset, tmp_path):
+    """--candidates 3: three initialisations (seeds 0, 1000, 2000) each trained to the check (step 2 after its
+    start), each kept under candidates/; the one with the lowest held-out MSE (not stuck, where any is not) goes on
+    from step 6, its own weights and its own schedules' steps (origin 4: two steps in)."""
+    data, run = small_dataset[0], tmp_path / "run"
+    out = slotctl_json("train-transport", data, "--out", run, "--steps", "12", "--candidates", "3",
+                       "--restart-check", "0.167", "--restart-after", "1", "--transport-warmup", "0.5", *FAST[:-4],
+                       "--ckpt-every", "6", "--precision", "fp32")
+    tried, k = out["candidates"], out["chosen"]
+    assert [c["seed"] for c in tried] == [0, 1000, 2000] and [c["origin"] for c in tried] == [0, 2, 4]
+    pool = [c for c in tried if not c["stuck"]] or tried
+    assert tried[k]["score"] == min(c["score"] for c in pool) and out["restarts"] == 0
+    chosen, at_6 = checkpoint.load(run / "candidates" / f"c{k}"), checkpoint.load(run / "step_0000006.pt")
+    assert chosen.meta["step"] == 2 * k + 2 and chosen.meta["candidate"]["seed"] == 1000 * k
+    for name in chosen.model:  # the run went on from the chosen candidate's weights
+        assert torch.equal(chosen.model[name], at_6.model[name]), name
+    assert checkpoint.load(run).meta["init"]["chosen"] == k
+    assert "candidates" in " ".join(slotctl("info", run).stderr.split())
+
+
 class _Evil:
     def __reduce__(self):
         return (os.system, ("echo pwned > /dev/null",))
@@ -465,7 +485,7 @@ def test_runs_that_end_before_the_transport_fades_in_say_so(small_dataset, tmp_p
 def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
                  ["--transport-warmup", "-1"], ["--key-fade", "0.6"], ["--decay", "1.5"], ["--restarts", "-1"],
-                 ["--restart-check", "0"], ["--restart-after", "0"], ["--warmup", "300"], ["--dec-upsamples", "4"], ["--precision", "fp16"]):
+                 ["--restart-check", "0"], ["--restart-after", "0"], ["--candidates", "0"], ["--warmup", "300"], ["--dec-upsamples", "4"], ["--precision", "fp16"]):
         proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)

@@ -254,6 +254,8 @@ def train_transport(
                                "initialisation at which the stuck check runs ..."),
     restart_after: int = opt(TRANSPORT_LOOP.restart_after, group=TUNING, help="... but never before this many "
                              "steps after it (slots leave their early state after ~1,000-1,500 steps)."),
+    candidates: int = opt(TRANSPORT_LOOP.candidates, group=TUNING, help="Fresh initialisations, each trained to "
+                          "that check; the one with the lowest held-out reconstruction error goes on (--init: 1)."),
     workers: int = opt(TRANSPORT_LOOP.workers, group=TUNING, help="DataLoader worker processes (0 reads in the "
                        "training process)."),
     compile: bool = opt(TRANSPORT_LOOP.compile, "--compile/--no-compile", group=TUNING, help="torch.compile the "

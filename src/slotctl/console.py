@@ -134,6 +134,11 @@ class TrainProgress:
         self.note(f"step {step}: {why}; past half of the run, so no restart (a fresh initialisation would get less "
                   "of the budget than this one had)")
 
+    def candidate(self, step: int, n: int, score: float, why: str | None, chosen: int | None) -> None:
+        said = f"step {step}: candidate {n} scores {score:.5f} (held-out reconstruction MSE{'; ' + why if why else ''})"
+        self.note(said + (f"; candidate {n + 1} from a fresh initialisation" if chosen is None else
+                          f"; candidate {chosen} goes on"))
+
     def restarted(self, step: int, n: int, why: str) -> None:
         self.note(f"step {step}: {why}; restart {n} from a fresh initialisation")
 

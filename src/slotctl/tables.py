@@ -42,6 +42,11 @@ def print_dataset_summary(s: dict) -> None:
     ]
     if "check" in s:
         rows.append(("check", "[green]ok[/]" if s["check"]["ok"] else f"[red]{len(s['check']['problems'])} problem(s)[/]"))
+    if init.get("candidates"):
+        tried = init["candidates"]
+        rows.insert(2, ("candidates", f"{len(tried)} (held-out reconstruction MSE " + ", ".join(
+            f"{c['score']:.5f}" + (" stuck" if c["stuck"] else "") for c in tried) + f"); candidate "
+            f"{init.get('chosen', len(tried) - 1)} went on"))
     for k, v in rows:
         t.add_row(k, v)
     err.print(t)
@@ -158,6 +163,14 @@ def print_dynamics_eval(r: dict) -> None:
 
         for entity, row in r["slot_error"].items():
             s.add_row(entity, *cells(row.get("all")), *cells(row.get("moved")))
+        err.print(s)
+    if r.get("mse_by_entity"):
+        s = Table(title=f"{r['name']}'s 1-step image MSE by the true entity's pixels (x1e-2; the rows add up to it)",
+                  title_justify="left")
+        for col in ("entity", r["name"], "no change", "ceiling"):
+            s.add_column(col, justify="right")
+        for entity, row in r["mse_by_entity"].items():
+            s.add_row(entity, *(f"{100 * row[w]:.3f}" for w in ("model", "no_change", "ceiling")))
         err.print(s)
     if r.get("miou_error"):
         err.print(f"[yellow]note:[/] {r['miou_error']}")

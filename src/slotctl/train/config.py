@@ -41,6 +41,7 @@ class LoopConfig:
     restarts: int = 0  # fresh initialisations allowed when the task's stuck check fails
     restart_check: float = 0.2  # fraction of the planned steps after an initialisation at which that check runs,
     restart_after: int = 1000  # but never before this many steps: slots leave their early state at ~1,000-1,500
+    candidates: int = 1  # fresh initialisations trained to that check, the lowest-scoring one kept (train/candidates)
     compile: bool = False  # torch.compile the training forward (eager where it cannot compile)
 
     def validate(self) -> None:
@@ -49,6 +50,8 @@ class LoopConfig:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if self.lr <= 0:
             raise ValueError(f"--lr must be positive, got {self.lr}")
+        if self.candidates < 1:
+            raise ValueError(f"--candidates must be at least 1, got {self.candidates}")
         if self.restarts < 0 or not 0 < self.restart_check <= 0.5 or self.restart_after < 1:
             raise ValueError(f"--restarts must be >= 0, --restart-check a fraction of the run in (0, 0.5] and "
                              f"--restart-after >= 1 step, got {self.restarts}, {self.restart_check} and "

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from slotctl import checkpoint, precision
+from slotctl.train import candidates
 from slotctl.train.config import LoopConfig
 
 
@@ -31,7 +32,8 @@ class Task(Protocol):
     def picture(self, model: nn.Module, batch, device, path: Path) -> None: ...
     def meta(self) -> dict: ...
     # optional: plan(steps) (place the task's schedules, fractions of the run, on its planned steps),
-    # stuck(model, device) -> str | None (why the model is stuck) and reinit(model, seed)
+    # stuck(model, device) -> str | None (why the model is stuck), reinit(model, seed) and score(model, device)
+    # (an unsupervised error, lower is better: --candidates)
 
 
 @dataclass
@@ -129,8 +131,8 @@ def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict,
     and return (the new init record, None).
     Past half of the run it keeps the model and returns (None, why): a fresh start gets less of the budget than
     the stuck one had, and the learning rate may already be decaying. (None, None): not stuck, or no check due."""
-    if planned is None or init["restarts"] >= cfg.restarts or not hasattr(task, "stuck") or \
-            done - init["origin"] != max(cfg.restart_after, round(cfg.restart_check * planned)):
+    if planned is None or cfg.candidates > 1 or init["restarts"] >= cfg.restarts or not hasattr(task, "stuck") or \
+            done - init["origin"] != candidates.check_steps(cfg, planned):
         return None, None
     why = task.stuck(model, dist.device)
     if not _agreed_flag(why is not None, dist):
@@ -276,16 +278,25 @@ class Run:
                 self.last.update(ev)
                 self.say.evaluated(done, {k[5:]: v for k, v in ev.items()})
 
-    def check_stuck(self, done: int) -> None:
-        """The stuck check: a fresh initialisation (and optimiser), or past half of the run the model kept."""
+    def fresh(self, done: int) -> None:
+        """A new initialisation begins at this step: a new optimiser, the lr warm-up from here."""
+        self.init["origin"], self.origin_s = done, self.clock.elapsed
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr)
+
+    def check(self, done: int) -> None:
+        """At an initialisation's check: with --candidates the next candidate or the best one, else the stuck check
+        (a fresh initialisation, or past half of the run the model kept)."""
+        if candidates.due(self.cfg, self.init, done, self.clock.planned):
+            candidates.check(self, done)
+            return
         fresh, kept = _restart_if_stuck(self.task, self.model, self.cfg, self.init, done, self.dist,
                                         self.clock.elapsed, self.clock.planned)
         if kept:
             self.log.write(step=done, stuck_kept=kept)
             self.say.stuck_kept(done, kept)
         elif fresh:
-            self.init, self.origin_s = fresh, self.clock.elapsed
-            self.opt = torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr)
+            self.init = fresh
+            self.fresh(done)
             self.log.write(step=done, restart=self.init["restarts"], why=self.init["why"][-1])
             self.say.restarted(done, self.init["restarts"], self.init["why"][-1])
 
@@ -296,6 +307,7 @@ class Run:
                 "checkpoint": str(path) if path else None, "run_dir": str(self.out), "device": str(self.dist.device),
                 "precision": precision.active(self.dist.device), "world_size": self.dist.world,
                 "planned_steps": self.clock.planned, "restarts": self.init["restarts"],
+                "candidates": self.init.get("candidates"), "chosen": self.init.get("chosen"),
                 "compiled_graphs": compiled_graphs() if self.cfg.compile else 0, "metrics": self.last}
 
 
@@ -324,7 +336,7 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None, lineage: dict |
                 run.say.planned(run.clock.planned, cfg.time_limit)
             run.periodic(done, grad_norm, logs, batch, stop)
             if not stop:
-                run.check_stuck(done)
+                run.check(done)
             if cfg.ckpt_every and done % cfg.ckpt_every == 0 and done < cfg.steps and not stop:
                 run.save(done)
             if stop:

@@ -119,7 +119,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
         loop = replace(loop, warmup=LR_WARMUP[got["robot_cue"]])
     # a fine-tune starts from slots that already bind, the original recipe has none: no stuck restarts
     if init is not None or (old is not None and "init_from" in old.meta) or run.recipe != "slotctl":
-        loop = replace(loop, restarts=0)
+        loop = replace(loop, restarts=0, candidates=1)
     model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant", "robot_cue",
                                  "depth_target")}
     cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
@@ -129,7 +129,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     if old is not None:
         refuse_changed(run.out, resumed, {**cfg.to_dict(), **{k: got[k] for k in INHERITED}})
         refuse_changed(run.out, {**old.meta["train"]}, {**_loop_flags(loop), **{
-            k: getattr(loop, k) for k in ("restarts", "restart_check", "restart_after")}})
+            k: getattr(loop, k) for k in ("restarts", "restart_check", "restart_after", "candidates")}})
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=got["max_gap"],
                          flip=got["flip"], transport_warmup=got["transport_warmup"], key_fade=got["key_fade"],
                          cue_delay=got["cue_delay"],

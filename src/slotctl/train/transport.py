@@ -88,7 +88,7 @@ class TransportTask:
         c = self.model_cfg
         extras = (("robot_mask",) if c.robot_cue != "off" else ()) + (("depth",) if c.depth_target else ())
         self.frames = Frames(self.ds, "train", self.cache, extras=extras)
-        self._valid = None
+        self._valid = self._scored = None  # the held-out checks' frames; --candidates' (the valid split's)
         self.fingerprint = self.ds.fingerprint()
         # N of each schedule, once the run is planned; a schedule that is off (0) is off from the first step
         self.steps = {name: 0 if getattr(self, name) == 0 else None for name in SCHEDULED}
@@ -125,11 +125,10 @@ class TransportTask:
         return loss, ({**logs, "key_pos": round(kp, 4)} if self.key_fade and not self.model_cfg.key_position else logs)
 
     @torch.no_grad()
-    def stuck(self, model, device) -> str | None:
-        """Why the slots are stuck, or None: stuck when the masks explain under STUCK_EXPLAINED of the images'
-        colour variance (one slot owns everything, or each slot a fixed region whatever the image shows); with the
-        robot cue, off the robot's silhouette (given, or taught by L_robot). The same 256 training frames at every
-        check; no labels."""
+    def explained(self, model, device) -> float:
+        """The stuck check's statistic: the share of the images' colour variance the slot masks explain
+        (colour_explained), off the robot's silhouette where the data has one, on the same 256 training frames
+        every time; no labels."""
         f = self.frames
         idx, ep = f.spread(256)
         model.eval()
@@ -142,10 +141,30 @@ class TransportTask:
                 masks = model(img, robot=robot if self.model_cfg.gated else None)["masks"]
             off_robot = None if robot is None else 1 - robot.float()
             parts.append(colour_explained(img.float(), masks.float(), off_robot))
-        explained = float(torch.cat(parts).mean())
+        return float(torch.cat(parts).mean())
+
+    def stuck(self, model, device) -> str | None:
+        """Why the slots are stuck, or None: stuck when the masks explain under STUCK_EXPLAINED of the images'
+        colour variance (one slot owns everything, or each slot a fixed region whatever the image shows)."""
+        explained = self.explained(model, device)
         if explained >= STUCK_EXPLAINED:
             return None
         return f"the slot masks explain {explained:.2%} of the images' colour variance (< {STUCK_EXPLAINED:.0%})"
+
+    @torch.no_grad()
+    def score(self, model, device) -> float:
+        """--candidates' score: the reconstruction MSE on up to 256 frames of the training file's valid split (its
+        images alone: never --eval-data's, never masks)."""
+        if self._scored is None:
+            self._scored = self.valid_frames() if self.eval_data is None else Frames(
+                self.ds, "valid" if self.ds.split("valid") else "train", "memory",
+                extras=("robot_mask",) if self.model_cfg.gated else ())
+        v = self._scored
+        idx, ep = v.spread(256)
+        robot = None if v.robot is None else v.robot[idx]
+        model.eval()
+        return slot_metrics(model, v.images[torch.from_numpy(idx)], None, ep, len(self.ds.legend), device, batch=64,
+                            robot=robot)["mse"]
 
     def reinit(self, model, seed: int) -> None:
         """Fresh weights in place, as a new run with this seed would start (the optimizer is the loop's)."""
@@ -170,7 +189,8 @@ class TransportTask:
     @torch.no_grad()
     def evaluate(self, model, device) -> dict:
         """Quick held-out check during training: MSE and per-image mIoU (with masks) on up to 256 valid frames;
-        with --eval-data also each entity's IoU and the IoU on partly hidden frames (a learning curve)."""
+        with --eval-data also each entity's IoU and the IoU on partly hidden frames (a learning curve); and the
+        stuck check's statistic on its training frames (explained)."""
         v = self.valid_frames()
         idx, ep = v.spread(256)
         idx = torch.from_numpy(idx)
@@ -179,6 +199,7 @@ class TransportTask:
         robot = None if v.robot is None else v.robot[idx]
         m = slot_metrics(model, v.images[idx], gt, ep, len(self.ds.legend), device, batch=64, robot=robot)
         out = {k: m[k] for k in ("mse", "miou", "miou_consistent") if m[k] is not None}
+        out["explained"] = round(self.explained(model, device), 4)  # the stuck check's statistic, over the run
         if self.eval_data is not None and gt is not None:
             hidden = m["visibility"]["hidden"]["all"]  # nan where no entity is partly hidden
             out["iou_hidden"] = None if hidden != hidden else round(hidden, 4)
