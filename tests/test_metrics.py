@@ -87,3 +87,18 @@ def test_many_slots_fall_back_to_hungarian():
     for n in range(3):
         r, c = linear_sum_assignment(-iou[n])
         assert fast[n] == pytest.approx(iou[n][r, c].sum() / 9)
+
+
+def test_each_entitys_share_of_the_mse_adds_up_to_it():
+    """mse_by_entity: the squared error on each entity's pixels over all pixels; the shares sum to the MSE."""
+    from slotctl.metrics import mse, mse_by_entity
+
+    target = torch.zeros(2, 3, 4, 4)
+    pred = target.clone()
+    gt = torch.zeros(2, 4, 4, dtype=torch.long)
+    gt[:, :2] = 1  # entity 1 the top half
+    pred[0, :, 0, 0] = 1.0  # one wrong pixel of entity 1 (error 1 in every channel)
+    pred[1, 0, 3, 3] = 0.6  # one of entity 0, in one channel: 0.36 / 3
+    share = mse_by_entity(pred, target, gt, 3)
+    assert share.tolist() == pytest.approx([0.12 / 32, 1 / 32, 0.0])
+    assert float(share.sum()) == pytest.approx(float(mse(pred, target).mean()))

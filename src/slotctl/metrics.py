@@ -52,6 +52,13 @@ def mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return ((pred.float() - target.float()) ** 2).flatten(1).mean(1)
 
 
+def mse_by_entity(pred: torch.Tensor, target: torch.Tensor, gt: torch.Tensor, num_entities: int) -> torch.Tensor:
+    """Each entity's share of the MSE (E,): sum over its pixels (gt (N, H, W) labels) of the squared error (mean
+    over channels) / all pixels; images (N, 3, H, W) in [0, 1]. The shares add up to the MSE."""
+    err = ((pred.float() - target.float()) ** 2).mean(1).flatten()  # (N H W)
+    return torch.bincount(gt.long().flatten(), weights=err, minlength=num_entities)[:num_entities] / err.numel()
+
+
 def iou_matrix(pred: torch.Tensor, gt: torch.Tensor, num_slots: int, num_entities: int) -> torch.Tensor:
     """IoU (N, K, E) of every slot k against every entity e, from label maps pred (N, H, W) and gt (N, H, W)."""
     p = torch.nn.functional.one_hot(pred.long().flatten(1), num_slots).float()  # (N, P, K)

@@ -42,7 +42,8 @@ def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list
     two references on the same tuples: `no_change` (z^{t+1} = z^t, decoded alike: a model that learned nothing)
     and `ceiling` (I_t+1 decoded from its own state: the best any dynamics over this state can do; for KINet the
     keypoints of I_t+1 drawn with I_t's features). With the objects' displacements `disp` (tuples, objects): the
-    1-step error of each split by whether the push moved an object, and `slot_error`, where in z the error is.
+    1-step error of each split by whether the push moved an object, and `slot_error`, where in z the error is;
+    `mse_by_entity`, each entity's pixels' share of the 1-step image MSE (the shares add up to it).
     `gt` (per frame: masks, object_pos, object_quat, eef_pos) is what ForwGNN encodes from. mIoU is None for a
     world without masks (KINet)."""
     dev = torch.device(device)
@@ -64,11 +65,17 @@ def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list
     miou = (lambda lab: metrics.miou(lab, frames.masks[nxt], k, num_entities)) if masks else (lambda lab: None)
     mse1, miou1 = metrics.mse(img1, truth), miou(lab1)
     miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities) if masks else None
-    refs, own_labels = {}, None
+    refs, own_labels, by_entity = {}, None, {}
+    share = lambda img: [round(float(v), 6) for v in metrics.mse_by_entity(img, truth, frames.masks[nxt],  # noqa: E731
+                                                                          num_entities)]
+    if masks:
+        by_entity["model"] = share(img1)
     for name, zs in (("no_change", z[t_sel]), ("ceiling", z[nxt])):
         img, lab = decode_images(world, zs, dev, ctx=ctx_t)
         refs[name] = (metrics.mse(img, truth), miou(lab))
         own_labels = lab
+        if masks:
+            by_entity[name] = share(img)
     moved = None if disp is None else any_moved(disp)
     slot_error = _slot_error(z[t_sel], z1, z[nxt], own_labels, frames.masks[nxt], disp, world.appearance_dim,
                              num_entities, legend or {}) if masks else {}
@@ -98,6 +105,8 @@ def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list
             **{r: {"mse_1step": round(float(e.mean()), 6), "miou_1step": mean_iou(m)}
                for r, (e, m) in refs.items()},
             "by_push": by_push, "slot_error": slot_error,
+            "mse_by_entity": {(legend or {}).get(e, str(e)): {who: v[e] for who, v in by_entity.items()}
+                              for e in range(num_entities)} if by_entity else {},
             "n_tuples": int(len(t_idx)), "n_episodes": int(len(n))}
 
 
