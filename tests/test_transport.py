@@ -424,7 +424,8 @@ def test_candidates_keep_the_lowest_held_out_reconstruction_error(small_dataset,
     for name in chosen.model:  # the run went on from the chosen candidate's weights
         assert torch.equal(chosen.model[name], at_6.model[name]), name
     assert checkpoint.load(run).meta["init"]["chosen"] == k
-    assert "candidates" in " ".join(slotctl("info", run).stderr.split())
+    said = slotctl("info", run).stderr
+    assert "candidates" in said and "reconstruction" in said  # the row that lists the scores
 
 
 class _Evil:

@@ -42,11 +42,6 @@ def print_dataset_summary(s: dict) -> None:
     ]
     if "check" in s:
         rows.append(("check", "[green]ok[/]" if s["check"]["ok"] else f"[red]{len(s['check']['problems'])} problem(s)[/]"))
-    if init.get("candidates"):
-        tried = init["candidates"]
-        rows.insert(2, ("candidates", f"{len(tried)} (held-out reconstruction MSE " + ", ".join(
-            f"{c['score']:.5f}" + (" stuck" if c["stuck"] else "") for c in tried) + f"); candidate "
-            f"{init.get('chosen', len(tried) - 1)} went on"))
     for k, v in rows:
         t.add_row(k, v)
     err.print(t)
@@ -115,6 +110,11 @@ def print_checkpoint(s: dict) -> None:
     if init.get("restarts"):
         rows.insert(2, ("restarts", f"{init['restarts']}, this initialisation from step {init['origin']} "
                                     f"({'; '.join(init['why'])})"))
+    if init.get("candidates"):
+        tried = init["candidates"]
+        rows.insert(2, ("candidates", f"{len(tried)} (held-out reconstruction MSE " + ", ".join(
+            f"{c['score']:.5f}" + (" stuck" if c["stuck"] else "") for c in tried) + f"); candidate "
+            f"{init.get('chosen', len(tried) - 1)} went on"))
     for k, v in rows:
         t.add_row(k, v)
     err.print(t)
