@@ -371,3 +371,22 @@ def test_sigterm_saves_the_dynamics_step_and_resumes(dyn, trained, small_dataset
     assert 25 <= checkpoint.load(run).meta["step"] < 400
     slotctl(*args, "--resume")
     assert checkpoint.load(run).meta["step"] == 400
+
+
+def test_translate_moves_every_slot_and_the_push_together():
+    """--shift: past the first `keep` windows, every slot's centre and both ends of the push move by one offset per
+    window, so the push seen from each slot, and the slots seen from each other, stay as they were."""
+    from slotctl.train.dynamics import translate
+
+    d = 8
+    torch.manual_seed(0)
+    z, a = torch.rand(3, 3, 4, d + 4) * 2 - 1, torch.rand(3, 2, 4)
+    z2, a2 = translate(z, a, 0.3, keep=1, d=d)
+    assert torch.equal(z2[0], z[0]) and torch.equal(a2[0], a[0])  # decoded against its real images: kept
+    assert torch.equal(z2[..., :d], z[..., :d]) and torch.equal(z2[..., d + 2:], z[..., d + 2:])
+    moved = (z2 - z)[1:, :, :, d:d + 2]
+    assert moved.abs().amax() <= 0.3 and moved.abs().amin() > 0
+    assert torch.allclose(moved, moved[:, :1, :1].expand_as(moved))  # one offset per window
+    start = lambda z, a: (a * 2 - 1)[:, :, None, :2] - z[:, :-1, :, d:d + 2].flip(-1)  # noqa: E731  [x, y] from p
+    end = lambda z, a: (a * 2 - 1)[:, :, None, 2:] - z[:, :-1, :, d:d + 2].flip(-1)  # noqa: E731
+    assert torch.allclose(start(z2, a2), start(z, a), atol=1e-6) and torch.allclose(end(z2, a2), end(z, a), atol=1e-6)

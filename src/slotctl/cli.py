@@ -325,6 +325,9 @@ def train_gnn(
     image_batch: int = opt(DynamicsRun.image_batch, "--image-batch", group=LOSS, help="Decode only this many "
                            "windows of each batch (each one --rollout-steps images) for the image MSE: the decoder is "
                            "most of a step; 0: all of them."),
+    shift: float = opt(DynamicsRun.shift, "--shift", group=LOSS, help="gnn, mlp: move the scene of each window "
+                       "past --image-batch on the table, in slot space, by up to this much of the image's half-width "
+                       "(the slots' centres and the push alike), so the model learns pushing anywhere; 0: never."),
     device: str = _DEVICE,
     precision: str = _PRECISION,
 ):

@@ -207,6 +207,7 @@ class DynamicsRun:
     image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
     image_batch: int = 4  # the image MSE decodes only this many windows (x rollout_steps images) of a batch; 0: all
     frame_weight: float = 10.0  # the slots' frames [p, s] weigh this much in the slot MSE (appearance: 1)
+    shift: float = 0.0  # gnn, mlp: windows moved on the table in slot space by up to this (train/dynamics.translate)
     cache_dir: Path | None = None  # slot cache folder; None: $SLOTCTL_CACHE or ~/.cache/slotctl
     keypoints: int = 6  # kinet: K
     keypoint_fraction: float = 0.5  # kinet: the first fraction of the planned steps trains the keypoints
@@ -241,5 +242,8 @@ class DynamicsRun:
             raise ValueError(f"--image-weight must be >= 0, got {self.image_weight}")
         if self.frame_weight < 0:
             raise ValueError(f"--frame-weight must be >= 0, got {self.frame_weight}")
+        if not 0 <= self.shift <= 1 or (self.shift and self.model in BASELINES):
+            raise ValueError(f"--shift must be in [0, 1] (of the image's half-width) and is for gnn and mlp, got "
+                             f"{self.shift} with --model {self.model}")
         if self.image_batch < 0:
             raise ValueError(f"--image-batch must be >= 0 (0: every window), got {self.image_batch}")

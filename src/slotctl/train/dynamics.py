@@ -17,6 +17,17 @@ from slotctl.sim.workspace import workspace_uv
 from slotctl.train.config import DynamicsRun
 
 
+def translate(z: torch.Tensor, a: torch.Tensor, reach: float, keep: int, d: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The scene moved on the table, in slot space: each window of z (B, k + 1, K, D) and a (B, k, 4) from the
+    `keep`-th on shifted by one offset delta = [dy, dx] ~ U(-reach, reach)^2, every slot's centre p = z[d:d + 2]
+    ([y, x], frame (-1, 1)) by delta and both ends of the push ((u, v) in [0, 1]) by delta_xy / 2; the first `keep`
+    windows (decoded against their real images) stay. Pushing is the same wherever on the table it happens."""
+    delta = (torch.rand(z.shape[0], 2, device=z.device) * 2 - 1) * reach
+    delta[:keep] = 0
+    z = torch.cat([z[..., :d], z[..., d:d + 2] + delta[:, None, None].to(z.dtype), z[..., d + 2:]], dim=-1)
+    return z, a + delta.flip(-1).repeat(1, 2)[:, None] / 2
+
+
 @dataclass
 class DynamicsTask:
     data: Path
@@ -28,6 +39,7 @@ class DynamicsTask:
     image_weight: float = 1.0
     frame_weight: float = 1.0  # weight of the slots' frames [p, s] in L_slot, beside 1 for the appearance part
     image_batch: int = 0  # L_rec on only the first N windows of each batch (the decoder is the cost); 0: all
+    shift: float = 0.0  # translate's reach: the windows past image_batch moved on the table (0: none)
     cache_dir: Path | None = None
     kind: str = "dynamics"
     images_per_item: int = 1  # samples/s counts (I_t, a_t, I_t+1) windows
@@ -51,6 +63,9 @@ class DynamicsTask:
         self.fingerprint = self.ds.fingerprint()
         self.table = slotcache.slot_table(self.ds, transport, self.parent.fingerprint, torch.device("cpu"),
                                           self.cache_dir, data_fp=self.fingerprint)
+        if self.shift and not tcfg.slot_frames:
+            raise ValueError(f"--shift moves the slots' centres; {self.parent.path}'s slots carry none")
+        self.centre = tcfg.slot_dim  # z[centre:centre + 2] is a slot's centre p ([y, x])
         self.slot_weights = torch.ones(tcfg.z_dim)  # per entry of z in L_slot
         self.slot_weights[tcfg.slot_dim:] = self.frame_weight
         self.train_windows = self._windows("train")
@@ -80,6 +95,8 @@ class DynamicsTask:
         L_slot weighs the frame entries of z by frame_weight (1: the plain mean); L_rec decodes image_batch windows."""
         z, a, img = batch
         z, a = z.to(device), a.to(device)
+        if self.shift:
+            z, a = translate(z, a, self.shift, self.image_batch or len(z), self.centre)
         pred = model(z[:, 0], a)  # (B, k, K, d), through DDP's forward when distributed
         slot_loss = (((pred.float() - z[:, 1:]) ** 2) * self.slot_weights.to(device)).mean()
         logs = {"slot_loss": round(slot_loss.item(), 6)}
@@ -113,7 +130,7 @@ class DynamicsTask:
         p = self.parent
         return {"model": self.model_cfg.to_dict(), "transport": p.meta["model"],
                 "parent": {"path": str(p.path), "fingerprint": p.fingerprint, "step": p.meta["step"]},
-                "loss": {name: getattr(self, name) for name in DynamicsRun.LOSS},
+                "loss": {name: getattr(self, name) for name in (*DynamicsRun.LOSS, "shift")},
                 "slot_cache": {"path": str(self.table.path), "hit": self.table.hit},
                 "workspace_uv": workspace_uv(self.ds.meta["camera"]) if "camera" in self.ds.meta else None,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
