@@ -74,6 +74,7 @@ class BaselineTask:
     image_weight: float = 1.0
     frame_weight: float = 10.0  # the state entries with a true target (ForwGNN's pose and frame, KINet's p)
     image_batch: int = 8  # L_rec decodes only the first N windows of a batch; 0: all
+    shift: float = 0.0  # always 0 (DynamicsRun.validate: --shift is for gnn and mlp); kept in the meta's loss
     keypoint_fraction: float = 0.5  # KINet: this first fraction of the planned steps trains the keypoints
     kind: str = "dynamics"
     images_per_item: int = 1

@@ -213,8 +213,8 @@ class DynamicsRun:
     keypoint_fraction: float = 0.5  # kinet: the first fraction of the planned steps trains the keypoints
     init: Path | None = None  # start from this trained dynamics checkpoint's weights (same model), new optimiser state
 
-    LOSS = ("rollout_steps", "image_weight", "frame_weight", "image_batch")  # DynamicsTask's loss settings
-    LEGACY_LOSS = {"frame_weight": 1.0, "image_batch": 0}  # what a run from before a loss flag was trained with
+    LOSS = ("rollout_steps", "image_weight", "frame_weight", "image_batch", "shift")  # DynamicsTask's loss settings
+    LEGACY_LOSS = {"frame_weight": 1.0, "image_batch": 0, "shift": 0.0}  # what a run from before a loss flag had
 
     def loss_flags(self) -> dict:
         return {name: getattr(self, name) for name in self.LOSS}

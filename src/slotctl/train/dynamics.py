@@ -130,7 +130,7 @@ class DynamicsTask:
         p = self.parent
         return {"model": self.model_cfg.to_dict(), "transport": p.meta["model"],
                 "parent": {"path": str(p.path), "fingerprint": p.fingerprint, "step": p.meta["step"]},
-                "loss": {name: getattr(self, name) for name in (*DynamicsRun.LOSS, "shift")},
+                "loss": {name: getattr(self, name) for name in DynamicsRun.LOSS},
                 "slot_cache": {"path": str(self.table.path), "hit": self.table.hit},
                 "workspace_uv": workspace_uv(self.ds.meta["camera"]) if "camera" in self.ds.meta else None,
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],

@@ -177,10 +177,10 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
                              f"({old.meta['parent']['path']}), not {parent.path} ({parent.fingerprint}); "
                              "resume with that --transport or start a new --out")
         refuse_changed(run.out, {**checkpoint.model_config(DynamicsConfig, old).to_dict(), **old.meta["train"],
-                                 **run.LEGACY_LOSS, "shift": 0.0, **old.meta.get("loss", {})},
-                       {**cfg.to_dict(), **_loop_flags(loop), **run.loss_flags(), "shift": run.shift})
+                                 **run.LEGACY_LOSS, **old.meta.get("loss", {})},
+                       {**cfg.to_dict(), **_loop_flags(loop), **run.loss_flags()})
     task = DynamicsTask(data=run.data, transport_ckpt=run.transport, model_cfg=cfg, batch=loop.batch, seed=loop.seed,
-                        cache_dir=run.cache_dir, shift=run.shift, **run.loss_flags())
+                        cache_dir=run.cache_dir, **run.loss_flags())
     # the dynamics alone: this run's (perhaps fine-tuned) SlotTransport stays
     init = checkpoint.load(run.init, kind="dynamics") if run.init is not None else None
     lineage = _init_weights(task.model.dynamics, init, cfg.to_dict(), old.meta if old else None, prefix="dynamics.")
