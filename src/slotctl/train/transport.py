@@ -155,10 +155,10 @@ class TransportTask:
     def score(self, model, device) -> float:
         """--candidates' score: the reconstruction MSE on up to 256 frames of the training file's valid split (its
         images alone: never --eval-data's, never masks)."""
-        if self._scored is None:
-            self._scored = self.valid_frames() if self.eval_data is None else Frames(
-                self.ds, "valid" if self.ds.split("valid") else "train", "memory",
-                extras=("robot_mask",) if self.model_cfg.gated else ())
+        if self._scored is None and self.eval_data is None:
+            self._scored = self.valid_frames()
+        elif self._scored is None:
+            self._scored = self._check_frames(self.ds, with_masks=False)
         v = self._scored
         idx, ep = v.spread(256)
         robot = None if v.robot is None else v.robot[idx]
@@ -171,19 +171,23 @@ class TransportTask:
         torch.manual_seed(seed)
         model.load_state_dict(SlotTransport(self.model_cfg).state_dict())
 
+    def _check_frames(self, ds: episodes.Dataset, split: str | None = None, with_masks: bool = True) -> Frames:
+        """A split of `ds` in memory (default: the training file's valid split, its training split where it has
+        none), with the silhouettes the gate needs: the checks encode as inference does."""
+        split = split or ("valid" if self.ds.split("valid") else "train")
+        gate = ("robot_mask",) if self.model_cfg.gated else ()
+        return Frames(ds, split, "memory", with_masks=with_masks, extras=gate)
+
     def valid_frames(self) -> Frames | None:
         """The held-out check's frames: every frame of --eval-data, else the training file's valid split."""
-        if self._valid is None:
-            gate = ("robot_mask",) if self.model_cfg.gated else ()  # the checks encode as inference does
-            if self.eval_data is not None:
-                ds = episodes.Dataset.open(self.eval_data)
-                if ds.size != self.ds.size or ds.legend != self.ds.legend:
-                    raise ValueError(f"--eval-data {self.eval_data}: another scene than {self.data} ({ds.size}px, "
-                                     f"{len(ds.legend)} entities against {self.ds.size}px, {len(self.ds.legend)})")
-                self._valid = Frames(ds, "all", "memory", with_masks=True, extras=gate)
-            else:
-                split = "valid" if self.ds.split("valid") else "train"
-                self._valid = Frames(self.ds, split, "memory", with_masks=True, extras=gate)
+        if self._valid is None and self.eval_data is None:
+            self._valid = self._check_frames(self.ds)
+        elif self._valid is None:
+            ds = episodes.Dataset.open(self.eval_data)
+            if ds.size != self.ds.size or ds.legend != self.ds.legend:
+                raise ValueError(f"--eval-data {self.eval_data}: another scene than {self.data} ({ds.size}px, "
+                                 f"{len(ds.legend)} entities against {self.ds.size}px, {len(self.ds.legend)})")
+            self._valid = self._check_frames(ds, "all")
         return self._valid
 
     @torch.no_grad()
