@@ -202,6 +202,16 @@ _DEPTH_TARGET = opt(TransportRun.depth_target, "--depth-target/--no-depth-target
     "depth_target", "f_rec draws each slot's depth beside its colour and training reconstructs both (depth in the "
     "episodes: collect --depth, or an RGB-D camera's depth_NNNN.png); the model still encodes RGB alone"))
 
+# a new initialisation: when the slots are stuck (--restarts), or one of several tried (--candidates)
+_RESTARTS = opt(TRANSPORT_LOOP.restarts, group=TUNING, help="Fresh initialisations allowed when the slot masks are "
+                "stuck (under 8% of the colour variance) at --restart-check (0: never; --init: 0).")
+_RESTART_CHECK = opt(TRANSPORT_LOOP.restart_check, group=TUNING, help="Fraction of the run after an initialisation "
+                     "at which the stuck check runs ...")
+_RESTART_AFTER = opt(TRANSPORT_LOOP.restart_after, group=TUNING, help="... but never before this many steps after "
+                     "it (slots leave their early state after ~1,000-1,500 steps).")
+_CANDIDATES = opt(TRANSPORT_LOOP.candidates, group=TUNING, help="Fresh initialisations, each trained to that check; "
+                  "the one with the lowest held-out reconstruction error goes on (--init: 1).")
+
 
 @app.command("train-transport")
 def train_transport(
@@ -248,14 +258,10 @@ def train_transport(
     bilevel: Optional[bool] = opt(TransportRun.bilevel, "--bilevel/--no-bilevel", group=ABLATIONS, help=inherited_help(
         "bilevel", "Train only slot attention's last iteration, whose gradient goes straight to the learned slot "
         "init (BO-QSA)")),
-    restarts: int = opt(TRANSPORT_LOOP.restarts, group=TUNING, help="Fresh initialisations allowed when the slot "
-                        "masks are stuck (under 8% of the colour variance) at --restart-check (0: never; --init: 0)."),
-    restart_check: float = opt(TRANSPORT_LOOP.restart_check, group=TUNING, help="Fraction of the run after an "
-                               "initialisation at which the stuck check runs ..."),
-    restart_after: int = opt(TRANSPORT_LOOP.restart_after, group=TUNING, help="... but never before this many "
-                             "steps after it (slots leave their early state after ~1,000-1,500 steps)."),
-    candidates: int = opt(TRANSPORT_LOOP.candidates, group=TUNING, help="Fresh initialisations, each trained to "
-                          "that check; the one with the lowest held-out reconstruction error goes on (--init: 1)."),
+    restarts: int = _RESTARTS,
+    restart_check: float = _RESTART_CHECK,
+    restart_after: int = _RESTART_AFTER,
+    candidates: int = _CANDIDATES,
     workers: int = opt(TRANSPORT_LOOP.workers, group=TUNING, help="DataLoader worker processes (0 reads in the "
                        "training process)."),
     compile: bool = opt(TRANSPORT_LOOP.compile, "--compile/--no-compile", group=TUNING, help="torch.compile the "

@@ -62,12 +62,12 @@ def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list
     ep_of = np.repeat(np.arange(len(n)), n - 1)
     k = z.shape[1]
     masks = world.has_masks and frames.masks is not None  # KINet has none; imported recordings have no truth
-    miou = (lambda lab: metrics.miou(lab, frames.masks[nxt], k, num_entities)) if masks else (lambda lab: None)
+    gt1 = frames.masks[nxt] if masks else None  # the true masks of every I_t+1
+    miou = (lambda lab: metrics.miou(lab, gt1, k, num_entities)) if masks else (lambda lab: None)
     mse1, miou1 = metrics.mse(img1, truth), miou(lab1)
-    miou1c = metrics.miou_consistent(lab1, frames.masks[nxt], ep_of, k, num_entities) if masks else None
+    miou1c = metrics.miou_consistent(lab1, gt1, ep_of, k, num_entities) if masks else None
     refs, own_labels, by_entity = {}, None, {}
-    share = lambda img: [round(float(v), 6) for v in metrics.mse_by_entity(img, truth, frames.masks[nxt],  # noqa: E731
-                                                                          num_entities)]
+    share = lambda img: [round(float(v), 6) for v in metrics.mse_by_entity(img, truth, gt1, num_entities)]  # noqa: E731
     if masks:
         by_entity["model"] = share(img1)
     for name, zs in (("no_change", z[t_sel]), ("ceiling", z[nxt])):
@@ -77,18 +77,9 @@ def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list
         if masks:
             by_entity[name] = share(img)
     moved = None if disp is None else any_moved(disp)
-    slot_error = _slot_error(z[t_sel], z1, z[nxt], own_labels, frames.masks[nxt], disp, world.appearance_dim,
+    slot_error = _slot_error(z[t_sel], z1, z[nxt], own_labels, gt1, disp, world.appearance_dim,
                              num_entities, legend or {}) if masks else {}
-    h = int(min(horizon, (n - 1).min()))
-    a0 = torch.from_numpy(np.stack([a[:h] for a in actions])).float()
-    start = torch.from_numpy(off)
-    with precision.autocast(dev):
-        zh = world(z[start].to(dev), a0.to(dev)).float().cpu()  # (E, h, K, d)
-    ctx_h = take(take(ctx, start), torch.arange(len(n)).repeat_interleave(h))  # rollouts keep frame 0's features
-    imgh, _ = decode_images(world, zh.flatten(0, 1), dev, ctx=ctx_h)
-    truth_h = to_float(frames.images[torch.from_numpy(off[:, None] + np.arange(1, h + 1)).flatten()], "cpu",
-                       channels_last=False)
-    roll = metrics.mse(imgh, truth_h).reshape(len(n), h).mean(0)
+    roll, h = _rollout_mse(world, z, ctx, frames, actions, horizon, dev)
     mean_iou = lambda v: None if v is None else round(float(v.mean()), 4)  # noqa: E731
     by_push = {}
     for name, sel in (("moved", moved), ("still", None if moved is None else ~moved)):
@@ -108,6 +99,23 @@ def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list
             "mse_by_entity": {(legend or {}).get(e, str(e)): {who: v[e] for who, v in by_entity.items()}
                               for e in range(num_entities)} if by_entity else {},
             "n_tuples": int(len(t_idx)), "n_episodes": int(len(n))}
+
+
+def _rollout_mse(world, z: torch.Tensor, ctx, frames: Frames, actions: list[np.ndarray], horizon: int,
+                 dev: torch.device) -> tuple[torch.Tensor, int]:
+    """(MSE at each step h = 1..H of rollouts from each episode's first state with its own pushes, fed their own
+    predictions, H): H = horizon or the shortest episode. Rollouts are drawn with frame 0's features (KINet)."""
+    n, off = frames.lengths, frames.offsets
+    h = int(min(horizon, (n - 1).min()))
+    a0 = torch.from_numpy(np.stack([a[:h] for a in actions])).float()
+    start = torch.from_numpy(off)
+    with precision.autocast(dev):
+        zh = world(z[start].to(dev), a0.to(dev)).float().cpu()  # (E, h, K, d)
+    ctx_h = take(take(ctx, start), torch.arange(len(n)).repeat_interleave(h))
+    imgh, _ = decode_images(world, zh.flatten(0, 1), dev, ctx=ctx_h)
+    truth_h = to_float(frames.images[torch.from_numpy(off[:, None] + np.arange(1, h + 1)).flatten()], "cpu",
+                       channels_last=False)
+    return metrics.mse(imgh, truth_h).reshape(len(n), h).mean(0), h
 
 
 def ground_truth(ds: episodes.Dataset, frames: Frames) -> dict | None:
