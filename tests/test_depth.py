@@ -106,3 +106,44 @@ def test_import_reads_depth_pngs_and_refuses_a_wrong_one(depth_data, tmp_path):
     proc = slotctl("import", tmp_path / "rec", "--out", tmp_path / "bad.h5", check=False)
     assert proc.returncode == 2 and "16-bit PNG of millimetres" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad.h5").exists()
+
+
+def test_an_rgbd_encoder_sees_the_depth():
+    from slotctl.models.config import TransportConfig
+    from slotctl.models.transport import SlotTransport
+
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(image_size=32, num_slots=3, depth_input=True)).eval()
+    img = torch.rand(2, 3, 32, 32)
+    flat = torch.full((2, 32, 32), 1000, dtype=torch.uint16)
+    box = flat.clone()
+    box[:, 8:16, 8:16] = 850  # a 15 cm block on the table, invisible in the colours
+    with torch.no_grad():
+        a, b = model.slots(img, depth=flat), model.slots(img, depth=box)
+    assert not torch.allclose(a, b)
+    assert model.cfg.encode_needs == ("depth",)
+    with pytest.raises(ValueError, match="depth is needed"):
+        model.slots(img)
+
+
+def test_train_evaluate_an_rgbd_encoder_and_the_refusals(depth_data, tmp_path):
+    run = tmp_path / "rgbd"
+    result = slotctl_json("train-transport", depth_data, "--out", run, "--steps", "6", "--batch", "2",
+                          "--depth-input", "--eval-every", "3")
+    assert result["model"]["depth_input"] is True and result["model"]["depth_target"] is False
+    ev = slotctl_json("evaluate", run, depth_data, "--split", "all")
+    assert ev["depth_input"] is True and ev["miou"] is not None and np.isfinite(ev["mse"])
+    gnn = slotctl("train-gnn", depth_data, "--transport", run, "--out", tmp_path / "g", "--steps", "2", check=False)
+    assert gnn.returncode == 2 and "--depth-input" in gnn.stderr and len(gnn.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "g").exists()
+    old = tmp_path / "old.h5"
+    shutil.copy(depth_data, old)
+    with h5py.File(old, "a") as f:
+        for key in f["data"]:
+            del f["data"][key]["depth"]
+    for cmd in (("train-transport", old, "--out", tmp_path / "d", "--steps", "3", "--depth-input"),
+                ("evaluate", run, old)):
+        refused = slotctl(*cmd, check=False)
+        assert refused.returncode == 2 and "no depth" in refused.stderr, refused.stderr
+        assert len(refused.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "d").exists()

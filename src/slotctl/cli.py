@@ -201,6 +201,9 @@ _CUE_WARMUP = opt(TRANSPORT_LOOP.warmup, show_default=False, group=SCHEDULE, hel
 _DEPTH_TARGET = opt(TransportRun.depth_target, "--depth-target/--no-depth-target", group=MODEL, help=inherited_help(
     "depth_target", "f_rec draws each slot's depth beside its colour and training reconstructs both (depth in the "
     "episodes: collect --depth, or an RGB-D camera's depth_NNNN.png); the model still encodes RGB alone"))
+_DEPTH_INPUT = opt(TransportRun.depth_input, "--depth-input/--no-depth-input", group=MODEL, help=inherited_help(
+    "depth_input", "f_enc sees each frame's depth as a fourth channel (RGB-D in; depth in the episodes as for "
+    "--depth-target); every encode then needs depth, so train-gnn and plan refuse such a model"))
 
 # a new initialisation: when the slots are stuck (--restarts), or one of several tried (--candidates)
 _RESTARTS = opt(TRANSPORT_LOOP.restarts, group=TUNING, help="Fresh initialisations allowed when the slot masks are "
@@ -231,6 +234,7 @@ def train_transport(
                       "position in the keys, no slot frames, no bi-level iterations, no transport)."),
     robot_cue: Optional[str] = _ROBOT_CUE,
     depth_target: Optional[bool] = _DEPTH_TARGET,
+    depth_input: Optional[bool] = _DEPTH_INPUT,
     batch: int = opt(TRANSPORT_LOOP.batch, group=SCHEDULE, help="Pairs per step (each pair is two images)."),
     lr: float = _LR,
     warmup: Optional[float] = _CUE_WARMUP,

@@ -13,9 +13,9 @@ from slotctl.episodes import Dataset
 
 CACHE_BYTES = 4 << 30  # splits up to 4 GiB of frames are held in memory; larger ones stream from HDF5
 NEEDS = {"robot_mask": "the robot's own silhouette, which --robot-cue needs",
-         "depth": "each frame's depth, which --depth-target needs"}
+         "depth": "each frame's depth, which --depth-target and --depth-input need"}
 REMEDY = {"robot_mask": "collect it again with this slotctl, or train with --robot-cue off",
-          "depth": "collect it again with --depth (or import depth_NNNN.png), or train with --no-depth-target"}
+          "depth": "collect it again with --depth (or import depth_NNNN.png), or use a model that encodes RGB alone"}
 
 
 class Frames:
@@ -54,6 +54,13 @@ class Frames:
     def robot(self) -> torch.Tensor | None:
         """The robot's silhouettes (N, H, W) uint8 where held in memory."""
         return self.held.get("robot_mask")
+
+    def encode_inputs(self, idx) -> dict[str, torch.Tensor]:
+        """What an encode of held frames idx takes beside the images: robot= (the silhouettes) and depth=, where
+        held (the model's cfg.encode_needs)."""
+        names = {"robot_mask": "robot", "depth": "depth"}
+        key = idx if isinstance(idx, (slice, torch.Tensor)) else torch.as_tensor(idx)
+        return {names[k]: v[key] for k, v in self.held.items() if k in names}
 
     @property
     def with_robot(self) -> bool:

@@ -13,14 +13,17 @@ from slotctl.data import to_float
 
 @torch.no_grad()
 def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_entities: int, device,
-                 batch: int = 64, lpips_net=None, robot: torch.Tensor | None = None) -> dict:
+                 batch: int = 64, lpips_net=None, robot: torch.Tensor | None = None,
+                 depth: torch.Tensor | None = None) -> dict:
     """Metrics over uint8 frames (N, H, W, 3) with ground-truth masks (N, H, W) and episode ids (N,); without
-    masks (None) the reconstruction's alone, mIoU None. robot: the frames' robot silhouettes (N, H, W), if any."""
+    masks (None) the reconstruction's alone, mIoU None. robot, depth: the frames' robot silhouettes and depths
+    (N, H, W), where the model's encodes need them."""
     errs, lp, preds = [], [], []
     for i in range(0, len(images), batch):
         x = to_float(images[i:i + batch], device)
         with precision.autocast(device):
-            out = model(x, robot=None if robot is None else robot[i:i + batch].to(device))
+            out = model(x, robot=None if robot is None else robot[i:i + batch].to(device),
+                        depth=None if depth is None else depth[i:i + batch])
         recon = out["recon"].float().clamp(0, 1)
         errs.append(metrics.mse(recon, x).cpu())
         preds.append(out["masks"][:, :, 0].float().argmax(1).cpu())
@@ -37,14 +40,14 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
 
 @torch.no_grad()
 def slot_picture(model, images: torch.Tensor, device, path: Path, gt_masks: torch.Tensor | None = None,
-                 robot: torch.Tensor | None = None) -> None:
+                 robot: torch.Tensor | None = None, depth: torch.Tensor | None = None) -> None:
     """PNG rows per frame: input, reconstruction, slot argmax, [ground truth], each slot's masked reconstruction."""
     from slotctl.viz import save_png, slot_panel
 
     model.eval()
     x = to_float(images, device)
     with precision.autocast(device):
-        out = model(x, robot=None if robot is None else robot.to(device))
+        out = model(x, robot=None if robot is None else robot.to(device), depth=depth)
     f = lambda t: t.float().cpu().numpy()  # noqa: E731
     save_png(path, slot_panel(f(x.permute(0, 2, 3, 1)), f(out["recon"].permute(0, 2, 3, 1)),
                               f(out["masks"][:, :, 0]), f(out["rgb"].permute(0, 1, 3, 4, 2)),

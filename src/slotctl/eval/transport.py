@@ -42,22 +42,23 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     if ds.size != model.cfg.image_size:
         raise ValueError(f"{data}: images are {ds.size}px but {ck.path} was trained on {model.cfg.image_size}px")
     cue = model.cfg.gated and ds.has("robot_mask")  # without silhouettes a gated slot 0 is one more slot
-    depth = model.cfg.depth_target and ds.has("depth")
+    depth = (model.cfg.depth_target and ds.has("depth")) or model.cfg.depth_input  # an RGB-D encoder needs it
     frames = Frames(ds, split, "memory", with_masks=True,
                     extras=(("robot_mask",) if cue else ()) + (("depth",) if depth else ()))
+    encode = frames.encode_inputs(slice(None))
     episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)
     net, why = lpips_model()
     dev = torch.device(device)
     torch.manual_seed(0)  # --recipe locatello2020 samples its initial slots: the same draws at every evaluation
-    m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net,
-                     robot=frames.robot)
-    depth_error = _depth_error(model, frames, dev) if depth else None
+    m = slot_metrics(model, frames.images, frames.masks, episode, len(ds.legend), dev, lpips_net=net, **encode)
+    depth_error = _depth_error(model, frames, dev) if model.cfg.depth_target and depth else None
     if picture is not None:
         _picture(model, frames, dev, picture)
     masks = frames.masks is not None
     return {"kind": "transport", "checkpoint": str(ck.path), "data": str(data), "split": split,
             "precision": precision.active(dev),
             "transport": model.cfg.transport, "robot_cue": model.cfg.robot_cue, "silhouettes": cue,
+            "depth_input": model.cfg.depth_input,
             "step": ck.meta["step"], "mse": round(m["mse"], 6),
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
             "depth_mse": depth_error, "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
@@ -77,9 +78,10 @@ def _depth_error(model, frames: Frames, device, batch: int = 64) -> float:
 
     total = 0.0
     for i in range(0, len(frames), batch):
+        d = frames.held["depth"][i:i + batch]
         with precision.autocast(device):
-            pred = model(to_float(frames.images[i:i + batch], device))["depth"]
-        total += float(depth_mse(pred, frames.held["depth"][i:i + batch])) * len(pred)
+            pred = model(to_float(frames.images[i:i + batch], device), depth=d)["depth"]
+        total += float(depth_mse(pred, d)) * len(pred)
     return round(total / len(frames), 6)
 
 
@@ -102,4 +104,4 @@ def _picture(model, frames: Frames, device, path: Path, n: int = 6) -> None:
     """Frames spread evenly over the split, with their ground truth."""
     idx = torch.from_numpy(frames.spread(n)[0])
     slot_picture(model, frames.images[idx], device, path, None if frames.masks is None else frames.masks[idx],
-                 None if frames.robot is None else frames.robot[idx])
+                 **frames.encode_inputs(idx))

@@ -42,6 +42,7 @@ class TransportConfig:
     transport_variant: str = "target-masks"  # how I_hat_T is made from the transported maps (TRANSPORT_VARIANTS)
     robot_cue: str = "off"  # a slot for the robot from its silhouette (the episodes' robot_mask): ROBOT_CUES
     depth_target: bool = False  # f_rec draws each slot's depth too, a target beside RGB (SAVi++); input stays RGB
+    depth_input: bool = False  # f_enc sees the depth (depth_target's units) as a fourth channel: RGB-D in
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
@@ -57,6 +58,12 @@ class TransportConfig:
     def gated(self) -> bool:
         """Slot 0 gated by the silhouette: every encode needs one (training, evaluate; not goal images)."""
         return self.robot_cue == "gate"
+
+    @property
+    def encode_needs(self) -> tuple[str, ...]:
+        """What every encode needs beside the image (episodes.OPTIONAL): the silhouette for the gate, the depth for
+        an RGB-D encoder."""
+        return ("robot_mask",) * self.gated + ("depth",) * self.depth_input
 
     @property
     def out_channels(self) -> int:

@@ -6,11 +6,13 @@ import torch
 from torch import nn
 
 from slotctl.models.config import TransportConfig
+from slotctl.models.depth import depth_target
 from slotctl.models.slot_attention import MIN_SCALE, SlotAttention, SoftPositionEmbed, centres, frames
 
 
 class Encoder(nn.Module):
-    """f_enc: I (B, 3, H, W) -> W (B, h*w, c), a stride-2 CNN with a soft position embedding; h = H / 2.
+    """f_enc: I (B, 3, H, W) -> W (B, h*w, c), a stride-2 CNN with a soft position embedding; h = H / 2. With
+    cfg.depth_input the CNN sees [2I - 1, t] (B, 4, H, W), t = depth_target(d) (0 where the camera gave no reading).
 
     Returns (W, W_keys): slot attention's values come from W; its keys from the same MLP applied to the features
     with the position embedding scaled by the buffer key_pos (cfg.key_position False): 0 once trained, so slots
@@ -21,18 +23,25 @@ class Encoder(nn.Module):
         super().__init__()
         c, h = cfg.enc_channels, cfg.image_size // 2
         self.cnn = nn.Sequential(
-            nn.Conv2d(3, c, 5, stride=2, padding=2), nn.ReLU(inplace=True),
+            nn.Conv2d(3 + cfg.depth_input, c, 5, stride=2, padding=2), nn.ReLU(inplace=True),
             nn.Conv2d(c, c, 5, padding=2), nn.ReLU(inplace=True),
             nn.Conv2d(c, c, 5, padding=2), nn.ReLU(inplace=True),
         )
         self.pos = SoftPositionEmbed(c, h, h)
         self.mlp = nn.Sequential(nn.LayerNorm(c), nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c))
-        self.key_position = cfg.key_position
+        self.key_position, self.depth_input = cfg.key_position, cfg.depth_input
         self.register_buffer("key_pos", torch.zeros(()))  # set by training (--key-fade); in the checkpoint
         self.register_load_state_dict_pre_hook(_key_pos_default)
 
-    def forward(self, img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        x = self.cnn(img * 2 - 1).permute(0, 2, 3, 1)  # channels last
+    def forward(self, img: torch.Tensor, depth: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """img (B, 3, H, W) in [0, 1]; depth (B, H, W) uint16 mm, needed with cfg.depth_input."""
+        x = img * 2 - 1
+        if self.depth_input:
+            if depth is None:
+                raise ValueError("this model encodes RGB-D: its frames' depth is needed (collect --depth)")
+            t, valid = depth_target(depth, img.device)
+            x = torch.cat([x, (t * valid).to(x.dtype)], dim=1)
+        x = self.cnn(x).permute(0, 2, 3, 1)  # channels last
         pos = self.pos.embedding()
         w = self.mlp((x + pos).flatten(1, 2))
         return w, None if self.key_position else self.mlp((x + self.key_pos * pos).flatten(1, 2))
@@ -178,11 +187,12 @@ class SlotTransport(nn.Module):
         """The robot cue where the model has one and a silhouette (B, H, W) is given, else None."""
         return self.robot_cue if robot is not None and self.robot_cue is not None else None
 
-    def slots(self, img: torch.Tensor, robot: torch.Tensor | None = None) -> torch.Tensor:
+    def slots(self, img: torch.Tensor, robot: torch.Tensor | None = None,
+              depth: torch.Tensor | None = None) -> torch.Tensor:
         """z_{1:K} (B, K, cfg.z_dim) of images (B, 3, H, W) in [0, 1]; with slot_frames [z, p, s], the frame from
         the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for the gate
-        (cfg.gated)."""
-        w, w_keys = self.f_enc(img)
+        (cfg.gated); depth: the frames' depth (B, H, W) mm, for an RGB-D encoder (cfg.depth_input)."""
+        w, w_keys = self.f_enc(img, depth)
         cue = self._cue(robot)
         bias = None if cue is None else cue.attention(robot, img.shape[-1] // 2, self.cfg.num_slots)
         z, attn = self.f_slot(w, keys=w_keys, bias=bias)
@@ -216,22 +226,23 @@ class SlotTransport(nn.Module):
         return compose(self.f_rec(phi) if rgb is None else rgb, masks)
 
     def forward(self, img: torch.Tensor, tgt: torch.Tensor | None = None, mix: float = 1.0,
-                robot: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                robot: torch.Tensor | None = None, depth: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """One image (B, 3, H, W) in [0, 1]: its slots and own reconstruction (inference). With tgt: `pair`.
-        robot: the robot's silhouettes (B, H, W) of img ((2B, H, W), src's then tgt's, with tgt)."""
+        robot, depth: the robot's silhouettes and the depths (B, H, W) of img ((2B, H, W), src's then tgt's, with
+        tgt)."""
         if tgt is not None:
-            return self.pair(img, tgt, mix, robot)
-        z = self.slots(img, robot)
+            return self.pair(img, tgt, mix, robot, depth)
+        z = self.slots(img, robot, depth)
         return {**self.decode(z, robot), "slots": z}
 
     def pair(self, src: torch.Tensor, tgt: torch.Tensor, mix: float = 1.0,
-             robot: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+             robot: torch.Tensor | None = None, depth: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Both images of a pair (B, 3, H, W) encoded in one batch; each reconstructed from the other's transported
         features (or from its own slots when cfg.transport is off). mix in [0, 1] fades the transport in:
         Phi = Phi_own + mix (Phi_transported - Phi_own), and with source-masks the composing masks alike.
         Returns recon_s, recon_t and the masks (with cfg.depth_target also depth_s, depth_t (B, 1, H, W))."""
         b = src.shape[0]
-        z = self.slots(torch.cat([src, tgt]), robot)
+        z = self.slots(torch.cat([src, tgt]), robot, depth)
         phi, logits = self.alpha(z, robot)
         masks = slot_masks(logits)
         comp = masks  # the masks each image's reconstruction is composed with

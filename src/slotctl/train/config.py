@@ -105,6 +105,7 @@ INHERITED = {
     "bilevel": Inherited(TransportConfig.bilevel),
     "robot_cue": Inherited(CUE_AUTO, fine_tune=CUE_AUTO),  # by the data (resolve_cue); the cue has no weights
     "depth_target": Inherited(TransportConfig.depth_target),
+    "depth_input": Inherited(TransportConfig.depth_input),
     "transport_variant": Inherited(TransportConfig.transport_variant, flag=False),
     "transport_warmup": Inherited(SCHEDULES["transport_warmup"], fine_tune=0.0),  # a fine-tune's slots already bind
     "key_fade": Inherited(SCHEDULES["key_fade"], fine_tune=0.0),
@@ -162,6 +163,7 @@ class TransportRun:
     bilevel: bool | None = None
     robot_cue: str | None = None  # a slot for the robot from its silhouette: auto, off, gate or target (ROBOT_CUES)
     depth_target: bool | None = None  # f_rec draws each slot's depth too, a loss beside RGB (needs depth in the data)
+    depth_input: bool | None = None  # f_enc sees the depth as a fourth channel (needs depth in the data)
     transport_warmup: float | None = None
     key_fade: float | None = None
     cue_delay: float | None = None  # fraction of the run before the robot cue's target, then as much to fade it in

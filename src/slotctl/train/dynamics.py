@@ -55,6 +55,9 @@ class DynamicsTask:
             raise ValueError(f"{self.parent.path} was trained with --robot-cue gate, whose silhouettes the dynamics, "
                              "rollout and planner do not feed; give train-gnn one trained with --robot-cue target "
                              "(slot 0 learns the arm from RGB) or off")
+        if tcfg.depth_input:
+            raise ValueError(f"{self.parent.path} encodes RGB-D (--depth-input), whose depth the dynamics, rollout "
+                             "and planner do not feed; give train-gnn one that encodes RGB alone")
         if self.ds.size != tcfg.image_size:
             raise ValueError(f"{self.data}: images are {self.ds.size}px but {self.parent.path} is for "
                              f"{tcfg.image_size}px")

@@ -121,7 +121,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     if init is not None or (old is not None and "init_from" in old.meta) or run.recipe != "slotctl":
         loop = replace(loop, restarts=0, candidates=1)
     model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant", "robot_cue",
-                                 "depth_target")}
+                                 "depth_target", "depth_input")}
     cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
                           num_slots=run.slots if run.slots is not None else meta["scene"]["objects"] + 2,
                           sampled_init=recipe.get("sampled_init", False), **model)

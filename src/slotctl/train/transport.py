@@ -86,7 +86,7 @@ class TransportTask:
         torch.manual_seed(self.seed)
         self.model = SlotTransport(self.model_cfg)
         c = self.model_cfg
-        extras = (("robot_mask",) if c.robot_cue != "off" else ()) + (("depth",) if c.depth_target else ())
+        extras = ("robot_mask",) * (c.robot_cue != "off") + ("depth",) * (c.depth_target or c.depth_input)
         self.frames = Frames(self.ds, "train", self.cache, extras=extras)
         self._valid = self._scored = None  # the held-out checks' frames; --candidates' (the valid split's)
         self.fingerprint = self.ds.fingerprint()
@@ -111,7 +111,8 @@ class TransportTask:
         kp = key_pos(step, self.steps["key_fade"])
         self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
         # through DDP's forward when distributed, so gradients are all-reduced; the gate takes the silhouettes
-        out = model(src, tgt, mix=mix, robot=robot if self.model_cfg.gated else None)
+        out = model(src, tgt, mix=mix, robot=robot if self.model_cfg.gated else None,
+                    depth=extra.get("depth") if self.model_cfg.depth_input else None)
         loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
         logs = {"transport_mix": round(mix, 4)} if self.model_cfg.transport else {}
         if self.model_cfg.robot_cue == "target":
@@ -137,8 +138,9 @@ class TransportTask:
             e, t = ep[i:i + 64], idx[i:i + 64] - f.offsets[ep[i:i + 64]]
             img = to_float(f.get(e, t), device)
             robot = f.get(e, t, "robot_mask").to(device) if f.with_robot else None
+            depth = f.get(e, t, "depth") if self.model_cfg.depth_input else None
             with precision.autocast(device):
-                masks = model(img, robot=robot if self.model_cfg.gated else None)["masks"]
+                masks = model(img, robot=robot if self.model_cfg.gated else None, depth=depth)["masks"]
             off_robot = None if robot is None else 1 - robot.float()
             parts.append(colour_explained(img.float(), masks.float(), off_robot))
         return float(torch.cat(parts).mean())
@@ -161,10 +163,9 @@ class TransportTask:
             self._scored = self._check_frames(self.ds, with_masks=False)
         v = self._scored
         idx, ep = v.spread(256)
-        robot = None if v.robot is None else v.robot[idx]
         model.eval()
         return slot_metrics(model, v.images[torch.from_numpy(idx)], None, ep, len(self.ds.legend), device, batch=64,
-                            robot=robot)["mse"]
+                            **v.encode_inputs(idx))["mse"]
 
     def reinit(self, model, seed: int) -> None:
         """Fresh weights in place, as a new run with this seed would start (the optimizer is the loop's)."""
@@ -173,10 +174,10 @@ class TransportTask:
 
     def _check_frames(self, ds: episodes.Dataset, split: str | None = None, with_masks: bool = True) -> Frames:
         """A split of `ds` in memory (default: the training file's valid split, its training split where it has
-        none), with the silhouettes the gate needs: the checks encode as inference does."""
+        none), with what every encode needs (the gate's silhouettes, an RGB-D encoder's depth): the checks encode as
+        inference does."""
         split = split or ("valid" if self.ds.split("valid") else "train")
-        gate = ("robot_mask",) if self.model_cfg.gated else ()
-        return Frames(ds, split, "memory", with_masks=with_masks, extras=gate)
+        return Frames(ds, split, "memory", with_masks=with_masks, extras=self.model_cfg.encode_needs)
 
     def valid_frames(self) -> Frames | None:
         """The held-out check's frames: every frame of --eval-data, else the training file's valid split."""
@@ -200,8 +201,7 @@ class TransportTask:
         idx = torch.from_numpy(idx)
         model.eval()
         gt = None if v.masks is None else v.masks[idx]  # imported recordings: the MSE alone
-        robot = None if v.robot is None else v.robot[idx]
-        m = slot_metrics(model, v.images[idx], gt, ep, len(self.ds.legend), device, batch=64, robot=robot)
+        m = slot_metrics(model, v.images[idx], gt, ep, len(self.ds.legend), device, batch=64, **v.encode_inputs(idx))
         out = {k: m[k] for k in ("mse", "miou", "miou_consistent") if m[k] is not None}
         out["explained"] = round(self.explained(model, device), 4)  # the stuck check's statistic, over the run
         if self.eval_data is not None and gt is not None:
@@ -211,9 +211,9 @@ class TransportTask:
         return out
 
     def picture(self, model, batch, device, path: Path) -> None:
-        b = len(batch[1])
-        gate = len(batch) > 2 and self.model_cfg.gated
-        slot_picture(model, batch[1][:4], device, path, robot=batch[2]["robot_mask"][b:b + 4] if gate else None)
+        b, extra = len(batch[1]), batch[2] if len(batch) > 2 else {}
+        slot_picture(model, batch[1][:4], device, path, **{"robot" if k == "robot_mask" else k: extra[k][b:b + 4]
+                                                             for k in self.model_cfg.encode_needs})
 
     def meta(self) -> dict:
         return {"model": self.model_cfg.to_dict(), "schedules": {name: getattr(self, name) for name in SCHEDULED},
