@@ -86,6 +86,7 @@ def main(argv=None) -> int:
                     help="SlotTransport's gradients through slot attention's last iteration only (BO-QSA)")
     ap.add_argument("--dec-refine", action=argparse.BooleanOptionalAction, default=TransportConfig.dec_refine,
                     help="f_dec's full-resolution 16-channel layer and 3x3 conv (and f_rec's 3x3 kernel)")
+    ap.add_argument("--depth-input", action="store_true", help="SlotTransport's f_enc sees a depth channel (RGB-D)")
     ap.add_argument("--mix", type=float, default=1.0,
                     help="transport weight of the timed step: 1 the transport, 0 the plain decode, between: the fade-in")
     ap.add_argument("--compile", action="store_true", help="torch.compile the SlotTransport forward, as train-transport does")
@@ -109,8 +110,10 @@ def main(argv=None) -> int:
     ref_s = _time(ref_step, args.steps)[0]
     res = {"reference_fp32_img_per_s": round(32 / ref_s, 1), "batch_pairs": args.batch}
     cfg = TransportConfig(key_position=args.key_position, dec_upsamples=args.dec_upsamples, slot_frames=args.slot_frames,
-                          bilevel=args.bilevel, dec_refine=args.dec_refine, rec_kernel=3 if args.dec_refine else 1)
+                          bilevel=args.bilevel, dec_refine=args.dec_refine, rec_kernel=3 if args.dec_refine else 1,
+                          depth_input=args.depth_input)
     b = args.batch
+    depth = torch.randint(500, 1500, (2 * b, 64, 64)).to(torch.uint16) if args.depth_input else None
     for name in args.precisions.split(","):
         dtype = precision.dtype(name, "cpu")
         torch.manual_seed(0)
@@ -121,7 +124,7 @@ def main(argv=None) -> int:
         def our_step():
             src, tgt = to_float(imgs[:b], "cpu"), to_float(imgs[b:2 * b], "cpu")
             with torch.autocast("cpu", dtype=dtype or torch.float32, enabled=dtype is not None):
-                out = fwd(src, tgt, mix=args.mix)
+                out = fwd(src, tgt, mix=args.mix, depth=depth)
                 loss = 0.5 * (((out["recon_t"].float() - tgt) ** 2).mean() + ((out["recon_s"].float() - src) ** 2).mean())
             opt2.zero_grad()
             loss.backward()
@@ -137,7 +140,7 @@ def main(argv=None) -> int:
         @torch.no_grad()
         def infer():  # what evaluate and the slot cache run: slots, masks and the reconstruction of 64 images
             with torch.autocast("cpu", dtype=dtype or torch.float32, enabled=dtype is not None):
-                ours(x64)
+                ours(x64, depth=None if depth is None else depth[:1].expand(64, -1, -1))
 
         res[f"inference_{name}_img_per_s"] = round(64 / _time(infer, max(args.steps // 2, 3))[0], 1)
     auto = precision.resolve("auto", "cpu")

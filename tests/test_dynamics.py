@@ -34,7 +34,11 @@ def _untrained(net):
 GATED = dict(gate=True, frame_dim=4)
 
 
-@pytest.mark.parametrize("rounds,action_frame,gate", [(1, False, {}), (2, False, {}), (1, True, {}), (1, True, GATED)])
+PUSH_FRAME = dict(push_frame=True)
+
+
+@pytest.mark.parametrize("rounds,action_frame,gate", [(1, False, {}), (2, False, {}), (1, True, {}), (1, True, GATED),
+                                                      (1, True, PUSH_FRAME)])
 def test_slotgnn_is_permutation_equivariant(rounds, action_frame, gate):
     torch.manual_seed(0)
     net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds,
@@ -210,7 +214,8 @@ def test_bad_rollout_and_training_input_is_refused(dyn, trained, small_dataset, 
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)
 
 
-@pytest.mark.parametrize("rounds,action_frame,gate", [(1, False, {}), (2, False, {}), (2, True, {}), (2, True, GATED)])
+@pytest.mark.parametrize("rounds,action_frame,gate", [(1, False, {}), (2, False, {}), (2, True, {}), (2, True, GATED),
+                                                      (2, True, {**GATED, **PUSH_FRAME})])
 def test_fast_slotgnn_equals_the_edge_by_edge_form(rounds, action_frame, gate):
     torch.manual_seed(0)
     net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds,
@@ -390,3 +395,21 @@ def test_translate_moves_every_slot_and_the_push_together():
     start = lambda z, a: (a * 2 - 1)[:, :, None, :2] - z[:, :-1, :, d:d + 2].flip(-1)  # noqa: E731  [x, y] from p
     end = lambda z, a: (a * 2 - 1)[:, :, None, 2:] - z[:, :-1, :, d:d + 2].flip(-1)  # noqa: E731
     assert torch.allclose(start(z2, a2), start(z, a), atol=1e-6) and torch.allclose(end(z2, a2), end(z, a), atol=1e-6)
+
+
+def test_the_push_frame_turns_with_the_push():
+    """--push-frame: a node's view of the push (both ends' offsets along and across it) is the same for a scene and
+    the scene turned a quarter about the slot's centre, and the centre's predicted move turns with the push."""
+    net = SlotGNN(DynamicsConfig(num_slots=2, slot_dim=8, hidden=16, action_frame=True, push_frame=True))
+    z = torch.zeros(1, 2, 8)
+    z[0, 0, -4:-2] = torch.tensor([0.0, 0.0])  # slot 0 at the image's centre, [y, x]
+    push = torch.tensor([[0.25, 0.5, 0.75, 0.5]])  # x from -0.5 to +0.5 through the centre, at y = 0
+    turned = torch.tensor([[0.5, 0.25, 0.5, 0.75]])  # the same push turned a quarter: y from -0.5 to +0.5
+    rel, rel_turned = net.push_features(z, push)[0, 0, 4:], net.push_features(z, turned)[0, 0, 4:]
+    assert torch.allclose(rel, torch.tensor([-0.5, 0.0, 0.5, 0.0])) and torch.allclose(rel, rel_turned)
+    with torch.no_grad():
+        net.f_out.bias[-4:-2] = torch.tensor([0.1, 0.0])  # a move of 0.1 along the push, whatever the node sees
+    move = lambda a: (net(z, a) - z)[0, 0, -4:-2]  # noqa: E731  [y, x]
+    assert torch.allclose(move(push), torch.tensor([0.0, 0.1])) and torch.allclose(move(turned), torch.tensor([0.1, 0.0]))
+    with pytest.raises(ValueError, match="--push-frame needs --action-frame"):
+        DynamicsConfig(num_slots=2, slot_dim=8, push_frame=True).validate()

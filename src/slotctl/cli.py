@@ -317,6 +317,10 @@ def train_gnn(
     gate: bool = opt(DynamicsRun.gate, "--gate/--no-gate", group=MODEL, help="SlotGNN: each slot's update times a "
                      "learned gate in (0, 1), one for its appearance and one for its frame, so a slot the push does "
                      "not reach can stay itself."),
+    push_frame: bool = opt(DynamicsRun.push_frame, "--push-frame/--no-push-frame", group=MODEL, help="SlotGNN: "
+                           "the push relative to each slot's centre is given along and across the push, and the "
+                           "centre's predicted move is made in those axes, so a push learned in one direction "
+                           "holds in every other."),
     keypoints: int = opt(DynamicsRun.keypoints, group=MODEL, help="kinet: keypoints K."),
     batch: int = opt(DYNAMICS_LOOP.batch, group=SCHEDULE, help="Windows per step."),
     lr: float = _LR,

@@ -113,6 +113,7 @@ class DynamicsConfig:
     rounds: int = 1  # message-passing rounds (gnn)
     action_dim: int = 4
     action_frame: bool = False  # gnn: each node also gets the push relative to its slot's centre p (z[-4:-2])
+    push_frame: bool = False  # gnn (with action_frame): that relative push, and the predicted move of p, in the push's axes
     gate: bool = False  # gnn: z^{t+1} = z^t + g Delta z, a gate g in (0, 1) per slot for its appearance and its frame
     frame_dim: int = 0  # the entries at the end of z that are its frame [p, s] (4 for slots with frames), gated apart
 
@@ -126,6 +127,8 @@ class DynamicsConfig:
             raise ValueError(f"--rounds must be at least 1, got {self.rounds}")
         if self.action_frame and self.model != "gnn":
             raise ValueError("--action-frame is for --model gnn (SlotMLP sees every slot at once)")
+        if self.push_frame and not self.action_frame:
+            raise ValueError("--push-frame needs --action-frame (the push relative to each slot's centre)")
         if self.gate and self.model != "gnn":
             raise ValueError("--gate is for --model gnn (SlotMLP has no per-slot update to gate)")
 

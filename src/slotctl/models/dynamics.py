@@ -70,12 +70,18 @@ class SlotGNN(nn.Module):
                 e = lin3(hid).flatten(1, 2)  # (B, K(K-1), h)
                 incoming = e.reshape(b, k, k - 1, h).sum(2)  # (B, K, h)
             n = self.f_node(torch.cat([n, incoming, act], dim=-1))  # (B, K, d + h + 4) -> (B, K, d)
-        return z + self.update(n)
+        return z + self.update(n, a)
 
-    def update(self, n: torch.Tensor) -> torch.Tensor:
+    def update(self, n: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Delta z = f_out(n'), with cfg.gate g * f_out(n'), g = sigmoid(f_gate(n')) per slot: for the appearance
-        entries and the frame's apart, so a slot the push does not reach can stay exactly itself (g -> 0)."""
+        entries and the frame's apart, so a slot the push does not reach can stay exactly itself (g -> 0). With
+        cfg.push_frame the move of the centre p is predicted along and across the push: Delta p = o_1 u + o_2 v."""
         delta = self.f_out(n)
+        if self.cfg.push_frame:
+            u, v = push_axes(a)  # (B, 1, 2) each, [x, y]
+            o = delta[..., -4:-2]
+            move = (o[..., :1] * u + o[..., 1:] * v).flip(-1)  # [x, y] -> p's [y, x]
+            delta = torch.cat([delta[..., :-4], move, delta[..., -2:]], dim=-1)
         if self.f_gate is None:
             return delta
         g = torch.sigmoid(self.f_gate(n))  # (B, K, 1 or 2)
@@ -93,7 +99,12 @@ class SlotGNN(nn.Module):
         if not self.cfg.action_frame:
             return act
         centre = z[:, :, -4:-2].flip(-1).repeat(1, 1, 2)  # [x, y, x, y], the push's (u, v) order
-        return torch.cat([act, act - centre], dim=-1)
+        rel = act - centre
+        if self.cfg.push_frame:  # both ends' offsets along u and across it (v): [r0.u, r0.v, r1.u, r1.v]
+            u, v = push_axes(a)
+            r = rel.unflatten(-1, (2, 2))  # (B, K, 2 ends, [x, y])
+            rel = torch.stack([(r * u[:, :, None]).sum(-1), (r * v[:, :, None]).sum(-1)], dim=-1).flatten(2)
+        return torch.cat([act, rel], dim=-1)
 
     def reference(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """The same function written as the paper states it, edge by edge (K x K, diagonal masked): for tests."""
@@ -106,7 +117,15 @@ class SlotGNN(nn.Module):
         for _ in range(self.cfg.rounds):
             e = self.f_edge(torch.cat([e, n_i(n), n_j(n)], dim=-1))
             n = self.f_node(torch.cat([n, (e * off_diag).sum(dim=1), act], dim=-1))
-        return z + self.update(n)
+        return z + self.update(n, a)
+
+
+def push_axes(a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The push's axes in the image's (-1, 1) frame, [x, y]: u = (a_1 - a_0) / |a_1 - a_0| along it, v = u turned a
+    quarter; (B, 1, 2) each, 0 for a push of no length."""
+    d = (a[:, 2:] - a[:, :2]) * 2
+    u = d / d.norm(dim=-1, keepdim=True).clamp(min=1e-6)
+    return u[:, None], torch.stack([-u[:, 1], u[:, 0]], dim=-1)[:, None]
 
 
 class SlotMLP(nn.Module):
