@@ -19,13 +19,15 @@ from pathlib import Path
 from emit import write_record
 
 KEEP = ("steps", "seconds", "img_per_s", "precision", "restarts", "planned_steps", "mse", "miou", "miou_consistent",
-        "n_images", "mse_1step", "miou_1step", "miou_1step_consistent", "success_rate", "mean_final_error_cm",
-        "mean_start_error_cm", "replan_ms_mean", "episodes", "pushes_per_s")
+        "n_images", "mse_1step", "miou_1step", "miou_1step_consistent", "success_rate", "n_trials",
+        "mean_final_error_cm", "mean_start_error_cm", "replan_ms_mean", "episodes", "pushes_per_s")
 
 
 def stage_row(name: str, out: dict) -> dict:
     """The headline figures of one stage's --json object."""
     row = {"stage": name, **{k: out[k] for k in KEEP if isinstance(out.get(k), (int, float, str, bool))}}
+    if isinstance(out.get("success_ci95"), list):  # a planning rate's 95 % Wilson interval
+        row["success_ci95"] = out["success_ci95"]
     if isinstance(out.get("rollout_mse"), list) and out["rollout_mse"]:
         row["rollout_mse_1"], row["rollout_mse_last"] = out["rollout_mse"][0], out["rollout_mse"][-1]
     for k, v in (out.get("visibility") or {}).items():  # a transport evaluation's split by visibility
@@ -38,6 +40,8 @@ def stage_row(name: str, out: dict) -> dict:
         base, name = out.get(ref), ref.replace("baseline_", "")
         if isinstance(base, dict):
             row[f"{name}_success_rate"] = base.get("success_rate")
+            if base.get("success_ci95"):
+                row[f"{name}_success_ci95"] = base["success_ci95"]
             row[f"{name}_final_error_cm"] = base.get("mean_final_error_cm")
     return row
 

@@ -102,3 +102,12 @@ def test_each_entitys_share_of_the_mse_adds_up_to_it():
     share = mse_by_entity(pred, target, gt, 3)
     assert share.tolist() == pytest.approx([0.12 / 32, 1 / 32, 0.0])
     assert float(share.sum()) == pytest.approx(float(mse(pred, target).mean()))
+
+
+def test_the_wilson_interval_on_known_counts():
+    lo, hi = metrics.wilson_interval(14, 20)  # 70 % of 20 trials: 48-85 %, as the tables quote it
+    assert (round(lo, 4), round(hi, 4)) == (0.4810, 0.8545)
+    assert [round(v, 4) for v in metrics.wilson_interval(0, 10)] == [0.0, 0.2775]  # never below 0
+    assert [round(v, 4) for v in metrics.wilson_interval(10, 10)] == [0.7225, 1.0]  # never above 1
+    assert metrics.wilson_interval(90, 100)[0] == pytest.approx(0.8256, abs=1e-4)
+    assert metrics.wilson_interval(0, 0) == (0.0, 1.0)  # no trials: nothing known

@@ -254,6 +254,9 @@ def test_closed_loop_in_simulation(dyn, tmp_path):
     assert trial["start_error_cm"] >= 2 * 2.0 or out["goal_redraws"][0] == 49  # a goal that needs a push
     assert out["start_error_cm"] == [trial["start_error_cm"]]
     assert len(out["success_by_budget"]) == 2 and out["oracle"]["samples"] == 4
+    lo, hi = out["success_ci95"]  # one trial: the Wilson interval of 0 or 1 of 1
+    assert out["n_trials"] == 1 and (lo, hi) == ((0.0, 0.7935) if out["success_rate"] == 0 else (0.2065, 1.0))
+    assert len(out["success_by_budget_ci95"]) == 2 and "success_ci95" in out["baseline_random"]
     assert out["oracle_trials"][0]["start_error_cm"] == trial["start_error_cm"]
     assert (tmp_path / "sim" / "success_by_budget.png").stat().st_size > 0
     assert out["random_trials"][0]["start_error_cm"] == trial["start_error_cm"]  # same start, same goal

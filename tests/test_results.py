@@ -58,3 +58,18 @@ def test_a_learning_curve_plots_against_its_steps():
     short_end_rows = np.nonzero(img[:, mid].astype(int).std(axis=1) > 40)[0]
     long_end_rows = np.nonzero(img[:, w - right - 1].astype(int).std(axis=1) > 40)[0]
     assert short_end_rows.min() < long_end_rows.min()  # 0.6 at step 3000 drawn above 0.3 at step 6000
+
+
+def test_a_band_shades_the_interval_behind_its_line():
+    """The success-by-budget plot's 95 % intervals: pale between a series' low and high, white outside."""
+    from slotctl.viz import line_plot
+
+    img = line_plot({"rate": [50.0, 50.0]}, bands={"rate": ([20.0, 20.0], [80.0, 80.0])}, xlabel="push budget")
+    plain = line_plot({"rate": [50.0, 50.0]}, xlabel="push budget")
+    h, w, _ = img.shape
+    col, top, bottom = w // 2, 30, 50
+    ymax = 80.0 * 1.25
+    row = lambda v: int(h - bottom - v / ymax * (h - top - bottom))  # noqa: E731
+    inside, outside = row(65.0), row(90.0)
+    assert (img[inside, col] < 250).any() and (plain[inside, col] == 255).all()  # shaded only where the band is
+    assert (img[outside, col] == 255).all() and (img[inside, col] > 200).all()  # pale, and nothing above it

@@ -11,6 +11,7 @@
 - per entity (diagnostics, not a target): each entity's IoU under the consistent assignment, averaged over the
   images it is in, and the share of its wrong pixels (its slot's pixels outside it, or its pixels outside its slot)
   that lie within one pixel of its ground-truth boundary: near 1 means its slot has the entity but not its outline.
+- wilson_interval: a rate's 95 % Wilson score interval, the planner's success rates (k successes of n trials).
 - visibility (diagnostics, the transport's claim is about it): each entity in each frame is in view (its mask at least
   HIDDEN of its largest in the episode), partly hidden (fewer pixels) or out of view (none, though in view elsewhere
   in the episode); the IoU under the consistent assignment split by the first two, and for the third the share of
@@ -35,6 +36,15 @@ def depth_mse(pred: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
     """Mean over valid pixels of (D_hat - t)^2, t = depth_target(d): pred (B, 1, H, W), depth (B, H, W) mm."""
     t, valid = depth_target(depth, pred.device)
     return ((pred.float() - t) ** 2 * valid).sum() / valid.sum().clamp(min=1)
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """(p + z^2/2n -+ z sqrt(p(1 - p)/n + z^2/4n^2)) / (1 + z^2/n), p = k/n: the rate's 95 % interval, (0, 1) at n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p, z2 = k / n, z * z
+    mid, half = p + z2 / (2 * n), z * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return max(0.0, (mid - half) / (1 + z2 / n)), min(1.0, (mid + half) / (1 + z2 / n))
 
 
 def mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

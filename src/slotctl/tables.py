@@ -194,11 +194,13 @@ def print_sim(r: dict) -> None:
     tc = r["trial_config"]
     t = Table(title=f"closed-loop planning: {tc['trials']} trials, {tc['goal_pushes']}-push goals, at most "
                     f"{tc['max_steps']} pushes, success < {tc['success_cm']} cm", title_justify="left")
-    for col in ("method", "success %", "mean final error (cm)", "mean pushes", "stopped early"):
+    for col in ("method", "success %", "95 % interval", "mean final error (cm)", "mean pushes", "stopped early"):
         t.add_column(col, justify="right")
 
     def row(name: str, c: dict) -> None:
-        t.add_row(name, f"{100 * c['success_rate']:.0f}", f"{c['mean_final_error_cm']:.2f}", f"{c['mean_pushes']:.1f}",
+        lo, hi = c.get("success_ci95") or (None, None)  # a summary from before the intervals has none
+        ci = "—" if lo is None else f"{100 * lo:.0f}-{100 * hi:.0f}"
+        t.add_row(name, f"{100 * c['success_rate']:.0f}", ci, f"{c['mean_final_error_cm']:.2f}", f"{c['mean_pushes']:.1f}",
                   str(c["stopped"]))
 
     for c in r["compare"]:

@@ -81,9 +81,10 @@ def draw_points(img: np.ndarray, points) -> np.ndarray:
 
 
 def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = "", size=(640, 400),
-              xs: dict[str, list[float]] | None = None) -> np.ndarray:
+              xs: dict[str, list[float]] | None = None,
+              bands: dict[str, tuple[list[float], list[float]]] | None = None) -> np.ndarray:
     """A plain line chart (uint8 RGB) of named series against 1..n, or against their own x values (xs), axes with
-    tick labels, a legend."""
+    tick labels, a legend; bands: a series' (low, high) drawn as a pale area behind its line."""
     import cv2
 
     w, h = size
@@ -92,7 +93,9 @@ def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = ""
     xs = xs or {name: list(range(1, len(v) + 1)) for name, v in series.items()}
     xlo = min(min(xs[n]) for n in series)
     xhi = max(max(xs[n]) for n in series)
-    ymax = max(max(v) for v in series.values()) * (1.15 + 0.1 * len(series)) or 1.0  # headroom for the legend
+    bands = bands or {}
+    top_of = {n: max([*v, *bands.get(n, ([], []))[1]]) for n, v in series.items()}
+    ymax = max(top_of.values()) * (1.15 + 0.1 * len(series)) or 1.0  # headroom for the legend
     x = lambda u: int(left + (u - xlo) / max(xhi - xlo, 1e-9) * (w - left - right))  # noqa: E731
     y = lambda v: int(h - bottom - v / ymax * (h - top - bottom))  # noqa: E731
     font, grey = cv2.FONT_HERSHEY_SIMPLEX, (90, 90, 90)
@@ -105,11 +108,17 @@ def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = ""
         label = f"{u:g}" if abs(u) < 1e5 else f"{u:.2e}"
         cv2.putText(img, label, (min(x(u) - 4 * len(label) // 2, w - 8 * len(label)), h - bottom + 16), font, 0.4, grey, 1, cv2.LINE_AA)
     for f in np.linspace(0, 1, 5):
-        cv2.putText(img, f"{f * ymax:.4f}", (4, y(f * ymax) + 4), font, 0.35, grey, 1, cv2.LINE_AA)
+        cv2.putText(img, f"{f * ymax:.4g}", (4, y(f * ymax) + 4), font, 0.35, grey, 1, cv2.LINE_AA)
     cv2.putText(img, xlabel, (w // 2 - 50, h - 12), font, 0.45, grey, 1, cv2.LINE_AA)
     cv2.putText(img, ylabel, (4, 12), font, 0.45, grey, 1, cv2.LINE_AA)
+    colour = {name: tuple(int(v) for v in PALETTE[2 + s % (len(PALETTE) - 2)]) for s, name in enumerate(series)}
+    for name, (lo, hi) in bands.items():  # every band first, so no band pales another series' line
+        area = [[x(u), y(v)] for u, v in [*zip(xs[name], hi), *reversed(list(zip(xs[name], lo)))]]
+        shade = img.copy()
+        cv2.fillPoly(shade, [np.array(area, np.int32)], colour[name], cv2.LINE_AA)
+        img[:] = cv2.addWeighted(shade, 0.15, img, 0.85, 0)
     for s, (name, vals) in enumerate(series.items()):
-        c = tuple(int(v) for v in PALETTE[2 + s % (len(PALETTE) - 2)])
+        c = colour[name]
         pts = np.array([[x(u), y(v)] for u, v in zip(xs[name], vals)], np.int32)
         cv2.polylines(img, [pts], False, c, 2, cv2.LINE_AA)
         for p in pts:

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from slotctl import precision
+from slotctl.metrics import wilson_interval
 from slotctl.plan.config import PlanConfig, TrialConfig
 from slotctl.plan.mpc import SlotPlanner, optimise, warm_start
 
@@ -144,21 +145,28 @@ def _oracle_chooser(scene, pusher, goal_xy: np.ndarray, cfg: PlanConfig, planner
 
 
 def _summary(trials: list[dict], max_steps: int) -> dict:
-    """Success rate, mean final error, mean pushes, trials the planner stopped (a failure) and the success rate
-    within each push budget 1..max_steps (a trial ends at its first success, so: success in at most b pushes)."""
-    return {"success_rate": round(float(np.mean([t["success"] for t in trials])), 4),
+    """Success rate with its 95 % Wilson interval, mean final error, mean pushes, trials the planner stopped (a
+    failure) and the success rate (and interval) within each push budget 1..max_steps (a trial ends at its first
+    success, so: success in at most b pushes)."""
+    n = len(trials)
+    wins = [sum(bool(t["success"]) and t["pushes"] <= b for t in trials) for b in range(1, max_steps + 1)]
+    k = sum(bool(t["success"]) for t in trials)
+    ci = lambda w: [round(v, 4) for v in wilson_interval(w, n)]  # noqa: E731
+    return {"success_rate": round(k / max(n, 1), 4), "success_ci95": ci(k), "n_trials": n,
             "mean_final_error_cm": round(float(np.mean([t["final_error_cm"] for t in trials])), 3),
             "mean_pushes": round(float(np.mean([t["pushes"] for t in trials])), 2),
             "stopped": int(sum(t["stopped"] for t in trials)),
-            "success_by_budget": [round(float(np.mean([t["success"] and t["pushes"] <= b for t in trials])), 4)
-                                  for b in range(1, max_steps + 1)]}
+            "success_by_budget": [round(w / max(n, 1), 4) for w in wins],
+            "success_by_budget_ci95": [ci(w) for w in wins]}
 
 
 def _budget_plot(path: Path, summaries: dict[str, dict]) -> None:
     from slotctl.viz import line_plot, save_png
 
+    bands = {name: ([100 * lo for lo, _ in s["success_by_budget_ci95"]], [100 * hi for _, hi in s["success_by_budget_ci95"]])
+             for name, s in summaries.items()}
     save_png(path, line_plot({name: [100 * v for v in s["success_by_budget"]] for name, s in summaries.items()},
-                             xlabel="push budget", ylabel="success %"))
+                             xlabel="push budget (band: 95 % Wilson interval)", ylabel="success %", bands=bands))
 
 
 def _strip(path: Path, goal: np.ndarray, run: dict) -> None:
