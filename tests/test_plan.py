@@ -132,6 +132,35 @@ def test_the_oracle_reaches_a_one_push_goal_made_by_a_known_push():
     scene.close()
 
 
+def test_a_goal_of_every_object_moves_every_object_and_keeps_the_start_rule():
+    """--goal-pushes all: one push aimed at each object; every object ends at least success_cm from where it began,
+    the mean at least min_start x success_cm (the rule every goal keeps), and the scene is left in the goal state."""
+    from slotctl.plan.closed_loop import draw_goal
+    from slotctl.plan.config import TrialConfig
+    from slotctl.sim.config import SceneConfig
+    from slotctl.sim.push import Pusher, PushSampler
+    from slotctl.sim.scene import Scene
+
+    scene = Scene(SceneConfig(size=64))
+    pusher = Pusher(scene)
+    sampler = PushSampler(scene, pusher, directed=1.0)
+    tcfg = TrialConfig(goal_pushes="all")
+    for seed in (0, 1):
+        rng = np.random.default_rng(seed)
+        scene.reset(rng)
+        start = scene.get_state()
+        start_xy = scene.object_pose()[0][:, :2].copy()
+        goal_xy, img, redraws, _ = draw_goal(scene, pusher, sampler, rng, start, tcfg)
+        moved = 100 * np.linalg.norm(goal_xy - start_xy, axis=1)
+        assert redraws < 49 and moved.min() >= tcfg.success_cm and moved.mean() >= tcfg.min_start * tcfg.success_cm
+        assert np.allclose(scene.object_pose()[0][:, :2], goal_xy) and img.shape == (64, 64, 3)
+    assert TrialConfig(goal_pushes="4").goal_pushes == 4  # the command line's count
+    for bad in ("0", "some", -1):
+        with pytest.raises(ValueError, match="--goal-pushes must be a count of at least 1 or all"):
+            TrialConfig(goal_pushes=bad).validate()
+    scene.close()
+
+
 def _random_world(seed=0):
     torch.manual_seed(seed)
     world = WorldModel(SlotTransport(TransportConfig(num_slots=4)), DynamicsConfig(num_slots=4, slot_dim=68))
@@ -232,6 +261,7 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
         (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--optimizer", "adam"], "cem or mppi"),
         (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--arm-slot", "9"], "slots (0 to"),
         (["plan", gnn, "--sim", "--trials", "0"], "--trials"),
+        (["plan", gnn, "--sim", "--goal-pushes", "most"], "--goal-pushes"),
     ]
     for args, words in cases:
         proc = slotctl(*args, check=False)

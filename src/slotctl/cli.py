@@ -437,8 +437,8 @@ def plan(
     sim: bool = opt(False, "--sim", group=SIM, help="Closed loop in simulation on seeded scenes instead of images."),
     trials: int = opt(TrialConfig.trials, group=SIM, help="Number of trials (scenes)."),
     max_steps: int = opt(TrialConfig.max_steps, "--max-steps", group=SIM, help="Most pushes per trial."),
-    goal_pushes: int = opt(TrialConfig.goal_pushes, "--goal-pushes", group=SIM, help="Object-directed pushes that "
-                           "make the goal."),
+    goal_pushes: str = opt(str(TrialConfig.goal_pushes), "--goal-pushes", metavar="N|all", group=SIM, help="Object-"
+                           "directed pushes that make the goal; all: one aimed at each object, every object moved."),
     success_cm: float = opt(TrialConfig.success_cm, "--success-cm", group=SIM, help="Success when the mean object "
                             "error is below this."),
     seed: int = opt(TrialConfig.seed, group=SIM, help="Trial seeds derive from this (keep it away from training "

@@ -30,25 +30,33 @@ def object_error_cm(scene, goal_xy: np.ndarray) -> float:
 
 def draw_goal(scene, pusher, sampler, rng, start: np.ndarray, tcfg: TrialConfig):
     """Goal object positions, goal image, the number of goals redrawn and the goal view's truth (what ForwGNN
-    encodes): goal_pushes object-directed pushes from
-    `start`, drawn again while the objects end less than min_start x success_cm from where they began (a trial won
-    before its first push tests nothing). The scene is left in the goal state."""
+    encodes): goal_pushes object-directed pushes from `start` ("all": one aimed at each object, in a random order),
+    drawn again while the objects end less than min_start x success_cm from where they began (a trial won before its
+    first push tests nothing) or, for "all", while an object moved less than success_cm. The scene is left in the
+    goal state."""
     scene.set_state(start)
     start_xy = scene.object_pose()[0][:, :2].copy()
     best = None
     for redraws in range(MAX_GOAL_DRAWS):
         scene.set_state(start)
-        for _ in range(tcfg.goal_pushes):
-            pusher.execute(sampler.sample(rng))
+        for target in _goal_targets(rng, len(start_xy), tcfg.goal_pushes):
+            pusher.execute(sampler.sample(rng, target=target))
         xy = scene.object_pose()[0][:, :2].copy()
-        dist = float(100 * np.linalg.norm(xy - start_xy, axis=1).mean())
-        if best is None or dist > best[0]:
-            best = (dist, xy, scene.get_state())
-        if dist >= tcfg.min_start * tcfg.success_cm:
+        moved = 100 * np.linalg.norm(xy - start_xy, axis=1)
+        dist = float(moved.mean())
+        every = tcfg.goal_pushes != "all" or bool(moved.min() >= tcfg.success_cm)
+        if best is None or (every, dist) > (best[0], best[1]):
+            best = (every, dist, xy, scene.get_state())
+        if every and dist >= tcfg.min_start * tcfg.success_cm:
             break
-    scene.set_state(best[2])
+    scene.set_state(best[3])
     img, gt = scene.render_with_arm_of(start, truth=True)  # the goal shows objects, not where the arm last rested
-    return best[1], img, redraws, gt
+    return best[2], img, redraws, gt
+
+
+def _goal_targets(rng, n_objects: int, goal_pushes: int | str) -> list[int | None]:
+    """The object each goal push is aimed at: every object once in a random order for "all", else any (None)."""
+    return [int(k) for k in rng.permutation(n_objects)] if goal_pushes == "all" else [None] * goal_pushes
 
 
 def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:

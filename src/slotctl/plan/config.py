@@ -46,7 +46,7 @@ class PlanConfig:
 class TrialConfig:
     trials: int = 10
     max_steps: int = 10
-    goal_pushes: int = 2
+    goal_pushes: int | str = 2  # object-directed pushes that make the goal, or "all": one aimed at each object
     success_cm: float = 2.0  # success: mean object error below this
     seed: int = 1_000  # trial i uses a seed derived from (seed, i); training data used seeds 0 and 1
     random_baseline: bool = True
@@ -54,8 +54,14 @@ class TrialConfig:
     oracle: bool = False  # also plan with the simulator as the model: the task's and the optimiser's ceiling
     oracle_samples: int = 32  # the oracle's sequences per iteration (each one is simulated: ~0.1 s a push)
 
+    def __post_init__(self) -> None:
+        if isinstance(self.goal_pushes, str) and self.goal_pushes.strip().isdigit():  # the command line's "4"
+            object.__setattr__(self, "goal_pushes", int(self.goal_pushes))
+
     def validate(self) -> None:
-        for name in ("trials", "max_steps", "goal_pushes", "oracle_samples"):
+        if self.goal_pushes != "all" and (not isinstance(self.goal_pushes, int) or self.goal_pushes < 1):
+            raise ValueError(f"--goal-pushes must be a count of at least 1 or all, got {self.goal_pushes!r}")
+        for name in ("trials", "max_steps", "oracle_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
         if self.success_cm <= 0:

@@ -146,14 +146,15 @@ class PushSampler:
         self.scene, self.pusher, self.directed, self.length = scene, pusher, directed, length
         self.radii = np.array([o.horizontal_radius for o in scene.env.objects])
 
-    def sample(self, rng: np.random.Generator) -> np.ndarray:
-        """A valid action (float32, 4); both push ends inside the workspace and the image."""
+    def sample(self, rng: np.random.Generator, target: int | None = None) -> np.ndarray:
+        """A valid action (float32, 4); both push ends inside the workspace and the image. target: a push aimed at
+        that object."""
         while True:
             theta = rng.uniform(0, 2 * np.pi)
             direction = np.array([np.cos(theta), np.sin(theta)])
             length = rng.uniform(*self.length)
-            if rng.uniform() < self.directed:
-                k = rng.integers(len(self.radii))
+            if target is not None or rng.uniform() < self.directed:
+                k = rng.integers(len(self.radii)) if target is None else target
                 centre = self.scene.data.xpos[self.scene.object_body_ids[k], :2]
                 back_off = self.radii[k] + PUSHER_RADIUS + 0.01
                 start = centre - back_off * direction
