@@ -26,6 +26,26 @@ def test_optimiser_finds_the_optimum_of_a_known_cost(optimizer):
     assert out["history"][-1] <= out["history"][0]
 
 
+def test_the_gradient_optimiser_lowers_a_one_object_cost_from_a_bad_start():
+    """--optimizer grad on a hand-made one-object world: a push carries the object by its length when it starts
+    near it (a smooth contact), the cost is the object's distance to its goal. From an aimed proposal that falls
+    short, and a mean that misses the object, the gradient finds a push that brings it nearer than either."""
+    obj, goal = torch.tensor([0.4, 0.5]), torch.tensor([0.62, 0.58])
+
+    def cost(a):  # (N, 1, 4) -> (N,)
+        a0, a1 = a[:, 0, :2], a[:, 0, 2:]
+        contact = torch.exp(-((a0 - obj) ** 2).sum(-1, keepdim=True) / 0.01)
+        return ((obj + contact * (a1 - a0) - goal) ** 2).sum(-1)
+
+    short = torch.tensor([[0.36, 0.48, 0.45, 0.51]])  # aimed, but short of the goal and a little off the object
+    bad = torch.tensor([[0.9, 0.1, 0.95, 0.15]])  # misses the object: no change
+    cfg = PlanConfig(optimizer="grad", horizon=1, samples=64, iters=3)
+    out = optimise(cost, cfg, init_mean=bad, proposals=short)
+    start = float(cost(bad[None])[0])
+    assert out["cost"] < 0.2 * float(cost(short[None])[0]) and out["cost"] < 0.05 * start, out
+    assert feasible(out["actions"], None, cfg.min_length, cfg.max_length).all()
+
+
 def test_pushes_stay_inside_the_workspace_and_the_image():
     square = torch.tensor([[0.25, 0.25], [0.75, 0.25], [0.75, 0.75], [0.25, 0.75]])
     pts = torch.tensor([[0.5, 0.5], [0.1, 0.5], [0.74, 0.26], [0.8, 0.8]])
@@ -161,6 +181,43 @@ def test_a_goal_of_every_object_moves_every_object_and_keeps_the_start_rule():
     scene.close()
 
 
+def test_a_disturbance_moves_an_object_between_two_planning_steps_and_is_recorded():
+    """--disturb: after the push it was drawn for, an object is slid by something not the robot (the planner sees it
+    in its next frame), the trial records it, and success waits for the last disturbance."""
+    from slotctl.plan.closed_loop import _run, draw_disturbances
+    from slotctl.plan.config import TrialConfig
+    from slotctl.sim.config import SceneConfig
+    from slotctl.sim.push import Pusher, PushSampler
+    from slotctl.sim.scene import Scene
+
+    scene = Scene(SceneConfig(size=64))
+    pusher = Pusher(scene)
+    rng = np.random.default_rng(5)
+    scene.reset(rng)
+    goal_xy = scene.object_pose()[0][:, :2].copy()  # the start is the goal: reached before any push
+    tcfg = TrialConfig(max_steps=4, disturb=1)
+    shocks = draw_disturbances(np.random.default_rng(0), len(goal_xy), tcfg)
+    assert len(shocks) == 1 and 1 <= shocks[0]["after_push"] <= 2 and 5 <= shocks[0]["cm"] <= 10
+    seen = []
+    far = PushSampler(scene, pusher, directed=0.0).sample(np.random.default_rng(1))
+
+    def choose(rgb, step):
+        seen.append((step, scene.object_pose()[0][:, :2].copy()))
+        return far, None, 0.0, None
+
+    run = _run(scene, pusher, choose, goal_xy, tcfg, shocks)
+    d = run["disturbances"][0]
+    assert d["after_push"] == 0 and d["object"] == shocks[0]["object"]  # the goal held at the start: it came at once
+    assert d["moved_cm"] > 3.0 and d["error_cm"] > 0.5  # the object slid, and the scene is off its goal
+    moved = np.linalg.norm(seen[0][1] - goal_xy, axis=1) * 100
+    assert moved[d["object"]] > 3.0  # the planner's first frame already shows it
+    assert run["success"] == (run["final_error_cm"] < tcfg.success_cm) and len(run["errors_cm"]) == run["pushes"] + 1
+    assert TrialConfig(disturb=0).disturb == 0
+    with pytest.raises(ValueError, match="--disturb must be >= 0"):
+        TrialConfig(disturb=-1).validate()
+    scene.close()
+
+
 def _random_world(seed=0):
     torch.manual_seed(seed)
     world = WorldModel(SlotTransport(TransportConfig(num_slots=4)), DynamicsConfig(num_slots=4, slot_dim=68))
@@ -258,10 +315,11 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
         (["plan", gnn, "--image", tmp_path / "missing.png", "--goal", tmp_path / "ok.png"], "no such image"),
         (["plan", trained[0], "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png"], "dynamics checkpoint"),
         (["plan", gnn, "--image", tmp_path / "ok.png"], "--goal"),
-        (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--optimizer", "adam"], "cem or mppi"),
+        (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--optimizer", "adam"], "cem, mppi or grad"),
         (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--arm-slot", "9"], "slots (0 to"),
         (["plan", gnn, "--sim", "--trials", "0"], "--trials"),
         (["plan", gnn, "--sim", "--goal-pushes", "most"], "--goal-pushes"),
+        (["plan", gnn, "--sim", "--disturb", "-1"], "--disturb"),
     ]
     for args, words in cases:
         proc = slotctl(*args, check=False)
@@ -272,7 +330,7 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
 def test_closed_loop_in_simulation(dyn, tmp_path):
     out = slotctl_json("plan", dyn[0] / "gnn", "--sim", "--trials", "1", "--max-steps", "2", "--goal-pushes", "2",
                        "--samples", "64", "--iters", "2", "--compare", dyn[0] / "mlp", "--out", tmp_path / "sim",
-                       "--oracle", "--oracle-samples", "4")
+                       "--oracle", "--oracle-samples", "4", "--disturb", "1")
     for key in ("success_rate", "mean_final_error_cm", "replan_ms_mean", "baseline_random", "trials", "stopped",
                 "start_error_cm", "goal_redraws", "oracle"):
         assert key in out
@@ -281,6 +339,8 @@ def test_closed_loop_in_simulation(dyn, tmp_path):
     assert trial["pushes"] >= 1 or trial["stopped"]  # it pushes, or says it predicts no push gets closer
     assert len(trial["arm_slots"]) >= 1 and all(0 <= k < 5 for k in trial["arm_slots"])  # one per replanning
     assert out["random_trials"][0]["pushes"] >= 1
+    assert len(out["random_trials"][0]["disturbances"]) == 1 and out["trial_config"]["disturb"] == 1  # after push 1
+    assert (tmp_path / "sim" / "error_over_time.png").stat().st_size > 0
     assert trial["start_error_cm"] >= 2 * 2.0 or out["goal_redraws"][0] == 49  # a goal that needs a push
     assert out["start_error_cm"] == [trial["start_error_cm"]]
     assert len(out["success_by_budget"]) == 2 and out["oracle"]["samples"] == 4

@@ -416,7 +416,8 @@ def rollout(
 _HORIZON = opt(PlanConfig.horizon, group=PLANNER, help="Pushes per planned sequence (1 to 3 is sensible).")
 _SAMPLES = opt(PlanConfig.samples, group=PLANNER, help="Sampled sequences per optimiser iteration.")
 _ITERS = opt(PlanConfig.iters, group=PLANNER, help="Optimiser iterations per replanning step.")
-_OPTIMIZER = opt(PlanConfig.optimizer, group=PLANNER, help="cem or mppi.")
+_OPTIMIZER = opt(PlanConfig.optimizer, group=PLANNER, help="cem or mppi (sampling), or grad (the pushes moved "
+                 "down the cost's gradient through the model from several starts).")
 _COST = opt(PlanConfig.cost, group=PLANNER, help="frames: the distance of the object slots' centres to the goal's "
             "(slots without frames: slots); slots: L_slot over every slot but the arm's (the paper's).")
 _PROPOSALS = opt(PlanConfig.proposals, group=PLANNER_TUNING, help="Share of the first iteration's samples whose first "
@@ -451,6 +452,9 @@ def plan(
                        "(each candidate executed from the current state): the task's ceiling."),
     oracle_samples: int = opt(TrialConfig.oracle_samples, "--oracle-samples", group=SIM, help="Sequences per "
                               "iteration for --oracle (each one simulated, about 0.1 s a push)."),
+    disturb: int = opt(TrialConfig.disturb, "--disturb", metavar="K", group=SIM, help="K times a trial, after a push "
+                       "in the budget's first half, an object is slid 5-10 cm by something not the robot; success "
+                       "counts after the last."),
     min_start: float = opt(TrialConfig.min_start, "--min-start", group=SIM, help="Goals whose objects lie closer to "
                            "the start than this times --success-cm are drawn again."),
     horizon: int = _HORIZON,

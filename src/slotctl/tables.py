@@ -193,6 +193,8 @@ def print_plan(r: dict) -> None:
 def print_sim(r: dict) -> None:
     tc = r["trial_config"]
     goals = "goals moving every object" if tc["goal_pushes"] == "all" else f"{tc['goal_pushes']}-push goals"
+    if tc.get("disturb"):
+        goals += f", {tc['disturb']} disturbances a trial"
     t = Table(title=f"closed-loop planning: {tc['trials']} trials, {goals}, at most "
                     f"{tc['max_steps']} pushes, success < {tc['success_cm']} cm", title_justify="left")
     for col in ("method", "success %", "95 % interval", "mean final error (cm)", "mean pushes", "stopped early"):

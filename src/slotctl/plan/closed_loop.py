@@ -22,6 +22,7 @@ from slotctl.plan.config import PlanConfig, TrialConfig
 from slotctl.plan.mpc import SlotPlanner, optimise, warm_start
 
 MAX_GOAL_DRAWS = 50  # after this many goals too close to the start, the farthest one drawn is kept
+DISTURB_CM = (5.0, 10.0)  # how far a disturbance slides its object
 
 
 def object_error_cm(scene, goal_xy: np.ndarray) -> float:
@@ -59,12 +60,20 @@ def _goal_targets(rng, n_objects: int, goal_pushes: int | str) -> list[int | Non
     return [int(k) for k in rng.permutation(n_objects)] if goal_pushes == "all" else [None] * goal_pushes
 
 
-def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
-    """Push with `choose(image, step) -> (action, predicted image or None, replan ms, arm slot or None)` until success
-    or max_steps."""
-    frames, preds, actions, errors, ms, arms = [], [], [], [object_error_cm(scene, goal_xy)], [], []
-    stopped = False
-    while errors[-1] >= tcfg.success_cm and len(actions) < tcfg.max_steps:
+def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig, disturbances: list[dict] = ()) -> dict:
+    """Push with `choose(image, step) -> (action, predicted image or None, replan ms, arm slot or None)` until
+    success or max_steps. Each disturbance comes after its push (or as soon as the goal is reached before it), and
+    success counts only once the last one has come."""
+    frames, preds, actions, errors, ms, arms, events = [], [], [], [object_error_cm(scene, goal_xy)], [], [], []
+    pending, now, stopped = list(disturbances), errors[0], False
+    while True:
+        if pending and (len(actions) >= pending[0]["after_push"] or now < tcfg.success_cm):
+            moved = disturb(scene, pending.pop(0))
+            now = object_error_cm(scene, goal_xy)
+            events.append({**moved, "after_push": len(actions), "error_cm": round(now, 3)})
+            continue
+        if now < tcfg.success_cm or len(actions) >= tcfg.max_steps:
+            break
         rgb, _ = scene.render()
         action, pred, t, arm = choose(rgb, len(actions))
         arms.append(arm)
@@ -76,12 +85,36 @@ def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig) -> dict:
         actions.append(np.asarray(action, dtype=np.float32))
         ms.append(t)
         pusher.execute(actions[-1])
-        errors.append(object_error_cm(scene, goal_xy))
+        now = object_error_cm(scene, goal_xy)
+        errors.append(now)
     frames.append(scene.render()[0])
-    return {"success": errors[-1] < tcfg.success_cm, "final_error_cm": round(errors[-1], 3),
+    return {"success": now < tcfg.success_cm and not pending, "final_error_cm": round(now, 3),
             "start_error_cm": round(errors[0], 3), "errors_cm": [round(e, 3) for e in errors],
             "pushes": len(actions), "stopped": stopped, "actions": [a.astype(np.float64).round(4).tolist() for a in actions],
-            "replan_ms": ms, "arm_slots": arms, "_frames": frames, "_preds": preds}
+            "replan_ms": ms, "arm_slots": arms, "disturbances": events, "_frames": frames, "_preds": preds}
+
+
+def draw_disturbances(rng, n_objects: int, tcfg: TrialConfig) -> list[dict]:
+    """A trial's tcfg.disturb displacements: each after a push drawn from the first half of the budget, an object
+    drawn at random, slid DISTURB_CM in a random direction (the same for every method on the trial)."""
+    half = max(1, tcfg.max_steps // 2)
+    after = np.sort(rng.choice(np.arange(1, half + 1), size=tcfg.disturb, replace=tcfg.disturb > half))
+    return [{"after_push": int(a), "object": int(rng.integers(n_objects)), "angle": float(rng.uniform(0, 2 * np.pi)),
+             "cm": float(rng.uniform(*DISTURB_CM))} for a in after]
+
+
+def disturb(scene, d: dict) -> dict:
+    """Slide d's object by d's distance, in d's direction or the first of seven turns of it (by 45 degrees) that
+    keeps its centre in the workspace; what it did: the object and how far it moved (cm)."""
+    from slotctl.sim.push import in_workspace
+
+    before = scene.object_pose()[0][d["object"], :2].astype(np.float64)
+    turns = [d["angle"] + i * np.pi / 4 for i in range(8)]
+    deltas = [d["cm"] / 100 * np.array([np.cos(a), np.sin(a)]) for a in turns]
+    delta = next((v for v in deltas if in_workspace(before + v)), deltas[0] * 0.25)
+    scene.displace(d["object"], delta)
+    after = scene.object_pose()[0][d["object"], :2]
+    return {"object": d["object"], "moved_cm": round(float(100 * np.linalg.norm(after - before)), 3)}
 
 
 def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int, scene=None, goal_gt: dict | None = None):
@@ -177,6 +210,24 @@ def _budget_plot(path: Path, summaries: dict[str, dict]) -> None:
                              xlabel="push budget (band: 95 % Wilson interval)", ylabel="success %", bands=bands))
 
 
+def _error_plot(path: Path, trials: list[dict], most: int = 8) -> None:
+    """Each trial's object error after every push (up to `most` trials); a disturbance is a rise at the same push."""
+    from slotctl.viz import line_plot, save_png
+
+    series, xs = {}, {}
+    for i, t in enumerate(trials[:most]):
+        pts = [(0, t["errors_cm"][0])]
+        for n, e in enumerate(t["errors_cm"][1:], start=1):
+            pts.append((n, e))
+        for d in t["disturbances"]:  # after the point of its push
+            at = max(j for j, (x, _) in enumerate(pts) if x <= d["after_push"])
+            pts.insert(at + 1, (d["after_push"], d["error_cm"]))
+        name = f"trial {i}" + (" (reached)" if t["success"] else "")
+        series[name], xs[name] = [e for _, e in pts], [x for x, _ in pts]
+    save_png(path, line_plot(series, xs=xs, xlabel="pushes (a rise at one push: a disturbance)",
+                             ylabel="object error to the goal (cm)"))
+
+
 def _strip(path: Path, goal: np.ndarray, run: dict) -> None:
     """Row 1: goal, then the frames the robot saw (with its push); row 2: what the model predicted for each frame."""
     from slotctl.viz import draw_push, grid, save_png
@@ -217,7 +268,8 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     scene, pusher = rig(scene_meta)
     goal_sampler = PushSampler(scene, pusher, directed=1.0)
     random_sampler = PushSampler(scene, pusher, directed=scene_meta.get("directed", 0.8))
-    oracle_cfg = replace(cfg, samples=tcfg.oracle_samples)
+    # the simulator has no gradient: an oracle beside --optimizer grad samples (cem)
+    oracle_cfg = replace(cfg, samples=tcfg.oracle_samples, optimizer="cem" if cfg.optimizer == "grad" else cfg.optimizer)
     names = [m[0] for m in methods] + ["random"] * tcfg.random_baseline + ["oracle"] * tcfg.oracle
     if len(set(names)) < len(names):
         raise ValueError("two methods share a name (run-directory names, random, oracle); give distinct run "
@@ -240,9 +292,10 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
         if tcfg.oracle:
             choosers.append(("oracle", _oracle_chooser(scene, pusher, goal_xy, oracle_cfg, methods[0][1], goal_img,
                                                        seed % 100_000, goal_gt)))
+        shocks = draw_disturbances(np.random.default_rng([seed, 2]), len(goal_xy), tcfg) if tcfg.disturb else []
         for name, choose in choosers:
             scene.set_state(start)
-            run = {**_run(scene, pusher, choose, goal_xy, tcfg), "seed": seed}
+            run = {**_run(scene, pusher, choose, goal_xy, tcfg, shocks), "seed": seed}
             if out is not None and name != "random":
                 _strip(out / f"trial_{i:03d}_{name}.png", goal_img, run)
                 run["strip"] = str(out / f"trial_{i:03d}_{name}.png")
@@ -279,4 +332,7 @@ def _sim_summary(methods, results: dict, names: list, cfg: PlanConfig, tcfg: Tri
     if out is not None:
         _budget_plot(out / "success_by_budget.png", summaries)
         summary["budget_plot"] = str(out / "success_by_budget.png")
+        if tcfg.disturb:
+            _error_plot(out / "error_over_time.png", main)
+            summary["error_plot"] = str(out / "error_over_time.png")
     return summary

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 
 @dataclass(frozen=True)
 class PlanConfig:
-    optimizer: str = "cem"  # cem | mppi
+    optimizer: str = "cem"  # cem | mppi | grad
     horizon: int = 1  # pushes per planned sequence
     samples: int = 512  # sequences per iteration
     iters: int = 3
@@ -24,8 +24,8 @@ class PlanConfig:
     seed: int = 0
 
     def validate(self) -> None:
-        if self.optimizer not in ("cem", "mppi"):
-            raise ValueError(f"--optimizer must be cem or mppi, got {self.optimizer!r}")
+        if self.optimizer not in ("cem", "mppi", "grad"):
+            raise ValueError(f"--optimizer must be cem, mppi or grad, got {self.optimizer!r}")
         for name in ("horizon", "samples", "iters"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
@@ -53,6 +53,7 @@ class TrialConfig:
     min_start: float = 2.0  # a goal whose objects lie closer to the start than this x success_cm is drawn again
     oracle: bool = False  # also plan with the simulator as the model: the task's and the optimiser's ceiling
     oracle_samples: int = 32  # the oracle's sequences per iteration (each one is simulated: ~0.1 s a push)
+    disturb: int = 0  # objects slid by something not the robot during a trial, after pushes in the budget's first half
 
     def __post_init__(self) -> None:
         if isinstance(self.goal_pushes, str) and self.goal_pushes.strip().isdigit():  # the command line's "4"
@@ -66,5 +67,7 @@ class TrialConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
         if self.success_cm <= 0:
             raise ValueError(f"--success-cm must be positive, got {self.success_cm}")
+        if self.disturb < 0:
+            raise ValueError(f"--disturb must be >= 0, got {self.disturb}")
         if self.min_start < 0:
             raise ValueError(f"--min-start must be >= 0, got {self.min_start}")

@@ -1,7 +1,8 @@
 """Model-predictive control in slot space: choose pushes a_{0:h} minimising L_slot(z_hat^{t+h}, z^G).
 
-Sampling-based optimisers over push sequences in normalised image coordinates: the cross-entropy method (CEM) and
-MPPI. Every sample of an iteration rolls through the dynamics in one batched call per step of the horizon.
+Optimisers over push sequences in normalised image coordinates: the cross-entropy method (CEM) and MPPI, which
+sample, and gradient descent through the dynamics (grad). Every sample of an iteration rolls through the dynamics
+in one batched call per step of the horizon.
 """
 
 from __future__ import annotations
@@ -78,6 +79,8 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
     Samples are drawn feasible where the distribution allows (see draw); infeasible ones (outside the image or
     workspace, or too short) are never chosen: their cost is +inf. With `proposals` (M, 4), cfg.proposals of the
     first iteration's samples start with one of them, jittered (std 0.02)."""
+    if cfg.optimizer == "grad":
+        return optimise_grad(cost_fn, cfg, workspace, init_mean, device, proposals)
     g = torch.Generator(device="cpu").manual_seed(cfg.seed)
     h = cfg.horizon
     mean = torch.full((h, 4), 0.5) if init_mean is None else init_mean.clone().float()
@@ -113,6 +116,46 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
             xs = x[finite]
             mean = (w[:, None, None] * xs).sum(0)
             std = ((w[:, None, None] * (xs - mean) ** 2).sum(0)).sqrt().clamp_min(cfg.min_std)
+    if best is None:
+        raise ValueError("no feasible push found: the workspace is empty in this image, or --horizon is too long")
+    return {"actions": best, "cost": best_cost, "history": history}
+
+
+GRAD_STEPS, GRAD_LR = 16, 0.02  # --optimizer grad: Adam steps per iteration on the pushes, and their step size
+
+
+def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None,
+                  init_mean: torch.Tensor | None = None, device="cpu", proposals: torch.Tensor | None = None) -> dict:
+    """--optimizer grad (as Slot-MPC): cfg.samples / 8 sequences, the aimed proposals first and draws around the mean
+    after them, each moved down the cost's gradient through the model (Adam, cfg.iters x GRAD_STEPS steps, kept in
+    the image); the best feasible sequence met at any step is the plan. cost_fn must be differentiable."""
+    g = torch.Generator(device="cpu").manual_seed(cfg.seed)
+    h, n = cfg.horizon, max(8, cfg.samples // 8)
+    mean = torch.full((h, 4), 0.5) if init_mean is None else init_mean.clone().float()
+    ws = workspace.cpu() if workspace is not None else None
+    x, _ = draw(mean, torch.full((h, 4), cfg.init_std), n, g, ws, cfg.min_length, cfg.max_length)
+    if proposals is not None and len(proposals):
+        m = min(len(proposals), n // 2)
+        x[1:1 + m, 0] = proposals[torch.randperm(len(proposals), generator=g)[:m]]  # the mean stays first
+    x = x.to(device).requires_grad_(True)
+    opt = torch.optim.Adam([x], lr=GRAD_LR)
+    best, best_cost, history = None, float("inf"), []
+    for step in range(cfg.iters * GRAD_STEPS + 1):
+        with torch.enable_grad():
+            cost = cost_fn(x).float()
+            grad, = torch.autograd.grad(cost.sum(), x)
+        ok = feasible(x.detach().cpu(), ws, cfg.min_length, cfg.max_length).all(-1)
+        c = torch.where(ok, cost.detach().cpu(), torch.full_like(ok, float("inf"), dtype=torch.float32))
+        i = int(c.argmin())
+        if c[i] < best_cost:
+            best, best_cost = x.detach()[i].cpu().clone(), float(c[i])
+        if step % GRAD_STEPS == GRAD_STEPS - 1:
+            history.append(best_cost)
+        opt.zero_grad(set_to_none=True)
+        x.grad = grad
+        opt.step()
+        with torch.no_grad():
+            x.clamp_(0, 1)
     if best is None:
         raise ValueError("no feasible push found: the workspace is empty in this image, or --horizon is too long")
     return {"actions": best, "cost": best_cost, "history": history}
@@ -205,11 +248,16 @@ class SlotPlanner:
         props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if cfg.proposals > 0 and objects is not None else None
         return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props}
 
-    @torch.no_grad()
-    def predict(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """z_hat^{t+h} (N, K, d) from slots z (K, d) after each push sequence (N, h, 4): one batched rollout."""
+    def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """z_hat^{t+h} (N, K, d) from slots z (K, d) after each push sequence (N, h, 4): one batched rollout,
+        differentiable in the pushes (--optimizer grad)."""
         with precision.autocast(self.device):
             return self.world(z.to(self.device).expand(len(actions), *z.shape), actions.to(self.device))[:, -1].float()
+
+    @torch.no_grad()
+    def predict(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """rollout without gradients: the sampling optimisers' and the arm probes' call."""
+        return self.rollout(z, actions)
 
     @torch.no_grad()
     def plan(self, z: torch.Tensor, z_goal: torch.Tensor, seed: int | None = None,
@@ -219,7 +267,8 @@ class SlotPlanner:
         t0 = time.perf_counter()
         s = self.setup(z, z_goal, cfg)
         zg, cost, w = z_goal.to(self.device), s["cost"], s["w"]
-        out = optimise(lambda a: cost(self.predict(z, a), zg, w), cfg, self.workspace, init_mean, self.device,
+        model = self.rollout if cfg.optimizer == "grad" else self.predict
+        out = optimise(lambda a: cost(model(z, a), zg, w), cfg, self.workspace, init_mean, self.device,
                        s["proposals"])
         out["replan_ms"] = round(1000 * (time.perf_counter() - t0), 1)
         out["start_cost"] = float(cost(z.to(self.device), zg, w))

@@ -142,6 +142,21 @@ class Scene:
         self.set_state(now)
         return (rgb, gt) if truth else rgb
 
+    def displace(self, k: int, delta_xy: np.ndarray, seconds: float = 0.4, settle: float = 0.3) -> None:
+        """Slide object k by delta_xy (m) in the table plane, as a hand with a stick would and not the robot: its
+        free joint moved a physics step at a time (what it meets is pushed aside), then it settles."""
+        j = self.model.body_jntadr[self.object_body_ids[k]]
+        qa, da, dt = self.model.jnt_qposadr[j], self.model.jnt_dofadr[j], self.model.opt.timestep
+        n = max(1, int(round(seconds / dt)))
+        step = np.asarray(delta_xy, dtype=np.float64) / n
+        for _ in range(n):  # physics steps, as the pusher's servo loop
+            self.data.qpos[qa:qa + 2] += step
+            self.data.qvel[da:da + 6] = 0.0
+            self.data.qvel[da:da + 2] = step / dt
+            mujoco.mj_step(self.model, self.data)
+        self.data.qvel[da:da + 6] = 0.0
+        mujoco.mj_step(self.model, self.data, nstep=max(1, int(round(settle / dt))))
+
     def reset(self, rng: np.random.Generator) -> None:
         self.env.place_objects(rng)
         self.data.ctrl[self.arm_act_ids] = self.data.qpos[self.arm_qpos_adr]
