@@ -151,8 +151,7 @@ class Scene:
         step = np.asarray(delta_xy, dtype=np.float64) / n
         for _ in range(n):  # physics steps, as the pusher's servo loop
             self.data.qpos[qa:qa + 2] += step
-            self.data.qvel[da:da + 6] = 0.0
-            self.data.qvel[da:da + 2] = step / dt
+            self.data.qvel[da:da + 6] = 0.0  # moved by its pose alone: a velocity would move it again
             mujoco.mj_step(self.model, self.data)
         self.data.qvel[da:da + 6] = 0.0
         mujoco.mj_step(self.model, self.data, nstep=max(1, int(round(settle / dt))))
