@@ -195,7 +195,7 @@ def test_a_disturbance_moves_an_object_between_two_planning_steps_and_is_recorde
     rng = np.random.default_rng(5)
     scene.reset(rng)
     goal_xy = scene.object_pose()[0][:, :2].copy()  # the start is the goal: reached before any push
-    tcfg = TrialConfig(max_steps=4, disturb=1)
+    tcfg = TrialConfig(max_steps=4, disturb=1, success_cm=0.5)  # a slid object leaves the mean error above it
     shocks = draw_disturbances(np.random.default_rng(0), len(goal_xy), tcfg)
     assert len(shocks) == 1 and 1 <= shocks[0]["after_push"] <= 2 and 5 <= shocks[0]["cm"] <= 10
     seen = []
@@ -208,7 +208,7 @@ def test_a_disturbance_moves_an_object_between_two_planning_steps_and_is_recorde
     run = _run(scene, pusher, choose, goal_xy, tcfg, shocks)
     d = run["disturbances"][0]
     assert d["after_push"] == 0 and d["object"] == shocks[0]["object"]  # the goal held at the start: it came at once
-    assert d["moved_cm"] > 3.0 and d["error_cm"] > 0.5  # the object slid, and the scene is off its goal
+    assert d["moved_cm"] > 3.0 and d["error_cm"] > tcfg.success_cm  # the object slid, and the scene is off its goal
     moved = np.linalg.norm(seen[0][1] - goal_xy, axis=1) * 100
     assert moved[d["object"]] > 3.0  # the planner's first frame already shows it
     assert run["success"] == (run["final_error_cm"] < tcfg.success_cm) and len(run["errors_cm"]) == run["pushes"] + 1
