@@ -1,7 +1,7 @@
-"""Speed of one replanning step: S samples x horizon h x I iterations of CEM through SlotGNN, and where time goes
-(defaults: `slotctl plan`'s).
+"""Speed of one replanning step: S samples x horizon h x I iterations of CEM (or --optimizer mppi / grad) through
+SlotGNN, and where time goes (defaults: `slotctl plan`'s).
 
-    python benchmarks/plan.py [--samples 512] [--horizon 1] [--iters 3] [--cost frames] [--proposals 0.25]
+    python benchmarks/plan.py [--samples 512] [--horizon 1] [--iters 3] [--cost frames] [--proposals 0.25] [--optimizer cem]
                               [--repeats 10] [--precision auto] [--json] [--save] [--name NAME]
 
 Uses a SlotGNN of train-gnn's defaults (K = 5 slots of 64 + 4 frame entries, hidden 128, the push in each slot's
@@ -32,6 +32,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=PlanConfig.samples)
     ap.add_argument("--horizon", type=int, default=PlanConfig.horizon)
     ap.add_argument("--iters", type=int, default=PlanConfig.iters)
+    ap.add_argument("--optimizer", default=PlanConfig.optimizer, help="cem, mppi or grad, as plan --optimizer")
     ap.add_argument("--model", default="gnn")
     ap.add_argument("--rounds", type=int, default=DynamicsConfig.rounds)
     ap.add_argument("--cost", default=PlanConfig.cost)
@@ -50,11 +51,11 @@ def main() -> None:
     world.eval()
     ws = [[0.169, 0.311], [0.022, 0.806], [0.978, 0.806], [0.831, 0.311]]  # the default angled camera's workspace
     planner = SlotPlanner(world, PlanConfig(horizon=args.horizon, samples=args.samples, iters=args.iters,
-                                                  cost=args.cost, proposals=args.proposals), ws)
+                                            cost=args.cost, proposals=args.proposals, optimizer=args.optimizer), ws)
     z, zg = torch.randn(5, tcfg.z_dim), torch.randn(5, tcfg.z_dim)
     for _ in range(3):
         planner.plan(z, zg)
-    inner, spent, rolled = planner.predict, [0.0], [0]
+    inner, spent, rolled = planner.rollout, [0.0], [0]  # predict and --optimizer grad both call rollout
 
     def timed(z, actions):  # the batched dynamics rollouts (the feasible samples, the arm probes) inside plan()
         t = time.perf_counter()
@@ -63,14 +64,15 @@ def main() -> None:
         rolled[0] += len(actions)
         return out
 
-    planner.predict = timed
+    planner.rollout = timed
     total, dyn, n = [], [], []
     for _ in range(args.repeats):
         spent[0], rolled[0] = 0.0, 0
         total.append(planner.plan(z, zg)["replan_ms"])
         dyn.append(1000 * spent[0])
         n.append(rolled[0])
-    emit({"samples": args.samples, "horizon": args.horizon, "iters": args.iters, "model": args.model,
+    emit({"samples": args.samples, "horizon": args.horizon, "iters": args.iters, "optimizer": args.optimizer,
+          "model": args.model,
           "rounds": args.rounds,
           "cost": args.cost, "proposals": args.proposals,
           "threads": torch.get_num_threads(), "replan_ms": round(statistics.median(total), 1),
@@ -79,8 +81,8 @@ def main() -> None:
           "other_ms": round(statistics.median(total) - statistics.median(dyn), 1),
           "precision": precision.active("cpu"), "target_replan_ms": "<= 100"}, args.json,
          (args.name or f"plan-{precision.active('cpu')}") if args.save else None,
-         f"One replanning step, {precision.active('cpu')}, {args.samples} x horizon {args.horizon} x {args.iters} "
-         "iterations (`benchmarks/plan.py`)")
+         f"One replanning step, {precision.active('cpu')}, {args.optimizer}, {args.samples} x horizon {args.horizon} "
+         f"x {args.iters} iterations (`benchmarks/plan.py`)")
 
 
 if __name__ == "__main__":

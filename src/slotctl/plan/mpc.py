@@ -121,7 +121,7 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
     return {"actions": best, "cost": best_cost, "history": history}
 
 
-GRAD_STEPS, GRAD_LR = 16, 0.02  # --optimizer grad: Adam steps per iteration on the pushes, and their step size
+GRAD_STEPS, GRAD_LR = 8, 0.04  # --optimizer grad: Adam steps per iteration on the pushes, and their step size
 
 
 def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None,
