@@ -17,13 +17,24 @@ from slotctl.plan.mpc import SlotPlanner, aimed_pushes, draw, feasible, inside, 
 TARGET = torch.tensor([[0.2, 0.7, 0.6, 0.3], [0.8, 0.4, 0.3, 0.5]])
 
 
-@pytest.mark.parametrize("optimizer", ["cem", "mppi"])
+@pytest.mark.parametrize("optimizer", ["cem", "icem", "mppi", "grad"])
 def test_optimiser_finds_the_optimum_of_a_known_cost(optimizer):
     cfg = PlanConfig(optimizer=optimizer, horizon=2, samples=512, iters=8, min_length=0.0, max_length=2.0)
     out = optimise(lambda a: ((a - TARGET) ** 2).sum(dim=(1, 2)), cfg)
     assert out["actions"].shape == (2, 4)
     assert (out["actions"] - TARGET).abs().max() < 0.06, out["actions"]
     assert out["history"][-1] <= out["history"][0]
+
+
+def test_icems_coloured_noise_drifts_along_the_horizon():
+    """1/f^2 noise: neighbouring pushes of a sequence move together (white noise: they do not), unit variance."""
+    from slotctl.plan.mpc import coloured_noise
+
+    g = torch.Generator().manual_seed(0)
+    lag1 = lambda x: float((x[:, 1:] * x[:, :-1]).mean() / (x ** 2).mean())  # noqa: E731
+    pink, white = coloured_noise(4000, 10, 2.0, g), coloured_noise(4000, 10, 0.0, g)
+    assert pink.shape == (4000, 10, 4) and abs(float(pink.var()) - 1) < 0.05
+    assert lag1(pink) > 0.5 and abs(lag1(white)) < 0.05
 
 
 def test_the_gradient_optimiser_lowers_a_one_object_cost_from_a_bad_start():
@@ -315,7 +326,7 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
         (["plan", gnn, "--image", tmp_path / "missing.png", "--goal", tmp_path / "ok.png"], "no such image"),
         (["plan", trained[0], "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png"], "dynamics checkpoint"),
         (["plan", gnn, "--image", tmp_path / "ok.png"], "--goal"),
-        (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--optimizer", "adam"], "cem, mppi or grad"),
+        (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--optimizer", "adam"], "cem, icem, mppi or grad"),
         (["plan", gnn, "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png", "--arm-slot", "9"], "slots (0 to"),
         (["plan", gnn, "--sim", "--trials", "0"], "--trials"),
         (["plan", gnn, "--sim", "--goal-pushes", "most"], "--goal-pushes"),

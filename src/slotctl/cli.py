@@ -416,8 +416,8 @@ def rollout(
 _HORIZON = opt(PlanConfig.horizon, group=PLANNER, help="Pushes per planned sequence (1 to 3 is sensible).")
 _SAMPLES = opt(PlanConfig.samples, group=PLANNER, help="Sampled sequences per optimiser iteration.")
 _ITERS = opt(PlanConfig.iters, group=PLANNER, help="Optimiser iterations per replanning step.")
-_OPTIMIZER = opt(PlanConfig.optimizer, group=PLANNER, help="cem or mppi (sampling), or grad (the pushes moved "
-                 "down the cost's gradient through the model from several starts).")
+_OPTIMIZER = opt(PlanConfig.optimizer, group=PLANNER, help="cem, icem or mppi (sampling), or grad (the pushes "
+                 "moved down the cost's gradient through the model from several starts).")
 _COST = opt(PlanConfig.cost, group=PLANNER, help="frames: the distance of the object slots' centres to the goal's "
             "(slots without frames: slots); slots: L_slot over every slot but the arm's (the paper's).")
 _PROPOSALS = opt(PlanConfig.proposals, group=PLANNER_TUNING, help="Share of the first iteration's samples whose first "

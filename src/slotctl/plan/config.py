@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 
 @dataclass(frozen=True)
 class PlanConfig:
-    optimizer: str = "cem"  # cem | mppi | grad
+    optimizer: str = "cem"  # cem | icem | mppi | grad
     horizon: int = 1  # pushes per planned sequence
     samples: int = 512  # sequences per iteration
     iters: int = 3
@@ -24,8 +24,8 @@ class PlanConfig:
     seed: int = 0
 
     def validate(self) -> None:
-        if self.optimizer not in ("cem", "mppi", "grad"):
-            raise ValueError(f"--optimizer must be cem, mppi or grad, got {self.optimizer!r}")
+        if self.optimizer not in ("cem", "icem", "mppi", "grad"):
+            raise ValueError(f"--optimizer must be cem, icem, mppi or grad, got {self.optimizer!r}")
         for name in ("horizon", "samples", "iters"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")

@@ -1,7 +1,7 @@
 """Model-predictive control in slot space: choose pushes a_{0:h} minimising L_slot(z_hat^{t+h}, z^G).
 
-Optimisers over push sequences in normalised image coordinates: the cross-entropy method (CEM) and MPPI, which
-sample, and gradient descent through the dynamics (grad). Every sample of an iteration rolls through the dynamics
+Optimisers over push sequences in normalised image coordinates: the cross-entropy method (CEM), iCEM and MPPI,
+which sample, and gradient descent through the dynamics (grad). Every sample of an iteration rolls through the dynamics
 in one batched call per step of the horizon.
 """
 
@@ -37,13 +37,29 @@ def feasible(actions: torch.Tensor, workspace: torch.Tensor | None, min_length: 
 
 
 OVERSAMPLE = 8  # each iteration draws this many times its samples and keeps the feasible ones first
+# iCEM (Pinneri et al. 2020): noise coloured as 1/f^2 along the horizon, the samples shrinking by 1.25 an iteration,
+# and 30 % of the last iteration's elites kept
+ICEM_BETA, ICEM_DECAY, ICEM_KEEP = 2.0, 1.25, 0.3
+
+
+def coloured_noise(n: int, h: int, beta: float, g: torch.Generator) -> torch.Tensor:
+    """(n, h, 4) unit-variance noise whose power along the horizon falls as 1/f^beta (iCEM's coloured noise: beta 0
+    is white, 2 drifts like a walk), drawn in the frequency domain."""
+    if h == 1 or beta == 0:
+        return torch.randn(n, h, 4, generator=g)
+    f = torch.fft.rfftfreq(h)
+    f[0] = f[1]  # the constant term weighted as the lowest frequency
+    spec = torch.complex(torch.randn(n, 4, len(f), generator=g), torch.randn(n, 4, len(f), generator=g))
+    x = torch.fft.irfft(spec * f ** (-beta / 2), n=h)  # (n, 4, h)
+    return (x / x.std(0, keepdim=True).clamp_min(1e-6)).transpose(1, 2)  # unit variance over the samples
 
 
 def draw(mean: torch.Tensor, std: torch.Tensor, n: int, g: torch.Generator, workspace: torch.Tensor | None,
-         min_length: float, max_length: float = float("inf")) -> tuple[torch.Tensor, torch.Tensor]:
-    """n sequences (n, h, 4) from N(mean, std) clamped to the image, feasible ones first (drawn OVERSAMPLE x n and
-    the first feasible n kept, in draw order), and which are feasible (n,); the current mean is the first one."""
-    x = (mean + std * torch.randn(OVERSAMPLE * n, *mean.shape, generator=g)).clamp(0, 1)
+         min_length: float, max_length: float = float("inf"), beta: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """n sequences (n, h, 4) from N(mean, std) (coloured along the horizon with beta) clamped to the image, feasible
+    ones first (drawn OVERSAMPLE x n and the first feasible n kept, in draw order), and which are feasible (n,);
+    the current mean is the first one."""
+    x = (mean + std * coloured_noise(OVERSAMPLE * n, *mean.shape[:1], beta, g)).clamp(0, 1)
     x[0] = mean.clamp(0, 1)  # keep the current mean among the candidates
     ok = feasible(x, workspace, min_length, max_length).all(-1)
     keep = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.argsort((~ok[1:]).to(torch.int8), stable=True)])[:n]
@@ -86,16 +102,22 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
     mean = torch.full((h, 4), 0.5) if init_mean is None else init_mean.clone().float()
     std = torch.full((h, 4), cfg.init_std)
     n_elite = max(1, int(round(cfg.elite_frac * cfg.samples)))
-    best, best_cost, history = None, float("inf"), []
+    best, best_cost, history, elite = None, float("inf"), [], None
     ws = workspace.cpu() if workspace is not None else None
+    icem = cfg.optimizer == "icem"
     for it in range(cfg.iters):
-        x, ok = draw(mean, std, cfg.samples, g, ws, cfg.min_length, cfg.max_length)
+        n = max(2 * n_elite, int(cfg.samples * ICEM_DECAY ** -it)) if icem else cfg.samples
+        x, ok = draw(mean, std, n, g, ws, cfg.min_length, cfg.max_length, ICEM_BETA if icem else 0.0)
         m = int(cfg.proposals * cfg.samples) if proposals is not None and len(proposals) else 0
         if it == 0 and m:
             pick = proposals[torch.randint(len(proposals), (m,), generator=g)]
             x[-m:, 0] = (pick + 0.02 * torch.randn(m, 4, generator=g)).clamp(0, 1)
             ok = feasible(x, ws, cfg.min_length, cfg.max_length).all(-1)
-        cost = torch.full((cfg.samples,), float("inf"))
+        if icem and elite is not None:  # iCEM keeps the best of the last iteration's elites
+            keep = elite[:max(1, int(ICEM_KEEP * len(elite)))]
+            x[-len(keep):] = keep
+            ok = feasible(x, ws, cfg.min_length, cfg.max_length).all(-1)
+        cost = torch.full((n,), float("inf"))
         if ok.any():  # every sample through the model, so each call has the same shapes (a long-running loop's
             # kernels and caches then stop growing); the infeasible ones' costs are dropped
             cost = torch.where(ok, cost_fn(x.to(device)).float().cpu(), cost)
@@ -107,8 +129,8 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
         if not finite.any():  # nothing feasible near this mean (a warm start on an object): start over, wider
             mean, std = torch.full((h, 4), 0.5), torch.full((h, 4), cfg.init_std) * 1.5 ** (it + 1)
             continue
-        if cfg.optimizer == "cem":
-            elite = x[cost.topk(min(n_elite, int(finite.sum())), largest=False).indices]
+        if cfg.optimizer in ("cem", "icem"):
+            elite = x[cost.topk(min(n_elite, int(finite.sum())), largest=False).indices]  # best first
             mean, std = elite.mean(0), elite.std(0, unbiased=False).clamp_min(cfg.min_std) if len(elite) > 1 else std
         else:
             c = cost[finite]
