@@ -105,6 +105,32 @@ def test_schedules_have_the_same_shape_at_any_step_rate():
     assert planned_steps(LoopConfig(steps=500, time_limit=30), 15, 2.0, 9.0) == 500
 
 
+def test_a_start_that_shared_the_cores_is_planned_again(monkeypatch):
+    """Steps 5-15 at 1 step/s (another job on the cores), then 4 steps/s: the plan made at step 15 is a quarter of
+    what the run will reach; at REPLAN of the limit it is timed again from the rate since then."""
+    from slotctl.train import loop
+
+    now = [0.0]
+    monkeypatch.setattr(loop.time, "perf_counter", lambda: now[0])
+    cfg = LoopConfig(time_limit=10, steps=10**6)  # 600 s
+    clock = loop.Clock(cfg, loop.Dist(), start=0, planned=None, per_step=1)
+    done = 0
+    while now[0] < 0.1 * 600 + 1:
+        done += 1
+        now[0] += 1.0 if done <= 15 else 0.25
+        clock.tick(done)
+        if done == 15:
+            first = clock.planned
+    assert first == pytest.approx(15 + 585, rel=0.02)  # 1 step/s for the 585 s left
+    assert clock.planned == pytest.approx(done + 4 * (600 - now[0]), rel=0.02)  # 4 steps/s: timed again
+    again = clock.planned
+    for _ in range(100):
+        done += 1
+        now[0] += 0.25
+        clock.tick(done)
+    assert clock.planned == again  # once only
+
+
 def test_a_time_limited_run_plans_its_steps_and_resumes_on_the_same_plan(small_dataset, tmp_path):
     data = small_dataset[0]
     run = tmp_path / "run"

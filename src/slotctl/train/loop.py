@@ -122,6 +122,9 @@ def planned_steps(cfg: LoopConfig, done: int, elapsed: float, rate: float) -> in
 
 
 CALIBRATE = (5, 15)  # a time-limited run's step rate is timed from its 5th step to its 15th (after compilation)
+# and timed again once this share of the limit has passed, from the rate since CALIBRATE[1]: a start that shared
+# the cores (planned 4,395 steps of a run that made 8,605) no longer places the schedules at half their steps
+REPLAN = 0.1
 
 
 def _restart_if_stuck(task: Task, model: nn.Module, cfg: LoopConfig, init: dict, done: int, dist: Dist,
@@ -199,10 +202,12 @@ class Clock:
         self.cfg, self.dist, self.start, self.planned, self.per_step = cfg, dist, start, planned, per_step
         self.t0, self.elapsed, self.limit = time.perf_counter(), 0.0, cfg.time_limit * 60 if cfg.time_limit else None
         self.warm, self.calib_s = None, None  # (time, step) after 5 steps; seconds at CALIBRATE[0]
+        self.replan = None  # (step, seconds) at CALIBRATE[1] until the plan is timed again at REPLAN of the limit
 
-    def tick(self, done: int) -> bool:
+    def tick(self, done: int, origin: int = 0) -> bool:
         """After step `done`: the clock moves on; True when the time limit ends the run. A newly planned run's
-        planned steps are set here (self.planned)."""
+        planned steps are set here (self.planned), and set again at REPLAN of the limit, never so few that the
+        current initialisation (from step `origin`) is already past its check."""
         self.elapsed = _agreed_elapsed(time.perf_counter() - self.t0, self.dist)
         if done - self.start == 5:
             self.warm = (time.perf_counter(), done)
@@ -210,7 +215,14 @@ class Clock:
             self.calib_s = self.elapsed
         elif self.planned is None and done - self.start == CALIBRATE[1]:
             rate = (CALIBRATE[1] - CALIBRATE[0]) / max(self.elapsed - self.calib_s, 1e-6)
-            self.planned = planned_steps(self.cfg, done, self.elapsed, rate)
+            self.planned, self.replan = planned_steps(self.cfg, done, self.elapsed, rate), (done, self.elapsed)
+        elif self.replan is not None and self.elapsed >= REPLAN * self.limit:
+            rate = (done - self.replan[0]) / max(self.elapsed - self.replan[1], 1e-6)
+            since = done - origin  # the current initialisation's steps: its check, not yet run, must stay ahead
+            ahead = self.cfg.restart_after <= since < candidates.check_steps(self.cfg, self.planned)
+            floor = math.ceil((since + 1) / self.cfg.restart_check) if ahead else 0
+            self.planned = min(max(planned_steps(self.cfg, done, self.elapsed, rate), floor), self.cfg.steps)
+            self.replan = None
         return self.limit is not None and self.elapsed >= self.limit
 
     def rate(self, done: int) -> float | None:
@@ -330,8 +342,8 @@ def train(task: Task, cfg: LoopConfig, out: Path, progress=None, lineage: dict |
             grad_norm, logs = run.step(net, step, batch)
             done = step + 1
             planned = run.clock.planned
-            stop = run.clock.tick(done)
-            if planned is None and run.clock.planned is not None and hasattr(task, "plan"):
+            stop = run.clock.tick(done, run.init["origin"])
+            if planned != run.clock.planned and hasattr(task, "plan"):
                 task.plan(run.clock.planned)
                 run.say.planned(run.clock.planned, cfg.time_limit)
             run.periodic(done, grad_norm, logs, batch, stop)
