@@ -39,7 +39,8 @@ def depth_mse(pred: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """(p + z^2/2n -+ z sqrt(p(1 - p)/n + z^2/4n^2)) / (1 + z^2/n), p = k/n: the rate's 95 % interval, (0, 1) at n = 0."""
+    """(p + z^2/2n -+ z sqrt(p(1 - p)/n + z^2/4n^2)) / (1 + z^2/n), p = k/n: the rate's 95 % interval; (0, 1) at
+    n = 0."""
     if n <= 0:
         return 0.0, 1.0
     p, z2 = k / n, z * z

@@ -203,8 +203,8 @@ def print_sim(r: dict) -> None:
     def row(name: str, c: dict) -> None:
         lo, hi = c.get("success_ci95") or (None, None)  # a summary from before the intervals has none
         ci = "—" if lo is None else f"{100 * lo:.0f}-{100 * hi:.0f}"
-        t.add_row(name, f"{100 * c['success_rate']:.0f}", ci, f"{c['mean_final_error_cm']:.2f}", f"{c['mean_pushes']:.1f}",
-                  str(c["stopped"]))
+        t.add_row(name, f"{100 * c['success_rate']:.0f}", ci, f"{c['mean_final_error_cm']:.2f}",
+                  f"{c['mean_pushes']:.1f}", str(c["stopped"]))
 
     for c in r["compare"]:
         row(f"{MODEL_NAMES.get(c['model'], c['model'])} ({c['name']})", c)

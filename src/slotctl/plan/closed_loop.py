@@ -204,8 +204,8 @@ def _summary(trials: list[dict], max_steps: int) -> dict:
 def _budget_plot(path: Path, summaries: dict[str, dict]) -> None:
     from slotctl.viz import line_plot, save_png
 
-    bands = {name: ([100 * lo for lo, _ in s["success_by_budget_ci95"]], [100 * hi for _, hi in s["success_by_budget_ci95"]])
-             for name, s in summaries.items()}
+    bands = {name: ([100 * lo for lo, _ in s["success_by_budget_ci95"]],
+                    [100 * hi for _, hi in s["success_by_budget_ci95"]]) for name, s in summaries.items()}
     save_png(path, line_plot({name: [100 * v for v in s["success_by_budget"]] for name, s in summaries.items()},
                              xlabel="push budget (band: 95 % Wilson interval)", ylabel="success %", bands=bands))
 
@@ -269,7 +269,8 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
     goal_sampler = PushSampler(scene, pusher, directed=1.0)
     random_sampler = PushSampler(scene, pusher, directed=scene_meta.get("directed", 0.8))
     # the simulator has no gradient: an oracle beside --optimizer grad samples (cem)
-    oracle_cfg = replace(cfg, samples=tcfg.oracle_samples, optimizer="cem" if cfg.optimizer == "grad" else cfg.optimizer)
+    oracle_cfg = replace(cfg, samples=tcfg.oracle_samples,
+                         optimizer="cem" if cfg.optimizer == "grad" else cfg.optimizer)
     names = [m[0] for m in methods] + ["random"] * tcfg.random_baseline + ["oracle"] * tcfg.oracle
     if len(set(names)) < len(names):
         raise ValueError("two methods share a name (run-directory names, random, oracle); give distinct run "
