@@ -159,25 +159,25 @@ def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = Non
     if proposals is not None and len(proposals):
         m = min(len(proposals), n // 2)
         x[1:1 + m, 0] = proposals[torch.randperm(len(proposals), generator=g)[:m]]  # the mean stays first
-    x = x.to(device).requires_grad_(True)
-    opt = torch.optim.Adam([x], lr=GRAD_LR)
+    x = x.to(device)
+    m, v = torch.zeros_like(x), torch.zeros_like(x)  # Adam's moments, by hand: torch.optim loads the compiler stack
     best, best_cost, history = None, float("inf"), []
     for step in range(cfg.iters * GRAD_STEPS + 1):
         with torch.enable_grad():
-            cost = cost_fn(x).float()
-            grad, = torch.autograd.grad(cost.sum(), x)
-        ok = feasible(x.detach().cpu(), ws, cfg.min_length, cfg.max_length).all(-1)
+            xg = x.detach().requires_grad_(True)
+            cost = cost_fn(xg).float()
+            grad, = torch.autograd.grad(cost.sum(), xg)
+        ok = feasible(x.cpu(), ws, cfg.min_length, cfg.max_length).all(-1)
         c = torch.where(ok, cost.detach().cpu(), torch.full_like(ok, float("inf"), dtype=torch.float32))
         i = int(c.argmin())
         if c[i] < best_cost:
-            best, best_cost = x.detach()[i].cpu().clone(), float(c[i])
+            best, best_cost = x[i].cpu().clone(), float(c[i])
         if step % GRAD_STEPS == GRAD_STEPS - 1:
             history.append(best_cost)
-        opt.zero_grad(set_to_none=True)
-        x.grad = grad
-        opt.step()
-        with torch.no_grad():
-            x.clamp_(0, 1)
+        m.mul_(0.9).add_(grad, alpha=0.1)
+        v.mul_(0.999).addcmul_(grad, grad, value=0.001)
+        t = step + 1
+        x = (x - GRAD_LR * (m / (1 - 0.9 ** t)) / ((v / (1 - 0.999 ** t)).sqrt() + 1e-8)).clamp(0, 1)
     if best is None:
         raise ValueError("no feasible push found: the workspace is empty in this image, or --horizon is too long")
     return {"actions": best, "cost": best_cost, "history": history}
