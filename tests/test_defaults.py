@@ -56,6 +56,8 @@ def test_cli_defaults_are_the_library_defaults(command):
             shown = _shard(shown)
         if name == "compare":
             shown = tuple(shown or ())
+        if name == "goal_pushes":  # a count or "all" on the command line: read as the library reads it
+            shown = TrialConfig(goal_pushes=shown).goal_pushes
         if name in lib:
             assert shown == lib[name], f"{command} --{name.replace('_', '-')} shows {shown!r}, the library {lib[name]!r}"
             compared += 1
