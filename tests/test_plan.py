@@ -26,21 +26,6 @@ def test_optimiser_finds_the_optimum_of_a_known_cost(optimizer):
     assert out["history"][-1] <= out["history"][0]
 
 
-def test_the_edge_cost_charges_only_centres_outside_the_workspace():
-    """--edge-weight: a slot whose centre lies past the workspace's edge costs its squared distance (in p's (-1, 1)
-    units), one inside costs nothing, for either orientation of the polygon."""
-    from slotctl.plan.mpc import outside
-
-    square = torch.tensor([[0.25, 0.25], [0.75, 0.25], [0.75, 0.75], [0.25, 0.75]])
-    pts = torch.tensor([[0.5, 0.5], [0.85, 0.5], [0.5, 0.1], [0.74, 0.26]])
-    for poly in (square, square.flip(0)):
-        assert outside(pts, poly).tolist() == pytest.approx([0.0, 0.1, 0.15, 0.0])
-    z = torch.zeros(3, 68)
-    z[:, -4:-2] = torch.tensor([[0.0, 0.0], [0.0, 0.7], [-0.8, 0.0]])  # p = [y, x]: centre, x = 0.85, y = 0.1
-    w = torch.tensor([1.0, 1.0, 0.0])  # the third slot (say the arm's) is not charged
-    assert float(SlotPlanner.edge_cost(z, square, w)) == pytest.approx((2 * 0.1) ** 2 / 2)
-
-
 def test_icems_coloured_noise_drifts_along_the_horizon():
     """1/f^2 noise: neighbouring pushes of a sequence move together (white noise: they do not), unit variance."""
     from slotctl.plan.mpc import coloured_noise
@@ -346,7 +331,6 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
         (["plan", gnn, "--sim", "--trials", "0"], "--trials"),
         (["plan", gnn, "--sim", "--goal-pushes", "most"], "--goal-pushes"),
         (["plan", gnn, "--sim", "--disturb", "-1"], "--disturb"),
-        (["plan", gnn, "--sim", "--edge-weight", "-1"], "--edge-weight"),
     ]
     for args, words in cases:
         proc = slotctl(*args, check=False)

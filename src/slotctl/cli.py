@@ -422,8 +422,6 @@ _COST = opt(PlanConfig.cost, group=PLANNER, help="frames: the distance of the ob
             "(slots without frames: slots); slots: L_slot over every slot but the arm's (the paper's).")
 _PROPOSALS = opt(PlanConfig.proposals, group=PLANNER_TUNING, help="Share of the first iteration's samples whose first "
                  "push is aimed at an object slot, from behind it toward its goal position (0: none).")
-_EDGE_WEIGHT = opt(PlanConfig.edge_weight, "--edge-weight", group=PLANNER_TUNING, help="With --cost frames: also "
-                   "charge object slots predicted outside the workspace, this times their squared distance past it.")
 _MAX_LENGTH = opt(PlanConfig.max_length, "--max-length", group=PLANNER_TUNING, help="Longest push (normalised): the "
                   "collection's pushes reach 0.33, and a model is not to be trusted beyond what it saw.")
 _ARM_SLOT = opt(PlanConfig.arm_slot, "--arm-slot", group=PLANNER_TUNING, help="Slot left out of the cost: auto (the "
@@ -465,7 +463,6 @@ def plan(
     optimizer: str = _OPTIMIZER,
     cost: str = _COST,
     proposals: float = _PROPOSALS,
-    edge_weight: float = _EDGE_WEIGHT,
     max_length: float = _MAX_LENGTH,
     arm_slot: str = _ARM_SLOT,
     device: str = _DEVICE,
@@ -502,7 +499,6 @@ def serve(
     optimizer: str = _OPTIMIZER,
     cost: str = _COST,
     proposals: float = _PROPOSALS,
-    edge_weight: float = _EDGE_WEIGHT,
     max_length: float = _MAX_LENGTH,
     arm_slot: str = _ARM_SLOT,
     seed: int = opt(PlanConfig.seed, group=PLANNER_TUNING, help="The planner's seed (the first push after a goal or a "

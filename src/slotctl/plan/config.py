@@ -21,7 +21,6 @@ class PlanConfig:
     arm_probes: int = 256  # auto: random pushes whose one-step predictions find the arm's slot
     cost: str = "frames"  # slots: L_slot over every slot but the arm's; frames: the object slots' centres p_i only
     proposals: float = 0.25  # share of the first iteration's samples whose first push is aimed at an object slot
-    edge_weight: float = 0.0  # frames cost: + this x the object slots' squared distance outside the workspace
     seed: int = 0
 
     def validate(self) -> None:
@@ -34,8 +33,6 @@ class PlanConfig:
             raise ValueError(f"elite fraction must be in (0, 1], got {self.elite_frac}")
         if self.cost not in ("slots", "frames"):
             raise ValueError(f"--cost must be slots or frames, got {self.cost!r}")
-        if self.edge_weight < 0:
-            raise ValueError(f"--edge-weight must be >= 0, got {self.edge_weight}")
         if not 0 <= self.proposals < 1:
             raise ValueError(f"--proposals must be in [0, 1), got {self.proposals}")
         if self.arm_slot not in ("auto", "none") and not self.arm_slot.isdigit():

@@ -23,16 +23,6 @@ def inside(points: torch.Tensor, polygon: torch.Tensor) -> torch.Tensor:
     return (cross >= 0).all(-1) | (cross <= 0).all(-1)
 
 
-def outside(points: torch.Tensor, polygon: torch.Tensor) -> torch.Tensor:
-    """How far points (..., 2) lie outside a convex polygon (P, 2), either orientation: the largest signed distance
-    past an edge's line, 0 inside (...)."""
-    a, b = polygon, polygon.roll(-1, dims=0)
-    n = torch.stack([b[:, 1] - a[:, 1], a[:, 0] - b[:, 0]], dim=-1)
-    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    n = n * torch.where(((polygon.mean(0) - a) * n).sum(-1, keepdim=True) > 0, -1.0, 1.0)  # outward
-    return ((points[..., None, :] - a) * n).sum(-1).max(-1).values.clamp_min(0)
-
-
 def feasible(actions: torch.Tensor, workspace: torch.Tensor | None, min_length: float,
              max_length: float = float("inf")) -> torch.Tensor:
     """Pushes (..., 4) whose both ends lie in the image and the workspace, min_length <= length <= max_length: bool
@@ -263,13 +253,6 @@ class SlotPlanner:
         """sum_i w_i |p_i - p^G_i|^2 / sum_i w_i over the slots' centres p = z[-4:-2]: (..., K, d) -> (...)."""
         return ((z[..., -4:-2].float() - z_goal[..., -4:-2]) ** 2).sum(dim=-1) @ w / w.sum()
 
-    @staticmethod
-    def edge_cost(z: torch.Tensor, workspace: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        """sum_i w_i |2 d_i|^2 / sum_i w_i, d_i how far slot i's centre lies outside the workspace (image units,
-        doubled to p's (-1, 1) scale): an object pushed past the edge is one no push can bring back."""
-        d = outside((z[..., -4:-2].float().flip(-1) + 1) / 2, workspace)
-        return (2 * d) ** 2 @ w / w.sum()
-
     def has_frames(self) -> bool:
         return self.world.has_frames
 
@@ -285,11 +268,7 @@ class SlotPlanner:
         if framed:  # object slots: not the arm's, not the background's, and object-sized
             objects = self.weights(z.shape[0], arm, background).cpu() * (object_radius(z.cpu()) <= 0.12)
         props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if cfg.proposals > 0 and objects is not None else None
-        cost = self.frame_cost if frames else self.slot_cost
-        if frames and cfg.edge_weight > 0 and self.workspace is not None:  # + the objects kept inside the workspace
-            ws, goal_cost = self.workspace.to(self.device), cost
-            cost = lambda p, g, w: goal_cost(p, g, w) + cfg.edge_weight * self.edge_cost(p, ws, w)  # noqa: E731
-        return {"arm": arm, "w": w, "cost": cost, "proposals": props}
+        return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props}
 
     def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """z_hat^{t+h} (N, K, d) from slots z (K, d) after each push sequence (N, h, 4): one batched rollout,
