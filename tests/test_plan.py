@@ -338,13 +338,12 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)
 
 
-@pytest.mark.parametrize("optimizer", ["grad", "icem"])
-def test_closed_loop_with_the_other_optimisers(dyn, optimizer):
-    """Each optimiser through the whole command, simulator and renderer loaded (torch.optim's compiler stack crashed
-    the process there: grad's Adam is written out)."""
+def test_closed_loop_with_the_gradient_optimiser(dyn):
+    """grad through the whole command, simulator and renderer loaded (torch.optim's compiler stack crashed the
+    process there: grad's Adam is written out); icem shares cem's path, tested on known costs."""
     out = slotctl_json("plan", dyn[0] / "gnn", "--sim", "--trials", "1", "--max-steps", "1", "--samples", "64",
-                       "--iters", "1", "--no-random", "--optimizer", optimizer)
-    assert out["plan"]["optimizer"] == optimizer and out["n_trials"] == 1
+                       "--iters", "1", "--no-random", "--optimizer", "grad")
+    assert out["plan"]["optimizer"] == "grad" and out["n_trials"] == 1
     assert out["trials"][0]["pushes"] == 1 or out["trials"][0]["stopped"]
 
 
