@@ -94,8 +94,8 @@ def line_plot(series: dict[str, list[float]], xlabel: str = "", ylabel: str = ""
     xlo = min(min(xs[n]) for n in series)
     xhi = max(max(xs[n]) for n in series)
     bands = bands or {}
-    top_of = {n: max([*v, *bands.get(n, ([], []))[1]]) for n, v in series.items()}
-    ymax = max(top_of.values()) * (1.15 + 0.1 * len(series)) or 1.0  # headroom for the legend
+    highest = max(max([*v, *bands.get(n, ((), ()))[1]]) for n, v in series.items())  # a band's high end counts too
+    ymax = highest * (1.15 + 0.1 * len(series)) or 1.0  # headroom for the legend
     x = lambda u: int(left + (u - xlo) / max(xhi - xlo, 1e-9) * (w - left - right))  # noqa: E731
     y = lambda v: int(h - bottom - v / ymax * (h - top - bottom))  # noqa: E731
     font, grey = cv2.FONT_HERSHEY_SIMPLEX, (90, 90, 90)

@@ -216,9 +216,7 @@ def _error_plot(path: Path, trials: list[dict], most: int = 8) -> None:
 
     series, xs = {}, {}
     for i, t in enumerate(trials[:most]):
-        pts = [(0, t["errors_cm"][0])]
-        for n, e in enumerate(t["errors_cm"][1:], start=1):
-            pts.append((n, e))
+        pts = list(enumerate(t["errors_cm"]))  # (pushes so far, error)
         for d in t["disturbances"]:  # after the point of its push
             at = max(j for j, (x, _) in enumerate(pts) if x <= d["after_push"])
             pts.insert(at + 1, (d["after_push"], d["error_cm"]))

@@ -59,7 +59,7 @@ def draw(mean: torch.Tensor, std: torch.Tensor, n: int, g: torch.Generator, work
     """n sequences (n, h, 4) from N(mean, std) (coloured along the horizon with beta) clamped to the image, feasible
     ones first (drawn OVERSAMPLE x n and the first feasible n kept, in draw order), and which are feasible (n,);
     the current mean is the first one."""
-    x = (mean + std * coloured_noise(OVERSAMPLE * n, *mean.shape[:1], beta, g)).clamp(0, 1)
+    x = (mean + std * coloured_noise(OVERSAMPLE * n, mean.shape[0], beta, g)).clamp(0, 1)
     x[0] = mean.clamp(0, 1)  # keep the current mean among the candidates
     ok = feasible(x, workspace, min_length, max_length).all(-1)
     keep = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.argsort((~ok[1:]).to(torch.int8), stable=True)])[:n]
@@ -161,12 +161,11 @@ def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = Non
         x[1:1 + m, 0] = proposals[torch.randperm(len(proposals), generator=g)[:m]]  # the mean stays first
     x = x.to(device)
     m, v = torch.zeros_like(x), torch.zeros_like(x)  # Adam's moments, by hand: torch.optim loads the compiler stack
-    best, best_cost, history = None, float("inf"), []
-    for step in range(cfg.iters * GRAD_STEPS + 1):
+    best, best_cost, history, last = None, float("inf"), [], cfg.iters * GRAD_STEPS
+    for step in range(last + 1):
         with torch.enable_grad():
-            xg = x.detach().requires_grad_(True)
+            xg = x.detach().requires_grad_(step < last)  # the last point is only scored
             cost = cost_fn(xg).float()
-            grad, = torch.autograd.grad(cost.sum(), xg)
         ok = feasible(x.cpu(), ws, cfg.min_length, cfg.max_length).all(-1)
         c = torch.where(ok, cost.detach().cpu(), torch.full_like(ok, float("inf"), dtype=torch.float32))
         i = int(c.argmin())
@@ -174,6 +173,9 @@ def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = Non
             best, best_cost = x[i].cpu().clone(), float(c[i])
         if step % GRAD_STEPS == GRAD_STEPS - 1:
             history.append(best_cost)
+        if step == last:
+            break
+        grad, = torch.autograd.grad(cost.sum(), xg)
         m.mul_(0.9).add_(grad, alpha=0.1)
         v.mul_(0.999).addcmul_(grad, grad, value=0.001)
         t = step + 1
