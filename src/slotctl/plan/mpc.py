@@ -166,6 +166,7 @@ def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = Non
         with torch.enable_grad():
             xg = x.detach().requires_grad_(step < last)  # the last point is only scored
             cost = cost_fn(xg).float()
+            total = cost.sum()  # in the grad-enabled block: the planner itself runs under no_grad
         ok = feasible(x.cpu(), ws, cfg.min_length, cfg.max_length).all(-1)
         c = torch.where(ok, cost.detach().cpu(), torch.full_like(ok, float("inf"), dtype=torch.float32))
         i = int(c.argmin())
@@ -175,7 +176,7 @@ def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = Non
             history.append(best_cost)
         if step == last:
             break
-        grad, = torch.autograd.grad(cost.sum(), xg)
+        grad, = torch.autograd.grad(total, xg)
         m.mul_(0.9).add_(grad, alpha=0.1)
         v.mul_(0.999).addcmul_(grad, grad, value=0.001)
         t = step + 1
