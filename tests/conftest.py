@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
@@ -14,13 +15,42 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 SMALL = ["--episodes", "2", "--steps", "3", "--size", "64"]
 
 
+IN_PROCESS = ("info",)  # commands that only read files: run here (in_process), without an interpreter start each
+
+
 def slotctl(*args: str, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
-    """Run the real command line in a subprocess; returns the completed process (stdout, stderr, returncode)."""
-    proc = subprocess.run([sys.executable, "-m", "slotctl", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
+    """Run the real command line in a subprocess (IN_PROCESS commands in this one); returns the completed process
+    (stdout, stderr, returncode)."""
+    if args and str(args[0]) in IN_PROCESS:
+        proc = in_process(*args)
+    else:
+        proc = subprocess.run([sys.executable, "-m", "slotctl", *map(str, args)], capture_output=True, text=True,
+                              timeout=timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"slotctl {' '.join(map(str, args))} exited {proc.returncode}:\n{proc.stderr}")
     return proc
+
+
+def in_process(*args: str) -> subprocess.CompletedProcess:
+    """Run the real command line's main() in this process and return what a subprocess would (returncode, stdout,
+    stderr): for refusals, which end before any work, and for IN_PROCESS commands, so a loop of them costs no
+    interpreter start each. A test of refusals keeps one case through a real subprocess (`slotctl`), the exit code
+    as a shell sees it."""
+    from contextlib import redirect_stderr, redirect_stdout
+
+    from slotctl.cli import main
+
+    out, err, argv = io.StringIO(), io.StringIO(), sys.argv
+    sys.argv = ["slotctl", *map(str, args)]
+    try:
+        with redirect_stdout(out), redirect_stderr(err):
+            main()
+        rc = 0
+    except SystemExit as exc:
+        rc = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    finally:
+        sys.argv = argv
+    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
 
 
 def sigterm_once_logging(*args, run: Path) -> subprocess.CompletedProcess:

@@ -12,7 +12,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import slotctl, slotctl_json
+from conftest import in_process, slotctl, slotctl_json
 from slotctl.models.config import ForwGNNConfig, KINetConfig
 from slotctl.models.forwgnn import ForwGNN
 from slotctl.models.keypoints import KINet, transported
@@ -221,7 +221,7 @@ def test_bad_baseline_input_is_refused(baselines, dyn, trained, small_dataset, t
           tmp_path / "r"], "ground truth"),
         (["plan", root / "forwgnn", "--image", tmp_path / "ok.png", "--goal", tmp_path / "ok.png"], "ForwGNN"),
     ]
-    for args, words in cases:
-        proc = slotctl(*args, check=False)
+    for i, (args, words) in enumerate(cases):
+        proc = in_process(*args) if i else slotctl(*args, check=False)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)

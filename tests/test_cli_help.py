@@ -9,7 +9,7 @@ import typer
 from slotctl.cli import app
 from slotctl.train.config import INHERITED, PARENT, inherit, inherited_help
 
-from conftest import slotctl
+from conftest import in_process, slotctl
 
 RETIRED = {"train-transport": ["--transport-variant", "refine", "--max-gap", "3"], "plan": ["--clear-start"]}
 
@@ -37,13 +37,15 @@ def test_help_shows_the_groups_and_keeps_brackets():
 @pytest.mark.parametrize("command", sorted(RETIRED))
 def test_retired_options_are_refused(command, tmp_path):
     words = RETIRED[command]
+    helped = in_process(command, "--help").stdout
     for i, word in enumerate(words):
         if not word.startswith("--"):
             continue
         value = [words[i + 1]] if i + 1 < len(words) and not words[i + 1].startswith("--") else []
-        proc = slotctl(command, tmp_path / "x", word, *value, check=False)
+        args = (command, tmp_path / "x", word, *value)
+        proc = in_process(*args) if i else slotctl(*args, check=False)
         assert proc.returncode == 2 and "No such option" in proc.stderr, (word, proc.stderr)
-        assert word not in slotctl(command, "--help").stdout
+        assert word not in helped
 
 
 def test_every_device_default_is_auto():

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import SMALL, slotctl, slotctl_json
+from conftest import SMALL, in_process, slotctl, slotctl_json
 from slotctl.episodes import Dataset
 
 ARRAYS = ["images", "actions", "masks", "object_pos", "object_quat", "eef_pos"]
@@ -188,8 +188,8 @@ def test_bad_input_exit_2_and_nothing_overwritten(small_dataset, tmp_path):
         ["--out", path, "--resume", "--retract"],  # a flag the dataset's scene attribute does not hold
         ["--out", tmp_path / "x.h5", "--episodes", "many"],
     ]
-    for args in cases:
-        proc = slotctl("collect", *args, check=False)
+    for i, args in enumerate(cases):
+        proc = in_process("collect", *args) if i else slotctl("collect", *args, check=False)
         assert proc.returncode == 2, (args, proc.stderr)
         lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("error:"), (args, proc.stderr)

@@ -10,7 +10,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import SMALL, sigterm_once_logging, slotctl, slotctl_json
+from conftest import SMALL, in_process, sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint
 from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import SlotGNN, SlotMLP, build
@@ -149,11 +149,11 @@ def test_slot_cache_is_invalidated_when_its_inputs_change(trained, small_dataset
     assert other["slot_cache"]["hit"] is False and other["slot_cache"]["path"] != grown["slot_cache"]["path"]
     bad = slotctl("train-gnn", data, "--transport", t2, "--out", tmp_path / "b", "--resume", *common, check=False)
     assert bad.returncode == 2 and "trained on transport" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
-    changed = slotctl("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", "--resume", *common,
-                      "--image-weight", "0.5", check=False)
+    changed = in_process("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", "--resume", *common,
+                         "--image-weight", "0.5")
     assert changed.returncode == 2 and "--image-weight" in changed.stderr
-    changed = slotctl("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", "--resume", *common,
-                      "--frame-weight", "5", check=False)
+    changed = in_process("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", "--resume", *common,
+                         "--frame-weight", "5")
     assert changed.returncode == 2 and "--frame-weight" in changed.stderr
 
 
@@ -206,10 +206,10 @@ def test_bad_rollout_and_training_input_is_refused(dyn, trained, small_dataset, 
         (["train-gnn", small_dataset[0], "--transport", trained[0], "--out", tmp_path / "x", "--model", "rnn"], "gnn or mlp"),
         (["train-gnn", small_dataset[0], "--transport", trained[0], "--out", root / "gnn"], "--resume"),
     ]
-    for args, words in cases:
+    for i, (args, words) in enumerate(cases):
         if args[0] == "--out":  # rollout's --out goes after the command name
             args = [args[2], *args[:2], *args[3:]]
-        proc = slotctl(*args, check=False)
+        proc = in_process(*args) if i else slotctl(*args, check=False)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)
 
@@ -369,13 +369,13 @@ def test_slotgnn_gets_the_push_in_each_slots_frame_by_default(dyn):
 def test_sigterm_saves_the_dynamics_step_and_resumes(dyn, trained, small_dataset, tmp_path):
     """train-gnn under a cluster's time limit: SIGTERM saves the step it is at, exit 143, --resume finishes it."""
     run = tmp_path / "gnn"
-    args = ["train-gnn", small_dataset[0], "--transport", trained[0], "--out", run, "--steps", "400", "--batch", "8",
+    args = ["train-gnn", small_dataset[0], "--transport", trained[0], "--out", run, "--steps", "120", "--batch", "8",
             "--ckpt-every", "1000", "--cache-dir", dyn[1]]
     proc = sigterm_once_logging(*args, run=run)
     assert proc.returncode == 143 and "--resume" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-    assert 25 <= checkpoint.load(run).meta["step"] < 400
+    assert 25 <= checkpoint.load(run).meta["step"] < 120  # stopped soon after step 25's log line
     slotctl(*args, "--resume")
-    assert checkpoint.load(run).meta["step"] == 400
+    assert checkpoint.load(run).meta["step"] == 120
 
 
 def test_translate_moves_every_slot_and_the_push_together():

@@ -7,7 +7,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import slotctl, slotctl_json
+from conftest import in_process, slotctl, slotctl_json
 from slotctl.models.config import DynamicsConfig, TransportConfig
 from slotctl.models.dynamics import WorldModel
 from slotctl.models.transport import SlotTransport
@@ -332,8 +332,8 @@ def test_bad_plan_input_is_refused(dyn, trained, tmp_path):
         (["plan", gnn, "--sim", "--goal-pushes", "most"], "--goal-pushes"),
         (["plan", gnn, "--sim", "--disturb", "-1"], "--disturb"),
     ]
-    for args, words in cases:
-        proc = slotctl(*args, check=False)
+    for i, (args, words) in enumerate(cases):
+        proc = in_process(*args) if i else slotctl(*args, check=False)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], (args, proc.stderr)
 

@@ -11,7 +11,7 @@ import sys
 import pytest
 import torch
 
-from conftest import slotctl
+from conftest import in_process, slotctl
 from slotctl import checkpoint, precision
 from slotctl.train.config import SCHEDULES, LoopConfig
 from slotctl.train.loop import lr_factor, planned_steps
@@ -77,7 +77,8 @@ def test_bad_precision_is_refused_with_one_line(trained, small_dataset, dyn, tmp
     for args in (["evaluate", trained[0], data], ["rollout", gnn, "--data", data, "--out", tmp_path / "r"],
                  ["plan", gnn, "--sim", "--trials", "1"],
                  ["train-gnn", data, "--transport", trained[0], "--out", tmp_path / "g"]):
-        proc = slotctl(*args, "--precision", "half", check=False)
+        args = [*args, "--precision", "half"]
+        proc = slotctl(*args, check=False) if args[0] == "evaluate" else in_process(*args)
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, (args, proc.stderr)
         assert "--precision must be auto, bf16 or fp32" in proc.stderr
 

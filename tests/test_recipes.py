@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import slotctl, slotctl_json
+from conftest import in_process, slotctl, slotctl_json
 from slotctl import checkpoint, metrics
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport
@@ -78,7 +78,7 @@ def test_locatello_recipe_trains_round_trips_and_evaluates(small_dataset, tmp_pa
     for bad, says in ((["--slot-frames"], "slot-frames False"), (["--key-fade", "0.1"], "key-fade 0.0"),
                       (["--recipe", "bogus"], "--recipe must be")):
         args = ["train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "1"]
-        proc = slotctl(*args, *(["--recipe", "locatello2020"] if bad[0] != "--recipe" else []), *bad, check=False)
+        proc = in_process(*args, *(["--recipe", "locatello2020"] if bad[0] != "--recipe" else []), *bad)
         assert proc.returncode == 2 and says in proc.stderr, proc.stderr
 
 

@@ -12,7 +12,7 @@ import sys
 import pytest
 import torch
 
-from conftest import sigterm_once_logging, slotctl, slotctl_json
+from conftest import in_process, sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
@@ -296,8 +296,7 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     for changed in (["--transport-warmup", "0.1"], ["--key-fade", "0.1"], ["--cue-delay", "0.2"], ["--lr", "0.01"],
                     ["--batch", "2"], ["--flip"], ["--dec-upsamples", "1"], ["--no-slot-frames"], ["--no-bilevel"]):
         args = ["--batch", "4", *FAST[2:], *changed]  # FAST with the changed flag last (it wins)
-        proc = slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args,
-                       check=False)
+        proc = in_process("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *args)
         flag = changed[0].replace("--no-", "--")  # the error names --slot-frames for --no-slot-frames (and --bilevel)
         assert proc.returncode == 2 and flag in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     # without --transport-warmup/--key-fade the resumed run keeps its own (2 steps), not the default
@@ -316,15 +315,15 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
 def test_sigterm_saves_the_current_step_and_resumes_to_the_same_weights(small_dataset, tmp_path):
     """A cluster's time limit sends SIGTERM: the run saves the step it is at (no --ckpt-every checkpoint reached),
     exits 143, and --resume ends on the weights of an uninterrupted run."""
-    data, args = small_dataset[0], ["--steps", "150", *FAST]  # FAST checkpoints every 1,000 steps: none on the way
+    data, args = small_dataset[0], ["--steps", "60", *FAST]  # FAST checkpoints every 1,000 steps: none on the way
     run = tmp_path / "term"
-    proc = sigterm_once_logging("train-transport", data, "--out", run, *args, run=run)
+    proc = sigterm_once_logging("train-transport", data, "--out", run, *args, run=run)  # after step 25's log line
     assert proc.returncode == 143 and "--resume" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-    assert 25 <= checkpoint.load(run).meta["step"] < 150
+    assert 25 <= checkpoint.load(run).meta["step"] < 60
     slotctl("train-transport", data, "--out", run, "--resume", *args)
     slotctl("train-transport", data, "--out", tmp_path / "full", *args)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(run)
-    assert a.meta["step"] == b.meta["step"] == 150
+    assert a.meta["step"] == b.meta["step"] == 60
     for k in a.model:  # up to float rounding, as in the resume test above
         assert torch.allclose(a.model[k], b.model[k], rtol=1e-6, atol=1e-9), k
 
@@ -451,8 +450,9 @@ def test_bad_checkpoints_are_refused(trained, small_dataset, tmp_path):
     cases["pickle"] = tmp_path / "evil.pt"
     with open(cases["pickle"], "wb") as fh:
         pickle.dump({"meta": "{}", "model": _Evil(), "state": {}}, fh)
-    for name, path in cases.items():
-        proc = slotctl("evaluate", path, small_dataset[0], check=False)
+    for name, path in cases.items():  # the pickle through a real process: nothing of it could run in the tests' own
+        args = ("evaluate", path, small_dataset[0])
+        proc = slotctl(*args, check=False) if name == "pickle" else in_process(*args)
         assert proc.returncode == 2, (name, proc.stderr)
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in proc.stderr, (name, lines)
@@ -487,8 +487,9 @@ def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
                  ["--transport-warmup", "-1"], ["--key-fade", "0.6"], ["--decay", "1.5"], ["--restarts", "-1"],
                  ["--restart-check", "0"], ["--restart-after", "0"], ["--candidates", "0"], ["--warmup", "300"], ["--dec-upsamples", "4"], ["--precision", "fp16"]):
-        proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "x", *args, check=False)
+        proc = in_process("train-transport", small_dataset[0], "--out", tmp_path / "x", *args)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x" / "latest").exists(), proc.stderr
     proc = slotctl("train-transport", tmp_path / "missing.h5", "--out", tmp_path / "x", check=False)
     assert proc.returncode == 2 and "no such file" in proc.stderr
 
@@ -509,7 +510,6 @@ def test_eval_data_logs_a_held_out_learning_curve(small_dataset, tmp_path):
         assert all(0 <= r[f"eval_iou_{name}"] <= 1 for name in legend.values())
     for bad, says in ((["--eval-data", tmp_path / "none.h5", "--eval-every", "2"], "none.h5"),
                       (["--eval-data", held_out], "--eval-every")):
-        proc = slotctl("train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "2", *FAST, *bad,
-                       check=False)
+        proc = in_process("train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "2", *FAST, *bad)
         assert proc.returncode == 2 and says in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
         assert not (tmp_path / "bad" / "latest").exists()

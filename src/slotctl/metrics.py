@@ -24,7 +24,6 @@ from itertools import permutations
 
 import numpy as np
 import torch
-from scipy.optimize import linear_sum_assignment
 
 from slotctl.models.depth import DEPTH_SCALE, depth_target  # noqa: F401 (depth_mse's target, re-exported)
 
@@ -90,6 +89,8 @@ def best_assignment(score: np.ndarray, present: np.ndarray) -> np.ndarray:
         total = s[:, maps, np.arange(e)].sum(-1)  # (N, P)
         out[:] = maps[total.argmax(1)]
         return out
+    from scipy.optimize import linear_sum_assignment  # here: scipy's import is a second of every command's start
+
     for i in range(n):  # many slots and entities, or fewer slots than entities: Hungarian per problem
         s = np.where(present[i][None, :], score[i], 0.0)
         rows, cols = linear_sum_assignment(-s)
