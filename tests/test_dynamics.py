@@ -35,10 +35,11 @@ GATED = dict(gate=True, frame_dim=4)
 
 
 PUSH_FRAME = dict(push_frame=True)
+SUBSTEPS = dict(substeps=3)
 
 
 @pytest.mark.parametrize("rounds,action_frame,gate", [(1, False, {}), (2, False, {}), (1, True, {}), (1, True, GATED),
-                                                      (1, True, PUSH_FRAME)])
+                                                      (1, True, PUSH_FRAME), (1, True, SUBSTEPS)])
 def test_slotgnn_is_permutation_equivariant(rounds, action_frame, gate):
     torch.manual_seed(0)
     net = _untrained(SlotGNN(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds,
@@ -48,6 +49,20 @@ def test_slotgnn_is_permutation_equivariant(rounds, action_frame, gate):
     out, out_perm = net(z, a), net(z[:, perm], a)
     assert out.shape == z.shape and not torch.allclose(out, z, atol=1e-3)
     assert torch.allclose(out[:, perm], out_perm, atol=1e-5)
+
+
+def test_substeps_apply_the_push_piece_by_piece_along_its_path():
+    """--substeps 2: one graph step on the push's first half, then one on its second half, from where the first
+    left the slots; the same weights at substeps 1 are a single step on the whole push."""
+    torch.manual_seed(0)
+    net = _untrained(SlotGNN(DynamicsConfig(num_slots=4, slot_dim=12, hidden=16, action_frame=True, substeps=2)))
+    z, a = _inputs(k=4, d=12)
+    mid = (a[:, :2] + a[:, 2:]) / 2
+    want = net.step(net.step(z, torch.cat([a[:, :2], mid], -1)), torch.cat([mid, a[:, 2:]], -1))
+    assert torch.allclose(net(z, a), want, atol=1e-6)
+    assert not torch.allclose(net(z, a), net.step(z, a), atol=1e-4)
+    with pytest.raises(ValueError, match="--substeps"):
+        DynamicsConfig(num_slots=4, slot_dim=12, model="mlp", substeps=2).validate()
 
 
 def test_slotmlp_shapes_and_is_not_equivariant():

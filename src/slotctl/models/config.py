@@ -116,6 +116,7 @@ class DynamicsConfig:
     push_frame: bool = False  # gnn (with action_frame): that relative push, and the predicted move of p, in the push's axes
     gate: bool = False  # gnn: z^{t+1} = z^t + g Delta z, a gate g in (0, 1) per slot for its appearance and its frame
     frame_dim: int = 0  # the entries at the end of z that are its frame [p, s] (4 for slots with frames), gated apart
+    substeps: int = 1  # gnn: a push applied as this many equal sub-pushes along its segment, one graph step each
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -131,6 +132,8 @@ class DynamicsConfig:
             raise ValueError("--push-frame needs --action-frame (the push relative to each slot's centre)")
         if self.gate and self.model != "gnn":
             raise ValueError("--gate is for --model gnn (SlotMLP has no per-slot update to gate)")
+        if self.substeps < 1 or (self.substeps > 1 and self.model != "gnn"):
+            raise ValueError(f"--substeps must be at least 1 (above 1 for --model gnn), got {self.substeps}")
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,19 @@ class SlotGNN(nn.Module):
         self.register_buffer("recv", torch.arange(k).repeat_interleave(k - 1), persistent=False)
 
     def forward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """z (B, K, d), a (B, 4) in [0, 1] -> z^{t+1} (B, K, d). Equivariant to any permutation of the slots."""
+        """z (B, K, d), a (B, 4) in [0, 1] -> z^{t+1} (B, K, d), with cfg.substeps M the push's segment cut into M
+        equal sub-pushes a^m = (x0 + m/M (x1 - x0), x0 + (m+1)/M (x1 - x0)), one `step` each: a local rule applied
+        along the pusher's path, as a physics integrator would. Equivariant to any permutation of the slots."""
+        m = self.cfg.substeps
+        if m == 1:
+            return self.step(z, a)
+        start, move = a[:, :2], (a[:, 2:] - a[:, :2]) / m
+        for i in range(m):  # sequential by nature, as a rollout's steps
+            z = self.step(z, torch.cat([start + i * move, start + (i + 1) * move], dim=-1))
+        return z
+
+    def step(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """One graph step: z (B, K, d), a (B, 4) in [0, 1] -> (B, K, d)."""
         b, k, d = z.shape
         h = self.cfg.hidden
         lin1, norm, lin2, lin3 = self.f_edge[0], self.f_edge[1], self.f_edge[3], self.f_edge[5]
@@ -107,7 +119,7 @@ class SlotGNN(nn.Module):
         return torch.cat([act, rel], dim=-1)
 
     def reference(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """The same function written as the paper states it, edge by edge (K x K, diagonal masked): for tests."""
+        """`step` written as the paper states it, edge by edge (K x K, diagonal masked): for tests."""
         b, k, d = z.shape
         act = self.push_features(z, a)
         n_i = lambda n: n.unsqueeze(2).expand(b, k, k, n.shape[-1])  # noqa: E731  sender i on dim 1

@@ -206,6 +206,7 @@ class DynamicsRun:
     action_frame: bool | None = None  # None: on for SlotGNN over slots that carry frames (the push in each one's frame)
     gate: bool = DynamicsConfig.gate  # SlotGNN: each slot's update times a learned gate (appearance and frame apart)
     push_frame: bool = DynamicsConfig.push_frame  # SlotGNN: the push and the centre's move in the push's own axes
+    substeps: int = DynamicsConfig.substeps  # SlotGNN: each push applied as this many sub-pushes, a graph step each
     rollout_steps: int = 2  # train through k-step rollouts fed their own predictions (1: the paper's single step)
     image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
     image_batch: int = 4  # the image MSE decodes only this many windows (x rollout_steps images) of a batch; 0: all
