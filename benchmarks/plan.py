@@ -5,9 +5,9 @@ SlotGNN, and where time goes (defaults: `slotctl plan`'s).
                               [--repeats 10] [--precision auto] [--json] [--save] [--name NAME]
 
 Uses a SlotGNN of train-gnn's defaults (K = 5 slots of 64 + 4 frame entries, hidden 128, the push in each slot's
-frame) with random weights: speed does not depend on the weights. `dynamics_ms` is the time spent in the batched
-dynamics rollouts (the arm's probes, then the feasible samples of each iteration: `rolled_per_plan` sequences in
-all); the rest of `replan_ms` is sampling, feasibility checks and the refit.
+frame, --substeps sub-pushes a push) with random weights: speed does not depend on the weights. `dynamics_ms` is the
+time spent in the batched dynamics rollouts (the arm's probes, then the feasible samples of each iteration:
+`rolled_per_plan` sequences in all); the rest of `replan_ms` is sampling, feasibility checks and the refit.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from slotctl.models.dynamics import WorldModel
 from slotctl.models.transport import SlotTransport
 from slotctl.plan.config import PlanConfig
 from slotctl.plan.mpc import SlotPlanner
+from slotctl.train.config import DynamicsRun
 
 
 def main() -> None:
@@ -35,6 +36,7 @@ def main() -> None:
     ap.add_argument("--optimizer", default=PlanConfig.optimizer, help="cem, mppi or grad, as plan --optimizer")
     ap.add_argument("--model", default="gnn")
     ap.add_argument("--rounds", type=int, default=DynamicsConfig.rounds)
+    ap.add_argument("--substeps", type=int, default=None, help="SlotGNN's sub-pushes a push (train-gnn's default)")
     ap.add_argument("--cost", default=PlanConfig.cost)
     ap.add_argument("--proposals", type=float, default=PlanConfig.proposals)
     ap.add_argument("--repeats", type=int, default=10)
@@ -46,8 +48,10 @@ def main() -> None:
     precision.use(args.precision)
     torch.manual_seed(0)
     tcfg = TransportConfig()
+    substeps = DynamicsRun(data=None, transport=None, model=args.model, substeps=args.substeps).substeps_for()
     world = WorldModel(SlotTransport(tcfg), DynamicsConfig(num_slots=5, slot_dim=tcfg.z_dim, model=args.model,
-                                                           action_frame=args.model == "gnn", rounds=args.rounds))
+                                                           action_frame=args.model == "gnn", rounds=args.rounds,
+                                                           substeps=substeps))
     world.eval()
     ws = [[0.169, 0.311], [0.022, 0.806], [0.978, 0.806], [0.831, 0.311]]  # the default angled camera's workspace
     planner = SlotPlanner(world, PlanConfig(horizon=args.horizon, samples=args.samples, iters=args.iters,
@@ -73,7 +77,7 @@ def main() -> None:
         n.append(rolled[0])
     emit({"samples": args.samples, "horizon": args.horizon, "iters": args.iters, "optimizer": args.optimizer,
           "model": args.model,
-          "rounds": args.rounds,
+          "rounds": args.rounds, "substeps": substeps,
           "cost": args.cost, "proposals": args.proposals,
           "threads": torch.get_num_threads(), "replan_ms": round(statistics.median(total), 1),
           "dynamics_ms": round(statistics.median(dyn), 1),

@@ -379,6 +379,9 @@ def test_slotgnn_gets_the_push_in_each_slots_frame_by_default(dyn):
     run = DynamicsRun(data=Path("d.h5"), transport=Path("t"))
     assert run.action_frame_for(slot_frames=True) and not run.action_frame_for(slot_frames=False)
     assert not DynamicsRun(data=Path("d.h5"), transport=Path("t"), action_frame=False).action_frame_for(True)
+    # SlotGNN applies a push in DynamicsRun.SUBSTEPS pieces unless told; SlotMLP has no graph step to repeat
+    assert gnn["model"]["substeps"] == DynamicsRun.SUBSTEPS == 2 and mlp["model"]["substeps"] == 1
+    assert DynamicsRun(data=Path("d.h5"), transport=Path("t"), substeps=1).substeps_for() == 1
 
 
 def test_sigterm_saves_the_dynamics_step_and_resumes(dyn, trained, small_dataset, tmp_path):

@@ -321,8 +321,9 @@ def train_gnn(
                            "the push relative to each slot's centre is given along and across the push, and the "
                            "centre's predicted move is made in those axes, so a push learned in one direction "
                            "holds in every other."),
-    substeps: int = opt(DynamicsRun.substeps, group=MODEL, help="SlotGNN: apply each push as this many equal "
-                        "sub-pushes along its path, one graph step each (a local rule, integrated)."),
+    substeps: Optional[int] = opt(DynamicsRun.substeps, group=MODEL, show_default=False, help="SlotGNN: apply each "
+                                  "push as this many equal sub-pushes along its path, one graph step each (a local "
+                                  f"rule, integrated; default {DynamicsRun.SUBSTEPS} for SlotGNN, 1 for SlotMLP)."),
     keypoints: int = opt(DynamicsRun.keypoints, group=MODEL, help="kinet: keypoints K."),
     batch: int = opt(DYNAMICS_LOOP.batch, group=SCHEDULE, help="Windows per step."),
     lr: float = _LR,

@@ -206,7 +206,7 @@ class DynamicsRun:
     action_frame: bool | None = None  # None: on for SlotGNN over slots that carry frames (the push in each one's frame)
     gate: bool = DynamicsConfig.gate  # SlotGNN: each slot's update times a learned gate (appearance and frame apart)
     push_frame: bool = DynamicsConfig.push_frame  # SlotGNN: the push and the centre's move in the push's own axes
-    substeps: int = DynamicsConfig.substeps  # SlotGNN: each push applied as this many sub-pushes, a graph step each
+    substeps: int | None = None  # SlotGNN: each push applied as this many sub-pushes, a graph step each (None: SUBSTEPS)
     rollout_steps: int = 2  # train through k-step rollouts fed their own predictions (1: the paper's single step)
     image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
     image_batch: int = 4  # the image MSE decodes only this many windows (x rollout_steps images) of a batch; 0: all
@@ -222,6 +222,12 @@ class DynamicsRun:
 
     def loss_flags(self) -> dict:
         return {name: getattr(self, name) for name in self.LOSS}
+
+    SUBSTEPS = 2  # SlotGNN's default sub-pushes a push (docs/experiments.md, "A push in two halves"); SlotMLP: 1
+
+    def substeps_for(self) -> int:
+        """--substeps as given, else SUBSTEPS for SlotGNN and 1 for SlotMLP (it has no per-step graph to repeat)."""
+        return self.substeps if self.substeps is not None else self.SUBSTEPS if self.model == "gnn" else 1
 
     def action_frame_for(self, slot_frames: bool) -> bool:
         """--action-frame as given, else on for SlotGNN whenever the slots carry the centre it is taken from."""

@@ -164,7 +164,7 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
     tcfg = checkpoint.model_config(TransportConfig, parent)
     cfg = DynamicsConfig(num_slots=tcfg.num_slots, slot_dim=tcfg.z_dim, model=run.model, hidden=run.hidden,
                          rounds=run.rounds, action_frame=run.action_frame_for(tcfg.slot_frames), gate=run.gate,
-                         push_frame=run.push_frame, substeps=run.substeps,
+                         push_frame=run.push_frame, substeps=run.substeps_for(),
                          # the frame's entries of z, set only with the gate: an ungated run's config stays as it was
                          frame_dim=tcfg.z_dim - tcfg.slot_dim if run.gate else 0)
     cfg.validate()
