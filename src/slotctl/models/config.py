@@ -133,7 +133,7 @@ class DynamicsConfig:
         if self.gate and self.model != "gnn":
             raise ValueError("--gate is for --model gnn (SlotMLP has no per-slot update to gate)")
         if self.substeps < 1 or (self.substeps > 1 and self.model != "gnn"):
-            raise ValueError(f"--substeps must be at least 1 (above 1 for --model gnn), got {self.substeps}")
+            raise ValueError(f"--substeps must be at least 1, and above 1 only with --model gnn; got {self.substeps}")
 
 
 @dataclass(frozen=True)
