@@ -168,6 +168,27 @@ def test_shards_read_as_one_dataset(tmp_path):
     assert slotctl_json("info", folder)["episodes"] == 3
 
 
+def test_a_range_of_objects_draws_each_episodes_count_and_records_it(small_dataset, tmp_path):
+    """--objects 2-4: each episode holds 2 to 4 of the scene's 4 objects, records which (Dataset.present), and the
+    ones left out never appear in its masks; K's default counts the most (the scene's objects stay 4)."""
+    out = tmp_path / "range.h5"
+    slotctl("collect", "--out", out, "--episodes", 6, "--steps", 2, "--objects", "2-4", "--workers", 2)
+    ds = Dataset.open(out)
+    assert ds.meta["scene"]["objects"] == 4 and ds.meta["scene"]["min_objects"] == 2
+    counts = []
+    for ep in ds.episodes:
+        present = ds.present(ep)
+        counts.append(len(present))
+        assert 2 <= len(present) <= 4 and list(present) == sorted(set(present.tolist()))
+        seen = set(np.unique(ds.read(ep, "masks")).tolist())
+        assert seen & {k + 2 for k in range(4)} <= {k + 2 for k in present}, (present, seen)
+        assert {k + 2 for k in present} <= set(np.unique(ds.read(ep, "masks", 0)).tolist())
+    assert len(set(counts)) > 1, counts  # the count varies from episode to episode
+    assert slotctl_json("info", out)["objects_per_episode"] == [2, 4]
+    fixed = Dataset.open(small_dataset[0])  # a fixed count writes no `present`: every object is on the table
+    assert all(list(fixed.present(ep)) == [0, 1, 2] for ep in fixed.episodes)
+
+
 def test_bad_input_exit_2_and_nothing_overwritten(small_dataset, tmp_path):
     path, _ = small_dataset
     before = path.read_bytes()
@@ -178,6 +199,10 @@ def test_bad_input_exit_2_and_nothing_overwritten(small_dataset, tmp_path):
         ["--out", tmp_path / "x.h5", "--steps", "0"],
         ["--out", tmp_path / "x.h5", "--object-set", "furniture"],
         ["--out", tmp_path / "x.h5", "--objects", "9"],
+        ["--out", tmp_path / "x.h5", "--objects", "5-2"],  # a range runs backwards
+        ["--out", tmp_path / "x.h5", "--objects", "0-3"],
+        ["--out", tmp_path / "x.h5", "--objects", "2-9"],
+        ["--out", tmp_path / "x.h5", "--objects", "two"],
         ["--out", tmp_path / "x.h5", "--camera", "side"],
         ["--out", tmp_path / "x.h5", "--size", "16"],
         ["--out", tmp_path / "x.h5", "--shard", "3/2"],

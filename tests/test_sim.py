@@ -82,7 +82,7 @@ def test_projection_matches_the_renderer(world):
 
 def test_every_visible_object_is_in_its_mask(world):
     scene, pusher = world
-    arrays = run_episode(scene, pusher, PushSampler(scene, pusher), seed=11, steps=3)
+    arrays, _ = run_episode(scene, pusher, PushSampler(scene, pusher), seed=11, steps=3)
     masks = arrays["masks"]
     assert set(np.unique(masks)) <= {0, 1, 2, 3, 4}
     assert (masks == 0).mean() > 0.5  # table and background dominate
@@ -108,7 +108,7 @@ def test_robot_mask_is_the_arm_not_its_fixed_mount(world):
 def test_other_scenes_render(cfg):
     scene = Scene(cfg)
     pusher = Pusher(scene)
-    arrays = run_episode(scene, pusher, PushSampler(scene, pusher), seed=2, steps=1)
+    arrays, _ = run_episode(scene, pusher, PushSampler(scene, pusher), seed=2, steps=1)
     ids = set(np.unique(arrays["masks"]).tolist())
     assert ids <= set(range(cfg.objects + 2)) and len(ids & set(range(2, cfg.objects + 2))) >= 1
     scene.close()
@@ -118,7 +118,7 @@ def test_retract_leaves_the_arm_out_of_view_after_each_push():
     """--retract: the pushes still move objects, and every recorded frame shows them without the robot."""
     scene = Scene(SceneConfig(objects=3, camera="top"))
     pusher = Pusher(scene, PushParams(retract=True))
-    arrays = run_episode(scene, pusher, PushSampler(scene, pusher, directed=1.0), seed=4, steps=3)
+    arrays, _ = run_episode(scene, pusher, PushSampler(scene, pusher, directed=1.0), seed=4, steps=3)
     assert not (arrays["masks"] == 1).any()
     assert set(np.unique(arrays["masks"][0]).tolist()) == {0, 2, 3, 4}  # the table and all three objects
     moved = np.linalg.norm(arrays["object_pos"][1:, :, :2] - arrays["object_pos"][:-1, :, :2], axis=-1).max(1)

@@ -51,6 +51,18 @@ def _shard(text: str) -> tuple[int, int]:
     return i, n
 
 
+def _objects(text: str) -> tuple[int, int]:
+    """--objects N or A-B: the fewest and most objects an episode holds."""
+    try:
+        lo, _, hi = text.partition("-")
+        lo, hi = int(lo), int(hi or lo)
+    except ValueError:
+        raise ValueError(f"--objects must be a count N or a range A-B (for example 2-5), got {text!r}")
+    if lo > hi:
+        raise ValueError(f"--objects range {text!r} runs backwards: write the fewer first (for example 2-5)")
+    return lo, hi
+
+
 # Help groups, in the order `--help` shows them: what a user needs first, tuning knobs and ablations last.
 DATA, BUDGET, MODEL, SCHEDULE, LOSS, ABLATIONS, TUNING, HARDWARE = (
     "Data and output", "Budget", "Model", "Schedule", "Loss", "Ablations (the paper's and ours)", "Tuning",
@@ -117,7 +129,8 @@ def collect(
     resume: bool = opt(CollectConfig.resume, group=DATA, help="Continue an interrupted or smaller dataset at --out."),
     overwrite: bool = opt(CollectConfig.overwrite, group=DATA, help="Replace an existing dataset at --out."),
     json_out: bool = _JSON,
-    objects: int = opt(CollectConfig.objects, group=SCENE, help="Objects on the table (1 to 6)."),
+    objects: str = opt(str(CollectConfig.objects), group=SCENE, help="Objects on the table (1 to 6), or a range A-B: "
+                       "each episode then draws how many, and which, from its seed (the rest wait off camera)."),
     object_set: str = opt(CollectConfig.object_set, group=SCENE,
                           help="primitives (coloured boxes/cylinders) or household."),
     camera: str = opt(CollectConfig.camera, group=SCENE, help="angled (oblique, the paper's dynamics view) or top."),
@@ -135,7 +148,9 @@ def collect(
 
         progress = EpisodeProgress("collect")
         try:
-            result = run(from_flags(CollectConfig, {**flags, "shard": _shard(shard)}), progress)
+            fewest, most = _objects(objects)
+            result = run(from_flags(CollectConfig, {**flags, "shard": _shard(shard), "objects": most,
+                                                    "min_objects": fewest if fewest < most else None}), progress)
         finally:
             progress.stop()
         err.print(f"[green]collected[/] {result['episodes']} episodes ({result['new_episodes']} new, "

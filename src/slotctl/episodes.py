@@ -114,8 +114,9 @@ def _write_episode(g: h5py.Group, index: int, arrays: dict[str, np.ndarray], att
 def write_part(path: Path, index: int, arrays: dict[str, np.ndarray], attrs: dict) -> None:
     """Write one finished episode as a self-contained part file (atomic)."""
     with _atomic_h5(path) as f:
+        extra = {"present": np.asarray(attrs["present"], dtype=np.int64)} if "present" in attrs else {}
         _write_episode(f.create_group(f"data/{demo_key(index)}"), index, arrays,
-                       {"seed": attrs["seed"], "object_names": json.dumps(attrs["object_names"])})
+                       {"seed": attrs["seed"], "object_names": json.dumps(attrs["object_names"]), **extra})
 
 
 def write_index(path: Path, meta: dict, sources: dict[int, Path]) -> None:
@@ -296,6 +297,14 @@ class Dataset:
         """Number of pushes T (the episode has T + 1 frames)."""
         return int(self._group(ep)["actions"].shape[0])
 
+    def present(self, ep: Episode) -> np.ndarray:
+        """Indices of the scene's objects on the table in this episode (`present`, written by a range of
+        --objects; every object where it is absent). The others rest off camera: their ids never appear in masks."""
+        g = self._group(ep)
+        if "present" in g.attrs:
+            return np.asarray(g.attrs["present"], dtype=np.int64)
+        return np.arange(int(self.meta["scene"]["objects"]))
+
     def split(self, name: str) -> list[Episode]:
         if name == "all":
             return list(self.episodes)
@@ -363,6 +372,7 @@ def summary(path: str | os.PathLike) -> dict:
         "objects": ds.meta["legend"], "object_set": scene["object_set"], "camera": scene["camera"],
         "image_size": scene["size"], "seed": scene["seed"], "directed": scene["directed"],
         "retract": bool(scene.get("retract", False)), "shard": ds.meta.get("shard"),
+        "objects_per_episode": [scene.get("min_objects", scene["objects"]), scene["objects"]],
         "ground_truth": ds.has_ground_truth, "robot_mask": ds.has("robot_mask"),
         "depth": ds.has("depth"), "source": ds.meta.get("source"),
         "versions": ds.meta.get("versions"), "size_bytes": on_disk,

@@ -28,7 +28,9 @@ def print_dataset_summary(s: dict) -> None:
         ("episodes", f"{s['episodes']} of {s['episodes_total']} planned" + (f", shard {s['shard']}" if s.get("shard") not in (None, "0/1") else "")),
         ("frames / pushes", f"{s['frames']} / {s['pushes']}"),
         ("splits", ", ".join(f"{k} {v}" for k, v in s["splits"].items())),
-        ("objects", f"{s['object_set']}: " + ", ".join(f"{k}={v}" for k, v in s["objects"].items())),
+        ("objects", f"{s['object_set']}: " + ", ".join(f"{k}={v}" for k, v in s["objects"].items())
+         + (" ({}-{} an episode)".format(*s["objects_per_episode"]) if len(set(s.get("objects_per_episode", ()))) > 1
+            else "")),
         ("camera / size", f"{s['camera']}, {s['image_size']}x{s['image_size']}"),
         ("seed / directed", f"{s['seed']} / {s['directed']}" + (", arm retracted" if s.get("retract") else "")),
         ("ground truth", "masks, object poses, pusher position" if s.get("ground_truth", True) else

@@ -48,11 +48,22 @@ def _on_sigterm(closing, signum, frame) -> None:
         os._exit(0)
 
 
-def run_episode(scene, pusher, sampler, seed: int, steps: int, depth: bool = False) -> dict[str, np.ndarray]:
+def draw_present(rng: np.random.Generator, fewest: int, most: int) -> np.ndarray:
+    """The objects an episode of a range holds: a count in [fewest, most], then that many of the `most`, sorted."""
+    return np.sort(rng.choice(most, size=int(rng.integers(fewest, most + 1)), replace=False))
+
+
+def run_episode(scene, pusher, sampler, seed: int, steps: int, depth: bool = False,
+                fewest: int | None = None) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Reset to a seeded layout, then `steps` sampled pushes; frames rendered once each, after the scene settles;
-    with depth, each frame's depth too."""
+    with depth, each frame's depth too. With `fewest`, the episode holds draw_present's objects, the rest parked.
+    Returns the arrays and the indices of the objects present."""
     rng = np.random.default_rng(seed)
     scene.reset(rng)
+    n = len(scene.object_names)
+    present = np.arange(n) if fewest is None else draw_present(rng, fewest, n)
+    scene.park(np.setdiff1d(np.arange(n), present))
+    sampler.present = present
     names = ("images", "masks", "object_pos", "object_quat", "eef_pos", "robot_mask", "actions")
     out = {k: [] for k in names + (("depth",) if depth else ())}
 
@@ -74,15 +85,17 @@ def run_episode(scene, pusher, sampler, seed: int, steps: int, depth: bool = Fal
         pusher.execute(action)
         out["actions"].append(action)
         record()
-    return {k: np.stack(v) for k, v in out.items()}
+    return {k: np.stack(v) for k, v in out.items()}, present
 
 
 def _worker_episode(index: int) -> int:
     cfg, scene = _WORKER["cfg"], _WORKER["scene"]
     seed = episode_seed(cfg.seed, index)
-    arrays = run_episode(scene, _WORKER["pusher"], _WORKER["sampler"], seed, cfg.steps, cfg.depth)
+    arrays, present = run_episode(scene, _WORKER["pusher"], _WORKER["sampler"], seed, cfg.steps, cfg.depth,
+                                  cfg.min_objects)
+    ranged = {"present": present} if cfg.min_objects is not None else {}
     episodes.write_part(episodes.parts_dir(cfg.out) / f"{episodes.demo_key(index)}.h5", index, arrays,
-                        {"seed": seed, "object_names": scene.object_names})
+                        {"seed": seed, "object_names": scene.object_names, **ranged})
     return index
 
 

@@ -44,10 +44,11 @@ class CollectConfig:
     out: Path
     episodes: int = 750
     steps: int = 20
-    objects: int = 3
+    objects: int = 3  # the most objects an episode holds (all of them without min_objects)
     object_set: str = "primitives"
     camera: str = "angled"
     size: int = 64
+    min_objects: int | None = None  # with it, each episode draws its count in [min_objects, objects]
     seed: int = 0
     directed: float = 0.8
     retract: bool = False  # the arm back at rest before each frame: out of view, so frames show no robot
@@ -78,6 +79,8 @@ class CollectConfig:
         if self.out.exists() and not (self.resume or self.overwrite):
             raise ValueError(f"{self.out} exists; pass --resume to continue it or --overwrite to replace it")
         SceneConfig(self.objects, self.object_set, self.camera, self.size).validate()
+        if self.min_objects is not None and not 1 <= self.min_objects <= self.objects:
+            raise ValueError(f"--objects range {self.min_objects}-{self.objects} must lie within 1-{self.objects}")
         parent = self.out.parent if str(self.out.parent) else Path(".")
         probe = parent
         while not probe.exists():
@@ -88,11 +91,12 @@ class CollectConfig:
             raise ValueError(f"cannot write to {parent}: permission denied")
 
     def scene_dict(self) -> dict:
-        """The dataset's `scene` attribute; `retract` and `depth` only when set, so older datasets keep their
-        fingerprint (and --resume refuses a change of either)."""
+        """The dataset's `scene` attribute; `retract`, `depth` and `min_objects` only when set, so older datasets keep
+        their fingerprint (and --resume refuses a change of any)."""
         return {"objects": self.objects, "object_set": self.object_set, "camera": self.camera, "size": self.size,
                 "seed": self.seed, "directed": self.directed, "steps": self.steps,
-                **({"retract": True} if self.retract else {}), **({"depth": True} if self.depth else {})}
+                **({"retract": True} if self.retract else {}), **({"depth": True} if self.depth else {}),
+                **({"min_objects": self.min_objects} if self.min_objects is not None else {})}
 
     def shard_indices(self) -> list[int]:
         i, n = self.shard

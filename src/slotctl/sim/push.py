@@ -145,6 +145,7 @@ class PushSampler:
                  length: tuple[float, float] = (0.03, 0.15)):
         self.scene, self.pusher, self.directed, self.length = scene, pusher, directed, length
         self.radii = np.array([o.horizontal_radius for o in scene.env.objects])
+        self.present = np.arange(len(self.radii))  # the objects a directed push may aim at (collect sets it)
 
     def sample(self, rng: np.random.Generator, target: int | None = None) -> np.ndarray:
         """A valid action (float32, 4); both push ends inside the workspace and the image. target: a push aimed at
@@ -154,7 +155,7 @@ class PushSampler:
             direction = np.array([np.cos(theta), np.sin(theta)])
             length = rng.uniform(*self.length)
             if target is not None or rng.uniform() < self.directed:
-                k = rng.integers(len(self.radii)) if target is None else target
+                k = self.present[rng.integers(len(self.present))] if target is None else target
                 centre = self.scene.data.xpos[self.scene.object_body_ids[k], :2]
                 back_off = self.radii[k] + PUSHER_RADIUS + 0.01
                 start = centre - back_off * direction

@@ -9,6 +9,8 @@ import mujoco
 from slotctl.sim.config import SceneConfig
 from slotctl.sim.render import low_poly_arm, make_renderer
 
+PARK_Y = 3.0  # metres from the table's centre line: where objects absent from an episode wait, on the floor
+
 
 class Scene:
     """One simulator: the env plus raw MuJoCo model/data, a renderer, and the entity ids of every geom."""
@@ -155,6 +157,16 @@ class Scene:
             mujoco.mj_step(self.model, self.data)
         self.data.qvel[da:da + 6] = 0.0
         mujoco.mj_step(self.model, self.data, nstep=max(1, int(round(settle / dt))))
+
+    def park(self, absent) -> None:
+        """Objects `absent` (indices) off the table: each at rest on the floor PARK_Y metres beside it, out of every
+        camera's view and the arm's reach, so an episode holds fewer objects than the scene."""
+        for k in absent:
+            o, j = self.env.objects[k], self.model.body_jntadr[self.object_body_ids[k]]
+            qa, da = self.model.jnt_qposadr[j], self.model.jnt_dofadr[j]
+            self.data.qpos[qa:qa + 7] = (0.3 * k, PARK_Y, 0.002 - o.bottom_offset[2], 1.0, 0.0, 0.0, 0.0)
+            self.data.qvel[da:da + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
 
     def reset(self, rng: np.random.Generator) -> None:
         self.env.place_objects(rng)
