@@ -8,7 +8,7 @@ from dataclasses import MISSING, fields
 import pytest
 import typer
 
-from slotctl.cli import _shard, app
+from slotctl.cli import _objects, _shard, app
 from slotctl.eval.config import EvalConfig, RolloutConfig
 from slotctl.models.config import DynamicsConfig
 from slotctl.plan.config import PlanConfig, TrialConfig
@@ -54,6 +54,8 @@ def test_cli_defaults_are_the_library_defaults(command):
             name, shown = NEGATED[name], not shown
         if name == "shard":
             shown = _shard(shown)
+        if name == "objects" and command == "collect":  # a count or a range A-B: the most is the library's
+            shown = _objects(shown)[1]
         if name == "compare":
             shown = tuple(shown or ())
         if name == "goal_pushes":  # a count or "all" on the command line: read as the library reads it

@@ -65,6 +65,24 @@ def test_substeps_apply_the_push_piece_by_piece_along_its_path():
         DynamicsConfig(num_slots=4, slot_dim=12, model="mlp", substeps=2).validate()
 
 
+@pytest.mark.parametrize("model,rounds", [("gnn", 1), ("gnn", 2), ("mlp", 1)])
+def test_slots_off_stay_as_they_are_and_do_not_reach_the_slots_in_use(model, rounds):
+    """--slots auto: what SlotGNN (and SlotMLP) predict for the slots in use does not depend on the values held in
+    the slots that are off, and those pass through the push unchanged; every slot in use is the plain model's."""
+    torch.manual_seed(0)
+    net = _untrained(build(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds, model=model,
+                                          action_frame=model == "gnn", substeps=2 if model == "gnn" else 1)))
+    z, a = _inputs()
+    active = torch.tensor([[True, False, True, True, False]]).expand(len(z), -1)
+    other = z.clone()
+    other[:, [1, 4]] = torch.randn_like(z[:, [1, 4]]) * 3  # the slots off hold something else
+    out, out_other = net(z, a, active), net(other, a, active)
+    assert torch.allclose(out[:, active[0]], out_other[:, active[0]], atol=1e-5)
+    assert torch.equal(out[:, ~active[0]], z[:, ~active[0]]) and not torch.allclose(out, z, atol=1e-3)
+    everyone = torch.ones_like(active)
+    assert torch.allclose(net(z, a, everyone), net(z, a), atol=1e-5)
+
+
 def test_slotmlp_shapes_and_is_not_equivariant():
     torch.manual_seed(0)
     net = _untrained(SlotMLP(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, model="mlp")))

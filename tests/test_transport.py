@@ -16,7 +16,7 @@ from conftest import in_process, sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
-from slotctl.models.transport import SlotTransport, transport
+from slotctl.models.transport import SlotTransport, kept_masks, transport
 from slotctl.train.transport import colour_explained
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
@@ -39,6 +39,36 @@ def test_shapes_and_masks_sum_to_one(ups, refine):
     assert torch.allclose(out["masks"].sum(1), torch.ones(2, 1, 64, 64), atol=1e-5)
     pair = model.pair(img, img.flip(0))
     assert pair["recon_s"].shape == pair["recon_t"].shape == (2, 3, 64, 64)
+
+
+def test_slots_off_draw_nothing_and_the_rest_still_partition_the_image():
+    """--slots auto: M^i over the slots kept only (k_i M^i / sum_j k_j M^j); a slot turned off claims no pixel."""
+    masks = torch.softmax(torch.randn(2, 4, 1, 8, 8), dim=1)
+    keep = torch.tensor([[1.0, 0.0, 1.0, 1.0], [1.0, 1.0, 0.0, 0.0]])
+    m = kept_masks(masks, keep)
+    assert torch.allclose(m.sum(1), torch.ones(2, 1, 8, 8), atol=1e-6)
+    assert (m[0, 1] == 0).all() and (m[1, 2:] == 0).all()
+    assert torch.allclose(m[1, :2], masks[1, :2] / masks[1, :2].sum(0, keepdim=True))
+
+
+def test_the_keep_gate_decides_in_eval_and_learns_through_its_draws_in_training():
+    """f_keep: eval keeps slots whose logit is above 0 (the same every call, what in_use says); training draws hard
+    0/1 decisions whose gradient reaches f_keep (straight-through); every slot starts in use."""
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(num_slots=5, adaptive=True)).eval()
+    img = torch.rand(2, 3, 64, 64)
+    a, b = model(img), model(img)
+    assert torch.equal(a["keep"], b["keep"]) and set(a["keep"].unique().tolist()) <= {0.0, 1.0}
+    assert torch.equal(a["keep"].bool(), model.in_use(a["slots"])) and a["keep"].all()  # open at the start
+    assert torch.allclose(a["masks"].sum(1), torch.ones(2, 1, 64, 64), atol=1e-5)
+    model.train()
+    out = model.pair(img, img.flip(0))
+    k = out["keep"].detach()
+    assert torch.allclose(k, k.round(), atol=1e-6) and out["keep_prob"].shape == (4, 5)  # 0 or 1 (+ soft - soft)
+    out["recon_t"].mean().backward()
+    assert model.f_keep.net[0].weight.grad.abs().sum() > 0
+    fixed = SlotTransport(TransportConfig(num_slots=5))
+    assert fixed.f_keep is None and fixed.in_use(a["slots"]).all() and "keep" not in fixed(img)
 
 
 def test_same_image_gives_same_slots_in_the_same_order():
@@ -274,8 +304,10 @@ def test_checkpoint_metadata_and_info(trained, small_dataset):
 def test_evaluate_reports_every_metric(trained, small_dataset, tmp_path):
     run, _ = trained
     out = slotctl_json("evaluate", run, small_dataset[0], "--split", "all", "--out", tmp_path / "eval.png")
-    for key in ("kind", "mse", "lpips", "lpips_error", "miou", "miou_consistent", "n_images"):
+    for key in ("kind", "mse", "lpips", "lpips_error", "miou", "miou_consistent", "n_images", "slot_count_accuracy"):
         assert key in out
+    assert out["adaptive"] is False and out["slots_in_use"] == 5  # a fixed K: every slot, in every frame
+    assert 0 <= out["slot_count_accuracy"] <= 1
     assert out["kind"] == "transport" and out["n_images"] == 8 and 0 < out["mse"] < 1
     assert 0 <= out["miou_consistent"] <= out["miou"] <= 1
     assert out["lpips"] is not None or "alexnet" in out["lpips_error"].lower()
@@ -486,7 +518,9 @@ def test_runs_that_end_before_the_transport_fades_in_say_so(small_dataset, tmp_p
 def test_bad_training_input(small_dataset, tmp_path):
     for args in (["--steps", "0"], ["--batch", "0"], ["--lr", "-1"], ["--device", "tpu"], ["--slots", "1"],
                  ["--transport-warmup", "-1"], ["--key-fade", "0.6"], ["--decay", "1.5"], ["--restarts", "-1"],
-                 ["--restart-check", "0"], ["--restart-after", "0"], ["--candidates", "0"], ["--warmup", "300"], ["--dec-upsamples", "4"], ["--precision", "fp16"]):
+                 ["--restart-check", "0"], ["--restart-after", "0"], ["--candidates", "0"], ["--warmup", "300"],
+                 ["--dec-upsamples", "4"], ["--precision", "fp16"], ["--slots", "many"], ["--max-slots", "6"],
+                 ["--slots", "auto", "--max-slots", "1"]):
         proc = in_process("train-transport", small_dataset[0], "--out", tmp_path / "x", *args)
         assert proc.returncode == 2 and proc.stderr.startswith("error:"), (args, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x" / "latest").exists(), proc.stderr

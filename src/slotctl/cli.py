@@ -63,6 +63,16 @@ def _objects(text: str) -> tuple[int, int]:
     return lo, hi
 
 
+def _slot_count(text: str | None) -> int | str | None:
+    """--slots K or auto."""
+    if text is None or text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"--slots must be a count K or auto, got {text!r}")
+
+
 # Help groups, in the order `--help` shows them: what a user needs first, tuning knobs and ablations last.
 DATA, BUDGET, MODEL, SCHEDULE, LOSS, ABLATIONS, TUNING, HARDWARE = (
     "Data and output", "Budget", "Model", "Schedule", "Loss", "Ablations (the paper's and ours)", "Tuning",
@@ -206,7 +216,8 @@ _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inheri
     "needs RGB alone; gate, slot 0 may take only the silhouette's pixels, so every image it encodes needs one (no "
     "train-gnn, no goal images)"))
 _EVAL_EVERY = opt(TRANSPORT_LOOP.eval_every, group=BUDGET, help="Held-out MSE and mIoU every N steps (0: never).")
-_SLOTS = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and robot).")
+_SLOTS = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and robot), or auto: "
+             "the model decides per frame which of --max-slots slots are in use.")
 _CUE_DELAY = opt(TransportRun.cue_delay, group=SCHEDULE, help=inherited_help(
     "cue_delay", "With the robot cue as a target: fraction of the run the slots bind without it, then as much to fade "
     "it in"))
@@ -243,7 +254,9 @@ def train_transport(
     eval_every: int = _EVAL_EVERY,
     ckpt_every: int = _CKPT_EVERY,
     eval_data: Optional[Path] = _EVAL_DATA,
-    slots: Optional[int] = _SLOTS,
+    slots: Optional[str] = _SLOTS,
+    max_slots: Optional[int] = opt(TransportRun.max_slots, group=MODEL, help="With --slots auto: the most slots a "
+                                   "frame may use (default: the most objects an episode holds + 3)."),
     recipe: str = opt(TransportRun.recipe, group=MODEL, help="slotctl (today's defaults) or locatello2020: the "
                       "original Slot Attention autoencoder, the paper's Table I baseline (sampled initial slots, "
                       "position in the keys, no slot frames, no bi-level iterations, no transport)."),
@@ -297,6 +310,7 @@ def train_transport(
     with guarded():
         from slotctl.train.run import train_transport as run
 
+        flags["slots"] = _slot_count(slots)
         result = run(from_flags(TransportRun, flags), from_flags(TRANSPORT_LOOP, flags),
                      TrainProgress("train-transport"))
         _trained(result, out, "", "img/s", json_out)

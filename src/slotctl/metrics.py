@@ -200,6 +200,11 @@ def _entity_breakdown(pred: torch.Tensor, gt: torch.Tensor, iou: np.ndarray, pre
     return entity, np.where(wrong > 0, near / np.maximum(wrong, 1), np.nan)
 
 
+def slot_count_accuracy(in_use: np.ndarray, gt: torch.Tensor, num_entities: int) -> float:
+    """The share of frames whose slots in use (N,) equal the entities present (any pixel) in their masks (N, H, W)."""
+    return float((np.asarray(in_use) == _present(gt, num_entities).sum(1)).mean())
+
+
 def _present(gt: torch.Tensor, num_entities: int) -> np.ndarray:
     counts = torch.nn.functional.one_hot(gt.long().flatten(1), num_entities).sum(1)
     return (counts > 0).numpy()

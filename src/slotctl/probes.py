@@ -18,7 +18,7 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
     """Metrics over uint8 frames (N, H, W, 3) with ground-truth masks (N, H, W) and episode ids (N,); without
     masks (None) the reconstruction's alone, mIoU None. robot, depth: the frames' robot silhouettes and depths
     (N, H, W), where the model's encodes need them."""
-    errs, lp, preds = [], [], []
+    errs, lp, preds, in_use = [], [], [], []
     for i in range(0, len(images), batch):
         x = to_float(images[i:i + batch], device)
         with precision.autocast(device):
@@ -27,15 +27,20 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
         recon = out["recon"].float().clamp(0, 1)
         errs.append(metrics.mse(recon, x).cpu())
         preds.append(out["masks"][:, :, 0].float().argmax(1).cpu())
+        in_use.append(out["keep"].sum(1).round().long().cpu() if "keep" in out else
+                      torch.full((len(x),), model.cfg.num_slots))
         if lpips_net is not None:
             lp.append(lpips_net(recon.contiguous() * 2 - 1, x.contiguous() * 2 - 1).flatten().cpu())
-    out = {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None}
+    in_use = torch.cat(in_use).numpy()
+    out = {"mse": float(torch.cat(errs).mean()), "lpips": float(torch.cat(lp).mean()) if lp else None,
+           "slots_in_use": float(in_use.mean())}
     if gt is None:
         return {**out, "miou": None, "miou_consistent": None, "entity_iou": None, "edge_share": None,
-                "visibility": None}
+                "visibility": None, "slot_count_accuracy": None}
     scores = metrics.slot_scores(torch.cat(preds), gt, episode, model.cfg.num_slots, num_entities)
     return {**out, "miou": float(scores["miou"].mean()), "miou_consistent": float(scores["miou_consistent"].mean()),
-            "entity_iou": scores["entity_iou"], "edge_share": scores["edge_share"], "visibility": scores["visibility"]}
+            "entity_iou": scores["entity_iou"], "edge_share": scores["edge_share"], "visibility": scores["visibility"],
+            "slot_count_accuracy": metrics.slot_count_accuracy(in_use, gt, num_entities)}
 
 
 @torch.no_grad()
@@ -66,7 +71,7 @@ def step_picture(world, z: torch.Tensor, a: torch.Tensor, nxt: torch.Tensor, dev
     z, ctx = z.to(dev), to(ctx, dev)
     with precision.autocast(dev):
         now = world.decode(z, ctx)["recon"].float().clamp(0, 1)
-        out = world.decode(world.dynamics(z, a.to(dev)), ctx)
+        out = world.decode(world.step(z, a.to(dev)), ctx)
     pred = out["recon"].float().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
     labels = out["masks"][:, :, 0].float().argmax(1).cpu().numpy() if "masks" in out else None
     now = now.permute(0, 2, 3, 1).cpu().numpy()

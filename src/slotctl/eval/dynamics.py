@@ -54,7 +54,7 @@ def evaluate_one(world, ck: checkpoint.Checkpoint, frames: Frames, actions: list
     ctx_t = take(ctx, t_sel)  # each prediction is drawn with its source frame's features (KINet)
     acts = torch.from_numpy(np.concatenate(actions)).float()
     with precision.autocast(dev):
-        z1 = torch.cat([world.dynamics(z[t_idx[i:i + 512]].to(dev), acts[i:i + 512].to(dev)).float().cpu()
+        z1 = torch.cat([world.step(z[t_idx[i:i + 512]].to(dev), acts[i:i + 512].to(dev)).float().cpu()
                         for i in range(0, len(t_idx), 512)])
     img1, lab1 = decode_images(world, z1, dev, ctx=ctx_t)
     nxt = torch.from_numpy(t_idx + 1)

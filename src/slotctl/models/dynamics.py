@@ -47,26 +47,29 @@ class SlotGNN(nn.Module):
         self.register_buffer("send", send, persistent=False)
         self.register_buffer("recv", torch.arange(k).repeat_interleave(k - 1), persistent=False)
 
-    def forward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, a: torch.Tensor, active: torch.Tensor | None = None) -> torch.Tensor:
         """z (B, K, d), a (B, 4) in [0, 1] -> z^{t+1} (B, K, d), with cfg.substeps M the push's segment cut into M
         equal sub-pushes a^m = (x0 + m/M (x1 - x0), x0 + (m+1)/M (x1 - x0)), one `step` each: a local rule applied
-        along the pusher's path, as a physics integrator would. Equivariant to any permutation of the slots."""
+        along the pusher's path, as a physics integrator would. Equivariant to any permutation of the slots.
+        active (B, K) bool: the slots in use (--slots auto); a slot off sends no message and stays as it is."""
         m = self.cfg.substeps
         if m == 1:
-            return self.step(z, a)
+            return self.step(z, a, active)
         start, move = a[:, :2], (a[:, 2:] - a[:, :2]) / m
         for i in range(m):  # sequential by nature, as a rollout's steps
-            z = self.step(z, torch.cat([start + i * move, start + (i + 1) * move], dim=-1))
+            z = self.step(z, torch.cat([start + i * move, start + (i + 1) * move], dim=-1), active)
         return z
 
-    def step(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """One graph step: z (B, K, d), a (B, 4) in [0, 1] -> (B, K, d)."""
+    def step(self, z: torch.Tensor, a: torch.Tensor, active: torch.Tensor | None = None) -> torch.Tensor:
+        """One graph step: z (B, K, d), a (B, 4) in [0, 1] -> (B, K, d); slots off (active False) neither send nor
+        change."""
         b, k, d = z.shape
         h = self.cfg.hidden
         lin1, norm, lin2, lin3 = self.f_edge[0], self.f_edge[1], self.f_edge[3], self.f_edge[5]
         w_e, w_i, w_j = lin1.weight.split([h, d, d], dim=1)  # (h, h), (h, d), (h, d): f_edge's first layer per input
         e0_i, e0_j = self.f_e0.weight.split([d, d], dim=1)  # (h, d) each: f_e0 per slot of the pair
         act = self.push_features(z, a)  # (B, K, 4 or 8)
+        on = None if active is None else active[:, self.send].reshape(b, k, k - 1, 1).to(z.dtype)  # senders in use
         n, e = z, None  # n (B, K, d); e (B, K(K-1), h) once built, receiver-major
         for r in range(self.cfg.rounds):
             if e is None:  # e_ij = f_e0(z_i, z_j) is linear too: fold it into the node terms
@@ -77,12 +80,17 @@ class SlotGNN(nn.Module):
                 pre = F.linear(e, w_e) + F.linear(n, w_i)[:, self.send] + F.linear(n, w_j, lin1.bias)[:, self.recv]
             hid = F.relu(lin2(F.relu(norm(pre)))).reshape(b, k, k - 1, h)  # (B, K receivers, K - 1 senders, h)
             if r == self.cfg.rounds - 1:  # sum_i f_edge(...) = W3 sum_i hidden + (K - 1) b3
-                incoming = F.linear(hid.sum(2), lin3.weight, lin3.bias * (k - 1))  # (B, K, h)
+                if on is None:
+                    incoming = F.linear(hid.sum(2), lin3.weight, lin3.bias * (k - 1))  # (B, K, h)
+                else:  # over the senders in use only
+                    incoming = F.linear((hid * on).sum(2), lin3.weight) + on.sum(2) * lin3.bias
             else:
                 e = lin3(hid).flatten(1, 2)  # (B, K(K-1), h)
-                incoming = e.reshape(b, k, k - 1, h).sum(2)  # (B, K, h)
+                msg = e.reshape(b, k, k - 1, h)
+                incoming = (msg if on is None else msg * on).sum(2)  # (B, K, h)
             n = self.f_node(torch.cat([n, incoming, act], dim=-1))  # (B, K, d + h + 4) -> (B, K, d)
-        return z + self.update(n, a)
+        out = z + self.update(n, a)
+        return out if active is None else torch.where(active[..., None], out, z)
 
     def update(self, n: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Delta z = f_out(n'), with cfg.gate g * f_out(n'), g = sigmoid(f_gate(n')) per slot: for the appearance
@@ -150,9 +158,12 @@ class SlotMLP(nn.Module):
         self.net = mlp(k * d + cfg.action_dim, 4 * cfg.hidden, k * d)
         _zero(self.net[-1])
 
-    def forward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, a: torch.Tensor, active: torch.Tensor | None = None) -> torch.Tensor:
+        """active (B, K) bool: slots off enter as zeros and stay as they are."""
         b, k, d = z.shape
-        return z + self.net(torch.cat([z.reshape(b, k * d), a * 2 - 1], dim=-1)).reshape(b, k, d)
+        x = z if active is None else z * active[..., None].to(z.dtype)
+        out = z + self.net(torch.cat([x.reshape(b, k * d), a * 2 - 1], dim=-1)).reshape(b, k, d)
+        return out if active is None else torch.where(active[..., None], out, z)
 
 
 def build(cfg: DynamicsConfig) -> nn.Module:
@@ -165,7 +176,8 @@ class WorldModel(nn.Module):
 
     Every dynamics checkpoint loads as a world with this interface (ForwGNN and KINet too): encode(img, gt) -> state
     z (B, K, d) whose last four entries are a frame [p, s]; context(img) -> what decode needs beside z (None here);
-    decode(z, ctx) -> {"recon", "masks" where it has them}; dynamics(z, a) one step; forward(z, pushes) a rollout."""
+    decode(z, ctx) -> {"recon", "masks" where it has them}; in_use(z) the slots in use (--slots auto); step(z, a) one
+    push; forward(z, pushes) a rollout."""
 
     needs_gt = False  # encode reads the frame's ground truth (ForwGNN)
     has_masks = True  # decode returns per-node masks (mIoU is defined)
@@ -207,8 +219,16 @@ class WorldModel(nn.Module):
         """The slot spread widest over the image (its frame's mean s): the table and the wall, not an object."""
         return int(z[:, -2:].mean(-1).argmax()) if self.has_frames else None
 
+    def in_use(self, z: torch.Tensor) -> torch.Tensor:
+        """(..., K) bool: the slots the transport has in use (all of them with a fixed count)."""
+        return self.transport.in_use(z.reshape(-1, *z.shape[-2:])).reshape(z.shape[:-1])
+
+    def step(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """One push: z^{t+1} of z^t (B, K, d); with an adaptive transport the slots it has off stay off."""
+        return self.dynamics(z, a, self.transport.in_use(z)) if self.transport.cfg.adaptive else self.dynamics(z, a)
+
     def forward(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return rollout(self.dynamics, z, actions)
+        return rollout(self.step, z, actions)
 
 
 def rollout(step, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

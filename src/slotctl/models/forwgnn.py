@@ -82,5 +82,13 @@ class ForwGNN(nn.Module):
     def background(self, z: torch.Tensor) -> int:
         return 0
 
+    def in_use(self, z: torch.Tensor) -> torch.Tensor:
+        """(..., K) bool: every node is in use."""
+        return torch.ones(z.shape[:-1], dtype=torch.bool, device=z.device)
+
+    def step(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """One push: z^{t+1} of z^t (B, K, d)."""
+        return self.dynamics(z, a)
+
     def forward(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return rollout(self.dynamics, z, actions)

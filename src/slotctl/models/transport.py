@@ -142,6 +142,37 @@ def slot_masks(logits: torch.Tensor) -> torch.Tensor:
     return torch.softmax(logits.float(), dim=1).to(logits.dtype)
 
 
+class KeepGate(nn.Module):
+    """f_keep: z_i -> keep logit l_i; slot i is in use where l_i > 0 (AdaSlot, Fan et al. 2024). In training the
+    decision is a hard Gumbel-sigmoid draw, 1[sigmoid(l + g) > 1/2], with the soft draw's gradient (straight-through)."""
+
+    OPEN = 3.0  # the last bias at the start: every slot in use (sigmoid 0.95) until the sparsity term says otherwise
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.d = d
+        self.net = nn.Sequential(nn.Linear(d, d), nn.ReLU(inplace=True), nn.Linear(d, 1))
+
+    def reset(self) -> None:
+        nn.init.constant_(self.net[-1].bias, self.OPEN)
+
+    def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """slots (B, K, z_dim) -> (keep weights (B, K): 0 or 1, straight-through in training; keep probabilities)."""
+        logit = self.net(slots[..., :self.d]).squeeze(-1).float()
+        prob = torch.sigmoid(logit)
+        if not self.training:
+            return (logit > 0).float(), prob
+        u = torch.rand_like(logit).clamp(1e-6, 1 - 1e-6)
+        soft = torch.sigmoid(logit + u.log() - (-u).log1p())
+        return (soft > 0.5).float() + soft - soft.detach(), prob
+
+
+def kept_masks(masks: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """M^i restricted to the slots in use: k_i M^i / sum_j k_j M^j, (B, K, 1, H, W) and keep weights (B, K)."""
+    m = masks * keep[:, :, None, None, None].to(masks.dtype)
+    return m / m.sum(dim=1, keepdim=True).clamp_min(1e-6)
+
+
 class RobotCue(nn.Module):
     """Slot 0 is the robot's: logits of slot 0 += log r, r the robot's own silhouette (B, H, W) in [0, 1] pooled to
     the logits' grid, in slot attention (B, K, N) and in f_dec's alpha (B, K, 1, H, W): slot 0 may take only the
@@ -177,7 +208,10 @@ class SlotTransport(nn.Module):
                                     sampled=cfg.sampled_init)
         self.f_dec = Decoder(cfg)
         self.f_rec = Reconstructor(cfg)
+        self.f_keep = KeepGate(cfg.slot_dim) if cfg.adaptive else None
         self.apply(_glorot)
+        if self.f_keep is not None:
+            self.f_keep.reset()
         self.robot_cue = RobotCue() if cfg.gated else None
         if cfg.slot_frames:
             h = cfg.image_size // 2
@@ -212,11 +246,26 @@ class SlotTransport(nn.Module):
         """Inference from slots alone (S = T): masks (B, K, 1, H, W), per-slot RGB (B, K, 3, H, W), image (B, 3, H, W);
         with cfg.depth_target its depth target (B, 1, H, W) too."""
         phi, logits = self.alpha(slots, robot)
-        masks = slot_masks(logits)
+        masks, keep = self._masks(logits, slots)
         drawn = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
         recon = self._render(phi, masks, drawn)
-        out = {"masks": masks, "rgb": drawn[:, :, :3], "recon": recon[:, :3], "phi": phi}
+        out = {"masks": masks, "rgb": drawn[:, :, :3], "recon": recon[:, :3], "phi": phi, **keep}
         return {**out, "depth": recon[:, 3:]} if self.cfg.depth_target else out
+
+    def _masks(self, logits: torch.Tensor, slots: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """The composing masks M^i from f_dec's logits; with cfg.adaptive only over the slots f_keep keeps, and
+        {"keep": (B, K) weights, "keep_prob": (B, K)} beside them."""
+        masks = slot_masks(logits)
+        if self.f_keep is None:
+            return masks, {}
+        keep, prob = self.f_keep(slots)
+        return kept_masks(masks, keep), {"keep": keep, "keep_prob": prob}
+
+    def in_use(self, slots: torch.Tensor) -> torch.Tensor:
+        """(B, K) bool: the slots in use, f_keep's decision (every slot with a fixed count)."""
+        if self.f_keep is None:
+            return torch.ones(slots.shape[:2], dtype=torch.bool, device=slots.device)
+        return self.f_keep.net(slots[..., :self.f_keep.d]).squeeze(-1) > 0
 
     def _render(self, phi: torch.Tensor, masks: torch.Tensor, rgb: torch.Tensor | None = None) -> torch.Tensor:
         """I_hat from maps Phi^i and composing masks M^i: sum_i M^i R^i with R^i = f_rec(Phi^i) (given or computed),
@@ -244,7 +293,7 @@ class SlotTransport(nn.Module):
         b = src.shape[0]
         z = self.slots(torch.cat([src, tgt]), robot, depth)
         phi, logits = self.alpha(z, robot)
-        masks = slot_masks(logits)
+        masks, keep = self._masks(logits, z)
         comp = masks  # the masks each image's reconstruction is composed with
         if self.cfg.transport and mix > 0:
             phi_s, phi_t, m_s, m_t = phi[:b], phi[b:], masks[:b], masks[b:]
@@ -253,5 +302,5 @@ class SlotTransport(nn.Module):
             if self.cfg.transport_variant == "source-masks":  # I_hat_T = sum_i M_S^i f_rec(Phi_{T<-S}^i), faded in
                 comp = masks + mix * (torch.cat([m_t, m_s]) - masks)
         recon = self._render(phi, comp)
-        out = {"recon_s": recon[:b, :3], "recon_t": recon[b:, :3], "masks": masks, "slots": z}
+        out = {"recon_s": recon[:b, :3], "recon_t": recon[b:, :3], "masks": masks, "slots": z, **keep}
         return {**out, "depth_s": recon[:b, 3:], "depth_t": recon[b:, 3:]} if self.cfg.depth_target else out

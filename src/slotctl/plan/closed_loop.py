@@ -133,7 +133,7 @@ def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int, scene=No
         if res["cost"] >= res["start_cost"]:
             return None, None, res["replan_ms"], res["arm_slot"]
         with torch.no_grad():
-            z1 = planner.world.dynamics(z[None].to(planner.device), res["actions"][:1].to(planner.device))
+            z1 = planner.world.step(z[None].to(planner.device), res["actions"][:1].to(planner.device))
         ctx = planner.context(torch.from_numpy(rgb.copy()))  # KINet draws it with this frame's features
         pred, _ = decode_images(planner.world, z1, planner.device, ctx=ctx)
         return res["actions"][0].numpy(), to_uint8(pred[0].permute(1, 2, 0).numpy()), res["replan_ms"], res["arm_slot"]

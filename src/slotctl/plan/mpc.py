@@ -266,10 +266,11 @@ class SlotPlanner:
         arm, framed = self.arm_slot(z, cfg), self.has_frames()
         background = self.world.background(z) if framed else None
         frames = cfg.cost == "frames" and framed
-        w = self.weights(z.shape[0], arm, background if frames else None)
+        on = self.world.in_use(z.to(self.device)) & self.world.in_use(z_goal.to(self.device))  # off: no cost, no aim
+        w = self.weights(z.shape[0], arm, background if frames else None) * on
         objects = None
-        if framed:  # object slots: not the arm's, not the background's, and object-sized
-            objects = self.weights(z.shape[0], arm, background).cpu() * (object_radius(z.cpu()) <= 0.12)
+        if framed:  # object slots: not the arm's, not the background's, object-sized and in use
+            objects = self.weights(z.shape[0], arm, background).cpu() * (object_radius(z.cpu()) <= 0.12) * on.cpu()
         props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if cfg.proposals > 0 and objects is not None else None
         return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props}
 

@@ -153,7 +153,7 @@ class BaselineTask:
         with precision.autocast(device):
             z = model.encode(img, g)
             ctx = model.context(img)
-            recon = model.decode(model.dynamics(z, a[:, 0].to(device)), ctx)["recon"].float().clamp(0, 1)
+            recon = model.decode(model.step(z, a[:, 0].to(device)), ctx)["recon"].float().clamp(0, 1)
         nxt = to_float(images[idx[:, 1]], device)
         return {"mse_1step": float(((recon - nxt) ** 2).mean())}
 

@@ -155,7 +155,8 @@ class TransportRun:
 
     data: Path
     out: Path = Path("checkpoints/transport")
-    slots: int | None = None  # K; None: the dataset's objects + 2 (table and robot count as entities)
+    slots: int | str | None = None  # K, or "auto" (f_keep); None: the dataset's objects + 2 (table and robot)
+    max_slots: int | None = None  # with slots "auto": K; None: the dataset's most objects + 3
     transport: bool = True  # False: the plain Slot Attention baseline
     key_position: bool = False
     dec_upsamples: int | None = None
@@ -178,6 +179,12 @@ class TransportRun:
         return {**given, **{k: v for k, v in RECIPES[self.recipe].items() if k in INHERITED}}
 
     def validate(self) -> None:
+        if isinstance(self.slots, str) and self.slots != "auto":
+            raise ValueError(f"--slots must be a count K or auto, got {self.slots!r}")
+        if self.max_slots is not None and self.slots != "auto":
+            raise ValueError("--max-slots bounds --slots auto: give --slots auto, or --slots K alone")
+        if self.max_slots is not None and self.max_slots < 2:
+            raise ValueError(f"--max-slots must be at least 2, got {self.max_slots}")
         if self.recipe not in RECIPES:
             raise ValueError(f"--recipe must be one of {', '.join(RECIPES)}, got {self.recipe!r}")
         if self.robot_cue is not None and self.robot_cue not in (CUE_AUTO, *ROBOT_CUES):

@@ -81,6 +81,13 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
                           "dataset": (ck.meta.get("dataset") or {}).get("path")}}
 
 
+def slot_count(run: TransportRun, objects: int) -> int:
+    """K: --slots, else with --slots auto --max-slots (default objects + 3), else objects + 2 (table and robot)."""
+    if run.slots == "auto":
+        return run.max_slots if run.max_slots is not None else objects + 3
+    return run.slots if run.slots is not None else objects + 2
+
+
 def _transport_settings(old, init) -> tuple[dict | None, dict | None]:
     """The inherited settings (INHERITED) of the run being resumed and of the --init parent, as far as each exists."""
     from slotctl import checkpoint
@@ -123,7 +130,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant", "robot_cue",
                                  "depth_target", "depth_input")}
     cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
-                          num_slots=run.slots if run.slots is not None else meta["scene"]["objects"] + 2,
+                          num_slots=slot_count(run, meta["scene"]["objects"]), adaptive=run.slots == "auto",
                           sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
     if old is not None:
