@@ -218,6 +218,8 @@ _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inheri
 _EVAL_EVERY = opt(TRANSPORT_LOOP.eval_every, group=BUDGET, help="Held-out MSE and mIoU every N steps (0: never).")
 _SLOTS = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and robot), or auto: "
              "the model decides per frame which of --max-slots slots are in use.")
+_MAX_SLOTS = opt(TransportRun.max_slots, group=MODEL, help="With --slots auto: the most slots a frame may use "
+                 "(default: the most objects an episode holds + 3).")
 _CUE_DELAY = opt(TransportRun.cue_delay, group=SCHEDULE, help=inherited_help(
     "cue_delay", "With the robot cue as a target: fraction of the run the slots bind without it, then as much to fade "
     "it in"))
@@ -255,8 +257,7 @@ def train_transport(
     ckpt_every: int = _CKPT_EVERY,
     eval_data: Optional[Path] = _EVAL_DATA,
     slots: Optional[str] = _SLOTS,
-    max_slots: Optional[int] = opt(TransportRun.max_slots, group=MODEL, help="With --slots auto: the most slots a "
-                                   "frame may use (default: the most objects an episode holds + 3)."),
+    max_slots: Optional[int] = _MAX_SLOTS,
     recipe: str = opt(TransportRun.recipe, group=MODEL, help="slotctl (today's defaults) or locatello2020: the "
                       "original Slot Attention autoencoder, the paper's Table I baseline (sampled initial slots, "
                       "position in the keys, no slot frames, no bi-level iterations, no transport)."),

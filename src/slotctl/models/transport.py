@@ -144,7 +144,8 @@ def slot_masks(logits: torch.Tensor) -> torch.Tensor:
 
 class KeepGate(nn.Module):
     """f_keep: z_i -> keep logit l_i; slot i is in use where l_i > 0 (AdaSlot, Fan et al. 2024). In training the
-    decision is a hard Gumbel-sigmoid draw, 1[sigmoid(l + g) > 1/2], with the soft draw's gradient (straight-through)."""
+    decision is a hard Gumbel-sigmoid draw, 1[sigmoid(l + g) > 1/2], with the soft draw's gradient
+    (straight-through)."""
 
     OPEN = 3.0  # the last bias at the start: every slot in use (sigmoid 0.95) until the sparsity term says otherwise
 

@@ -123,6 +123,7 @@ class TransportTask:
         if self.model_cfg.adaptive:  # fewer slots in use, faded in with the transport (the slots bind first)
             loss = loss + KEEP_WEIGHT * transport_mix(step, self.steps["transport_warmup"]) * out["keep_prob"].mean()
             logs["slots_in_use"] = round(float(out["keep"].detach().sum(1).mean()), 3)
+            logs["keep_prob"] = round(float(out["keep_prob"].detach().mean()), 4)
         if self.model_cfg.depth_target:  # the depths of src then tgt, as the images are encoded
             d = depth_mse(torch.cat([out["depth_s"], out["depth_t"]]), extra["depth"])
             loss = loss + DEPTH_WEIGHT * d
