@@ -157,9 +157,13 @@ class KeepGate(nn.Module):
     def reset(self) -> None:
         nn.init.constant_(self.net[-1].bias, self.OPEN)
 
+    def logit(self, slots: torch.Tensor) -> torch.Tensor:
+        """slots (B, K, z_dim) -> l (B, K), from the appearance entries alone."""
+        return self.net(slots[..., :self.d]).squeeze(-1).float()
+
     def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """slots (B, K, z_dim) -> (keep weights (B, K): 0 or 1, straight-through in training; keep probabilities)."""
-        logit = self.net(slots[..., :self.d]).squeeze(-1).float()
+        logit = self.logit(slots)
         prob = torch.sigmoid(logit)
         if not self.training:
             return (logit > 0).float(), prob
@@ -266,7 +270,7 @@ class SlotTransport(nn.Module):
         """(B, K) bool: the slots in use, f_keep's decision (every slot with a fixed count)."""
         if self.f_keep is None:
             return torch.ones(slots.shape[:2], dtype=torch.bool, device=slots.device)
-        return self.f_keep.net(slots[..., :self.f_keep.d]).squeeze(-1) > 0
+        return self.f_keep.logit(slots) > 0
 
     def _render(self, phi: torch.Tensor, masks: torch.Tensor, rgb: torch.Tensor | None = None) -> torch.Tensor:
         """I_hat from maps Phi^i and composing masks M^i: sum_i M^i R^i with R^i = f_rec(Phi^i) (given or computed),

@@ -62,7 +62,8 @@ def run_episode(scene, pusher, sampler, seed: int, steps: int, depth: bool = Fal
     scene.reset(rng)
     n = len(scene.object_names)
     present = np.arange(n) if fewest is None else draw_present(rng, fewest, n)
-    scene.park(np.setdiff1d(np.arange(n), present))
+    if fewest is not None:  # a fixed count parks nothing
+        scene.park(np.setdiff1d(np.arange(n), present))
     sampler.present = present
     names = ("images", "masks", "object_pos", "object_quat", "eef_pos", "robot_mask", "actions")
     out = {k: [] for k in names + (("depth",) if depth else ())}
