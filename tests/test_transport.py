@@ -64,7 +64,7 @@ def test_the_keep_gate_decides_in_eval_and_learns_through_its_draws_in_training(
     model.train()
     out = model.pair(img, img.flip(0))
     k = out["keep"].detach()
-    assert torch.allclose(k, k.round(), atol=1e-6) and out["keep_prob"].shape == (4, 5)  # 0 or 1 (+ soft - soft)
+    assert torch.allclose(k, k.round(), atol=1e-6) and out["keep_logit"].shape == (4, 5)  # 0 or 1 (+ soft - soft)
     out["recon_t"].mean().backward()
     assert model.f_keep.net[0].weight.grad.abs().sum() > 0
     fixed = SlotTransport(TransportConfig(num_slots=5))

@@ -162,14 +162,13 @@ class KeepGate(nn.Module):
         return self.net(slots[..., :self.d]).squeeze(-1).float()
 
     def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """slots (B, K, z_dim) -> (keep weights (B, K): 0 or 1, straight-through in training; keep probabilities)."""
+        """slots (B, K, z_dim) -> (keep weights (B, K): 0 or 1, straight-through in training; keep logits l)."""
         logit = self.logit(slots)
-        prob = torch.sigmoid(logit)
         if not self.training:
-            return (logit > 0).float(), prob
+            return (logit > 0).float(), logit
         u = torch.rand_like(logit).clamp(1e-6, 1 - 1e-6)
         soft = torch.sigmoid(logit + u.log() - (-u).log1p())
-        return (soft > 0.5).float() + soft - soft.detach(), prob
+        return (soft > 0.5).float() + soft - soft.detach(), logit
 
 
 def kept_masks(masks: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
@@ -259,12 +258,12 @@ class SlotTransport(nn.Module):
 
     def _masks(self, logits: torch.Tensor, slots: torch.Tensor) -> tuple[torch.Tensor, dict]:
         """The composing masks M^i from f_dec's logits; with cfg.adaptive only over the slots f_keep keeps, and
-        {"keep": (B, K) weights, "keep_prob": (B, K)} beside them."""
+        {"keep": (B, K) weights, "keep_logit": (B, K)} beside them."""
         masks = slot_masks(logits)
         if self.f_keep is None:
             return masks, {}
-        keep, prob = self.f_keep(slots)
-        return kept_masks(masks, keep), {"keep": keep, "keep_prob": prob}
+        keep, logit = self.f_keep(slots)
+        return kept_masks(masks, keep), {"keep": keep, "keep_logit": logit}
 
     def in_use(self, slots: torch.Tensor) -> torch.Tensor:
         """(B, K) bool: the slots in use, f_keep's decision (every slot with a fixed count)."""

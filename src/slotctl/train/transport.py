@@ -37,7 +37,8 @@ def schedule_steps(fraction: float, planned: int) -> int:
 SCHEDULED = tuple(SCHEDULES)  # the task's schedules, fractions of the planned steps (train/config.py)
 ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + w ROBOT_WEIGHT L_robot, w faded in after --cue-delay
 DEPTH_WEIGHT = 1.0  # --depth-target: + DEPTH_WEIGHT L_depth, L_depth = metrics.depth_mse ([-1, 1] units, as RGB)
-KEEP_WEIGHT = 0.002  # --slots auto: + w KEEP_WEIGHT mean_i p_i, the slots kept (w faded in with the transport)
+KEEP_WEIGHT = 0.002  # --slots auto: + w KEEP_WEIGHT mean_i softplus(l_i) = -log(1 - p_i), l_i the keep logits (w faded
+# in with the transport); unlike mean p_i, its gradient stays at w KEEP_WEIGHT / (B K) on a gate saturated open
 
 
 def silhouette_loss(masks: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
@@ -121,9 +122,11 @@ class TransportTask:
             loss = loss + ROBOT_WEIGHT * transport_mix(step, self.steps["cue_delay"]) * robot_loss
             logs["robot_bce"] = round(float(robot_loss.detach()), 4)
         if self.model_cfg.adaptive:  # fewer slots in use, faded in with the transport (the slots bind first)
-            loss = loss + KEEP_WEIGHT * transport_mix(step, self.steps["transport_warmup"]) * out["keep_prob"].mean()
+            logit = out["keep_logit"]
+            keep_cost = torch.nn.functional.softplus(logit).mean()
+            loss = loss + KEEP_WEIGHT * transport_mix(step, self.steps["transport_warmup"]) * keep_cost
             logs["slots_in_use"] = round(float(out["keep"].detach().sum(1).mean()), 3)
-            logs["keep_prob"] = round(float(out["keep_prob"].detach().mean()), 4)
+            logs["keep_prob"] = round(float(torch.sigmoid(logit.detach()).mean()), 4)
         if self.model_cfg.depth_target:  # the depths of src then tgt, as the images are encoded
             d = depth_mse(torch.cat([out["depth_s"], out["depth_t"]]), extra["depth"])
             loss = loss + DEPTH_WEIGHT * d
