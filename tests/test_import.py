@@ -61,6 +61,24 @@ def test_import_folder_round_trips_exactly(recorded):
     assert "none (imported" in slotctl("info", root / "rec.h5").stderr
 
 
+def test_import_without_objects_leaves_the_count_to_the_model(recorded, tmp_path):
+    """No --objects: the file says the count is not known and train-transport defaults to --slots auto (9 slots at
+    most); with --objects the default stays a fixed objects + 2, and a resume keeps the run's own slots."""
+    root = recorded[0]
+    assert episodes.Dataset.open(root / "rec.h5").meta["scene"]["objects"] is None
+    common = ["--batch", "4", "--steps", "1", "--transport-warmup", "0"]
+    slotctl_json("train-transport", root / "rec.h5", "--out", tmp_path / "auto", *common)
+    cfg = checkpoint.load(tmp_path / "auto").meta["model"]
+    assert cfg["adaptive"] is True and cfg["num_slots"] == 9
+    slotctl_json("train-transport", root / "rec.h5", "--out", tmp_path / "auto", *common[:2], "--steps", "2",
+                 "--resume")
+    assert checkpoint.load(tmp_path / "auto").meta["model"]["num_slots"] == 9
+    slotctl_json("import", root / "src", "--out", tmp_path / "rec3.h5", "--objects", "3")
+    slotctl_json("train-transport", tmp_path / "rec3.h5", "--out", tmp_path / "k", *common)
+    cfg = checkpoint.load(tmp_path / "k").meta["model"]
+    assert cfg["adaptive"] is False and cfg["num_slots"] == 5
+
+
 def test_import_video_round_trips_within_codec_error(small_dataset, tmp_path):
     arrays = _record(small_dataset[0], tmp_path / "src", video=True)
     slotctl("import", tmp_path / "src", "--out", tmp_path / "vid.h5")

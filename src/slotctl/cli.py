@@ -176,8 +176,9 @@ def import_(
     out: Path = opt(..., "--out", group=DATA, help="Dataset file to write (.h5)."),
     size: Optional[int] = opt(ImportConfig.size, group=DATA, help="Resize frames to SIZE x SIZE (area "
                               "interpolation); needed when they are not square."),
-    objects: int = opt(ImportConfig.objects, group=DATA, help="Objects in the recorded scene (train-transport's "
-                       "default K is this + 2)."),
+    objects: Optional[int] = opt(ImportConfig.objects, group=DATA, help="Objects in the recorded scene "
+                                 "(train-transport's default K is this + 2); leave it out where it varies or is not "
+                                 "known: train-transport then defaults to --slots auto."),
     seed: int = opt(ImportConfig.seed, group=DATA, help="Seed of the train/valid split, as collect's."),
     overwrite: bool = opt(ImportConfig.overwrite, group=DATA, help="Replace an existing file at --out."),
     json_out: bool = _JSON,
@@ -216,8 +217,9 @@ _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inheri
     "needs RGB alone; gate, slot 0 may take only the silhouette's pixels, so every image it encodes needs one (no "
     "train-gnn, no goal images)"))
 _EVAL_EVERY = opt(TRANSPORT_LOOP.eval_every, group=BUDGET, help="Held-out MSE and mIoU every N steps (0: never).")
-_SLOTS = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and robot), or auto: "
-             "the model decides per frame which of --max-slots slots are in use.")
+_SLOTS = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and robot; a resumed or "
+             "--init run's own; auto where the data's count is not known), or auto: the model decides per frame "
+             "which of --max-slots slots are in use.")
 _MAX_SLOTS = opt(TransportRun.max_slots, group=MODEL, help="With --slots auto: the most slots a frame may use "
                  "(default: the most objects an episode holds + 3).")
 _CUE_DELAY = opt(TransportRun.cue_delay, group=SCHEDULE, help=inherited_help(

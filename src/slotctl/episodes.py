@@ -303,7 +303,7 @@ class Dataset:
         g = self._group(ep)
         if "present" in g.attrs:
             return np.asarray(g.attrs["present"], dtype=np.int64)
-        return np.arange(int(self.meta["scene"]["objects"]))
+        return np.arange(int(self.meta["scene"]["objects"] or 0))  # None: an import without --objects
 
     def split(self, name: str) -> list[Episode]:
         if name == "all":

@@ -34,20 +34,24 @@ class RecordingError(ValueError):
     """A recording that cannot be imported; the message is one line naming the file."""
 
 
+MAX_OBJECTS = 6  # the most objects a recorded scene may declare
+
+
 @dataclass(frozen=True)
 class ImportConfig:
     src: Path
     out: Path
     size: int | None = None  # resize frames to size x size (area interpolation); None: keep them (square only)
-    objects: int = 3  # objects in the recorded scene: train-transport's default K is objects + 2
+    objects: int | None = None  # objects in the recorded scene (train-transport's default K is objects + 2); None:
+    # not known, train-transport's default is then --slots auto (MAX_OBJECTS + 3 slots at most)
     seed: int = 0  # seeds the train/valid split, as collect's --seed does
     overwrite: bool = False
 
     def validate(self) -> None:
         if self.size is not None and not SIZES[0] <= self.size <= SIZES[1]:
             raise RecordingError(f"--size must be in {SIZES[0]}..{SIZES[1]}, got {self.size}")
-        if not 1 <= self.objects <= 6:
-            raise RecordingError(f"--objects must be in 1..6, got {self.objects}")
+        if self.objects is not None and not 1 <= self.objects <= MAX_OBJECTS:
+            raise RecordingError(f"--objects must be in 1..{MAX_OBJECTS}, got {self.objects}")
         if not self.src.is_dir():
             raise RecordingError(f"{self.src}: no such folder of recorded episodes")
         if self.out.exists() and not self.overwrite:
@@ -225,7 +229,7 @@ def read_episode(folder: Path, size: int | None) -> tuple[dict, tuple[int, int]]
 
 def scene_meta(cfg: ImportConfig, size: int, n_episodes: int) -> dict:
     """Root metadata of an imported file: no camera calibration, no simulator, no ground truth."""
-    legend = {"0": "background", "1": "robot", **{str(i + 2): f"object_{i + 1}" for i in range(cfg.objects)}}
+    legend = {"0": "background", "1": "robot", **{str(i + 2): f"object_{i + 1}" for i in range(cfg.objects or 0)}}
     return {"scene": {"objects": cfg.objects, "object_set": "recorded", "camera": "recorded", "size": size,
                       "seed": cfg.seed, "directed": None, "steps": None},
             "legend": legend, "episodes_total": n_episodes, "shard": "0/1", "source": str(cfg.src),

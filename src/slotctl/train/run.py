@@ -8,6 +8,7 @@ from pathlib import Path
 
 from slotctl import episodes
 from slotctl.precision import use as use_precision
+from slotctl.recorded import MAX_OBJECTS as UNKNOWN_OBJECTS
 from slotctl.models.config import BASELINES
 from slotctl.train.config import (DYNAMICS_LOOP, INHERITED, LR_WARMUP, RECIPES, TRANSPORT_LOOP, DynamicsRun,
                                   LoopConfig, TransportRun, inherit, resolve_cue)
@@ -81,11 +82,15 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
                           "dataset": (ck.meta.get("dataset") or {}).get("path")}}
 
 
-def slot_count(run: TransportRun, objects: int) -> int:
-    """K: --slots, else with --slots auto --max-slots (default objects + 3), else objects + 2 (table and robot)."""
-    if run.slots == "auto":
-        return run.max_slots if run.max_slots is not None else objects + 3
-    return run.slots if run.slots is not None else objects + 2
+def slot_count(run: TransportRun, objects: int | None, before: dict | None = None) -> tuple[int, bool]:
+    """(K, adaptive): --slots K; --slots auto, or a scene of unknown count (an import without --objects): K is
+    --max-slots, default objects + 3 (UNKNOWN_OBJECTS + 3); no --slots on a resume or under --init: the run's or the
+    parent's (`before`, a TransportConfig dict); else objects + 2 (table and robot)."""
+    if run.slots is None and before is not None:
+        return before["num_slots"], before.get("adaptive", False)
+    if run.slots == "auto" or (run.slots is None and objects is None):
+        return (run.max_slots if run.max_slots is not None else (objects or UNKNOWN_OBJECTS) + 3), True
+    return (run.slots if run.slots is not None else objects + 2), False
 
 
 def _transport_settings(old, init) -> tuple[dict | None, dict | None]:
@@ -129,9 +134,9 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
         loop = replace(loop, restarts=0, candidates=1)
     model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant", "robot_cue",
                                  "depth_target", "depth_input")}
+    k, adaptive = slot_count(run, meta["scene"]["objects"], resumed or parent)
     cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
-                          num_slots=slot_count(run, meta["scene"]["objects"]), adaptive=run.slots == "auto",
-                          sampled_init=recipe.get("sampled_init", False), **model)
+                          num_slots=k, adaptive=adaptive, sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
     if old is not None:
         refuse_changed(run.out, resumed, {**cfg.to_dict(), **{k: got[k] for k in INHERITED}})
