@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -12,6 +13,8 @@ import pytest
 
 from conftest import slotctl, slotctl_json
 from slotctl import checkpoint, episodes
+from slotctl.train.config import TransportRun
+from slotctl.train.run import slot_count
 
 
 def _record(ds_path: Path, root: Path, video: bool = False) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -63,20 +66,15 @@ def test_import_folder_round_trips_exactly(recorded):
 
 def test_import_without_objects_leaves_the_count_to_the_model(recorded, tmp_path):
     """No --objects: the file says the count is not known and train-transport defaults to --slots auto (9 slots at
-    most); with --objects the default stays a fixed objects + 2, and a resume keeps the run's own slots."""
+    most); a known count keeps the fixed objects + 2, and a resumed or --init run without --slots keeps its own."""
     root = recorded[0]
     assert episodes.Dataset.open(root / "rec.h5").meta["scene"]["objects"] is None
-    common = ["--batch", "4", "--steps", "1", "--transport-warmup", "0"]
-    slotctl_json("train-transport", root / "rec.h5", "--out", tmp_path / "auto", *common)
+    slotctl_json("train-transport", root / "rec.h5", "--out", tmp_path / "auto", "--batch", "4", "--steps", "1")
     cfg = checkpoint.load(tmp_path / "auto").meta["model"]
     assert cfg["adaptive"] is True and cfg["num_slots"] == 9
-    slotctl_json("train-transport", root / "rec.h5", "--out", tmp_path / "auto", *common[:2], "--steps", "2",
-                 "--resume")
-    assert checkpoint.load(tmp_path / "auto").meta["model"]["num_slots"] == 9
-    slotctl_json("import", root / "src", "--out", tmp_path / "rec3.h5", "--objects", "3")
-    slotctl_json("train-transport", tmp_path / "rec3.h5", "--out", tmp_path / "k", *common)
-    cfg = checkpoint.load(tmp_path / "k").meta["model"]
-    assert cfg["adaptive"] is False and cfg["num_slots"] == 5
+    run = TransportRun(data=root / "rec.h5")
+    assert slot_count(run, 3) == (5, False) and slot_count(replace(run, slots="auto"), 3) == (6, True)
+    assert slot_count(run, 3, before=cfg) == (9, True) and slot_count(replace(run, slots=4), None, cfg) == (4, False)
 
 
 def test_import_video_round_trips_within_codec_error(small_dataset, tmp_path):
