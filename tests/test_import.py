@@ -172,6 +172,10 @@ def test_init_transport_starts_from_the_weights_and_records_them(small_dataset, 
     assert info["schedule_steps"] == {"transport_warmup": 0, "key_fade": 0, "cue_delay": 0}
     assert info["flip"] is True and checkpoint.load(tmp_path / "fresh").meta["flip"] is False  # mirrored pairs
     assert "started from" in slotctl("info", tmp_path / "tuned").stderr
+    gated = _first_loss(*common, "--out", tmp_path / "gated", "--slots", "auto", "--init", trained[0])
+    assert gated < 0.6 * fresh, (gated, fresh)  # a fixed-K parent gains a keep gate (AdaSlot's recipe), open at first
+    cfg = checkpoint.load(tmp_path / "gated").meta["model"]
+    assert cfg["adaptive"] and cfg["num_slots"] == parent.meta["model"]["num_slots"]
     proc = slotctl(*common, "--out", tmp_path / "k3", "--slots", "3", "--init", trained[0], "--steps", "1",
                    check=False)
     assert proc.returncode == 2 and "num_slots" in proc.stderr and "\n" not in proc.stderr.strip()

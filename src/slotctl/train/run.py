@@ -68,28 +68,34 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     if ck is None:
         return {}
     theirs = ck.meta.get("model") or {}
-    # the cue has no weights: a fine-tune takes any mode, whatever its parent's
+    # the cue has no weights: a fine-tune takes any mode, whatever its parent's; a fixed-K parent may gain f_keep
+    gains_gate = cfg.get("adaptive") and not theirs.get("adaptive", False)
     diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items()
-            if theirs.get(k, v) != v and k != "robot_cue"]
+            if theirs.get(k, v) != v and k != "robot_cue" and not (k == "adaptive" and gains_gate)]
     if diff:
         raise ValueError(f"--init {ck.path}: another model shape than this run's: {', '.join(diff)}; pass the flags "
                          "it was trained with")
     try:
-        model.load_state_dict({k[len(prefix):]: v for k, v in ck.model.items() if k.startswith(prefix)})
+        got = model.load_state_dict({k[len(prefix):]: v for k, v in ck.model.items() if k.startswith(prefix)},
+                                    strict=not gains_gate)
     except RuntimeError as exc:
         raise ValueError(f"--init {ck.path}: its weights do not fit this run's model ({str(exc).splitlines()[0][:120]})")
+    if gains_gate and (got.unexpected_keys or any(not k.startswith("f_keep.") for k in got.missing_keys)):
+        raise ValueError(f"--init {ck.path}: its weights do not fit this run's model (beside f_keep)")
     return {"init_from": {"path": str(ck.path), "fingerprint": ck.fingerprint, "step": ck.meta["step"],
                           "dataset": (ck.meta.get("dataset") or {}).get("path")}}
 
 
 def slot_count(run: TransportRun, objects: int | None, before: dict | None = None) -> tuple[int, bool]:
     """(K, adaptive): --slots K; --slots auto, or a scene of unknown count (an import without --objects): K is
-    --max-slots, default objects + 3 (UNKNOWN_OBJECTS + 3); no --slots on a resume or under --init: the run's or the
-    parent's (`before`, a TransportConfig dict); else objects + 2 (table and robot)."""
+    --max-slots, default `before`'s K, else objects + 3 (UNKNOWN_OBJECTS + 3); no --slots: `before`'s, else
+    objects + 2 (table and robot). before: the resumed run's or the --init parent's TransportConfig dict."""
     if run.slots is None and before is not None:
         return before["num_slots"], before.get("adaptive", False)
     if run.slots == "auto" or (run.slots is None and objects is None):
-        return (run.max_slots if run.max_slots is not None else (objects or UNKNOWN_OBJECTS) + 3), True
+        if run.max_slots is not None:
+            return run.max_slots, True
+        return (before["num_slots"] if before is not None else (objects or UNKNOWN_OBJECTS) + 3), True
     return (run.slots if run.slots is not None else objects + 2), False
 
 
