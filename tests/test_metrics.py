@@ -76,6 +76,14 @@ def test_absent_entities_are_not_counted():
     assert metrics.miou(gt.clone(), gt, 3, 3)[0] == pytest.approx(1.0)
 
 
+def test_slot_count_against_the_entities_present():
+    gt = torch.cat([_maps(), torch.zeros(1, 4, 4, dtype=torch.long)])  # 3, 3 and 1 entities present (any pixel)
+    in_use = np.array([3, 4, 1])
+    assert metrics.slot_count_accuracy(in_use, gt, 3) == pytest.approx(2 / 3)
+    error = metrics.slot_count_error(in_use, gt, 3)
+    assert error.keys() == {"0", "+1"} and error["0"] == pytest.approx(2 / 3, abs=1e-4)
+
+
 def test_many_slots_fall_back_to_hungarian():
     rng = np.random.default_rng(0)
     gt = torch.from_numpy(rng.integers(0, 9, size=(3, 8, 8)))

@@ -307,7 +307,8 @@ def test_evaluate_reports_every_metric(trained, small_dataset, tmp_path):
     for key in ("kind", "mse", "lpips", "lpips_error", "miou", "miou_consistent", "n_images", "slot_count_accuracy"):
         assert key in out
     assert out["adaptive"] is False and out["slots_in_use"] == 5  # a fixed K: every slot, in every frame
-    assert 0 <= out["slot_count_accuracy"] <= 1
+    assert 0 <= out["slot_count_accuracy"] <= 1 and abs(sum(out["slot_count_error"].values()) - 1) < 1e-3
+    assert out["slot_count_error"].get("0", 0) == out["slot_count_accuracy"]
     assert out["kind"] == "transport" and out["n_images"] == 8 and 0 < out["mse"] < 1
     assert 0 <= out["miou_consistent"] <= out["miou"] <= 1
     assert out["lpips"] is not None or "alexnet" in out["lpips_error"].lower()

@@ -205,6 +205,13 @@ def slot_count_accuracy(in_use: np.ndarray, gt: torch.Tensor, num_entities: int)
     return float((np.asarray(in_use) == _present(gt, num_entities).sum(1)).mean())
 
 
+def slot_count_error(in_use: np.ndarray, gt: torch.Tensor, num_entities: int) -> dict[str, float]:
+    """The share of frames by slots in use minus entities present, {"-1": share, "0": share, "+2": ...}."""
+    diff = np.asarray(in_use) - _present(gt, num_entities).sum(1)
+    values, counts = np.unique(diff, return_counts=True)
+    return {f"{v:+d}" if v else "0": round(float(c) / len(diff), 4) for v, c in zip(values, counts)}
+
+
 def _present(gt: torch.Tensor, num_entities: int) -> np.ndarray:
     counts = torch.nn.functional.one_hot(gt.long().flatten(1), num_entities).sum(1)
     return (counts > 0).numpy()
