@@ -27,6 +27,8 @@ KEEP = ("steps", "seconds", "img_per_s", "precision", "restarts", "planned_steps
 def stage_row(name: str, out: dict) -> dict:
     """The headline figures of one stage's --json object."""
     row = {"stage": name, **{k: out[k] for k in KEEP if isinstance(out.get(k), (int, float, str, bool))}}
+    if isinstance(out.get("slot_count_error"), dict):  # frames by slots in use minus entities present
+        row["slot_count_error"] = out["slot_count_error"]
     if isinstance(out.get("success_ci95"), list):  # a planning rate's 95 % Wilson interval
         row["success_ci95"] = out["success_ci95"]
     if isinstance(out.get("rollout_mse"), list) and out["rollout_mse"]:
