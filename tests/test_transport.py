@@ -67,6 +67,9 @@ def test_the_keep_gate_decides_in_eval_and_learns_through_its_draws_in_training(
     assert torch.allclose(k, k.round(), atol=1e-6) and out["keep_logit"].shape == (4, 5)  # 0 or 1 (+ soft - soft)
     out["recon_t"].mean().backward()
     assert model.f_keep.net[0].weight.grad.abs().sum() > 0
+    model.f_keep.drawing = False  # before keep_delay: every slot in use, whatever the logits
+    torch.nn.init.constant_(model.f_keep.net[-1].bias, -10.0)
+    assert model.pair(img, img.flip(0))["keep"].eq(1).all()
     fixed = SlotTransport(TransportConfig(num_slots=5))
     assert fixed.f_keep is None and fixed.in_use(a["slots"]).all() and "keep" not in fixed(img)
 
@@ -295,7 +298,7 @@ def test_checkpoint_metadata_and_info(trained, small_dataset):
     # the plan and the schedules in steps: 60 steps, warm-up and key fade at a third of them (the fixture's 0.333),
     # the robot cue's target (on: the data has silhouettes) after the default 0.05
     assert info["planned_steps"] == 60
-    assert info["schedule_steps"] == {"transport_warmup": 20, "key_fade": 20, "cue_delay": 3}
+    assert info["schedule_steps"] == {"transport_warmup": 20, "key_fade": 20, "cue_delay": 3, "keep_delay": 0}
     assert info["precision"] in ("bf16", "fp32") and "planned steps" in slotctl("info", run).stderr
     model = SlotTransport(TransportConfig(**ck.meta["model"]))
     model.load_state_dict(ck.model)  # round trip into a fresh model
@@ -336,7 +339,7 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
     assert a.meta["step"] == b.meta["step"] == 6 and a.meta["planned_steps"] == b.meta["planned_steps"] == 6
-    want = {"transport_warmup": 2, "key_fade": 2, "cue_delay": 1}
+    want = {"transport_warmup": 2, "key_fade": 2, "cue_delay": 1, "keep_delay": 0}  # a fixed K: no gate
     assert a.meta["schedule_steps"] == b.meta["schedule_steps"] == want
     # Equal up to float rounding: oneDNN may pick another summation order in a fresh process (buffer alignment),
     # which shows as ~1e-9 differences; a wrong batch, lost optimizer state or a skipped step shows as >= 1e-6.

@@ -152,6 +152,7 @@ class KeepGate(nn.Module):
     def __init__(self, d: int):
         super().__init__()
         self.d = d
+        self.drawing = True  # False: training keeps every slot (the slots bind first; train/transport.py keep_delay)
         self.net = nn.Sequential(nn.Linear(d, d), nn.ReLU(inplace=True), nn.Linear(d, 1))
 
     def reset(self) -> None:
@@ -166,6 +167,8 @@ class KeepGate(nn.Module):
         logit = self.logit(slots)
         if not self.training:
             return (logit > 0).float(), logit
+        if not self.drawing:
+            return torch.ones_like(logit), logit
         u = torch.rand_like(logit).clamp(1e-6, 1 - 1e-6)
         soft = torch.sigmoid(logit + u.log() - (-u).log1p())
         return (soft > 0.5).float() + soft - soft.detach(), logit

@@ -11,8 +11,9 @@ from slotctl.models.config import ROBOT_CUES, DynamicsConfig, TransportConfig
 # SlotTransport's schedules as fractions of the run's planned steps, and their defaults (docs/architecture.md):
 # plain slot attention before the transport fades in; position in slot attention's keys before it fades out; the
 # slots bind on their own before the robot cue's target fades in (taught from step 0, the default scene's slots
-# split its table into regions instead: docs/experiments.md).
-SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05}
+# split its table into regions instead: docs/experiments.md); with --slots auto, every slot in use before f_keep's
+# draws begin and its cost fades in (the gate on slots that already bind, as AdaSlot trains it on a trained model).
+SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05, "keep_delay": 0.4}
 
 # --robot-cue auto (the default): the cue as a target where the data has the robot's silhouettes, else off. With it
 # the learning rate warms up over a quarter of the usual share, as it was measured (docs/experiments.md).
@@ -110,6 +111,7 @@ INHERITED = {
     "transport_warmup": Inherited(SCHEDULES["transport_warmup"], fine_tune=0.0),  # a fine-tune's slots already bind
     "key_fade": Inherited(SCHEDULES["key_fade"], fine_tune=0.0),
     "cue_delay": Inherited(SCHEDULES["cue_delay"], fine_tune=0.0),
+    "keep_delay": Inherited(SCHEDULES["keep_delay"], fine_tune=0.0, flag=False),
     "flip": Inherited(False, fine_tune=True),  # mirrored pairs: twice the scenes of a few episodes
     "max_gap": Inherited(None, fine_tune=None, flag=False),
 }
@@ -195,7 +197,7 @@ class TransportRun:
             if name in INHERITED and given is not None and given != want:
                 raise ValueError(f"--recipe {self.recipe} has {name.replace('_', '-')} {want}; drop that flag")
         for name in SCHEDULES:
-            value = getattr(self, name)
+            value = getattr(self, name, None)  # keep_delay has no flag
             if value is not None and not 0 <= value <= 0.5:
                 raise ValueError(f"--{name.replace('_', '-')} must be a fraction of the run in [0, 0.5], got {value}")
 

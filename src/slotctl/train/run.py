@@ -107,7 +107,8 @@ def _transport_settings(old, init) -> tuple[dict | None, dict | None]:
     resumed = parent = None
     if old is not None:
         m = old.meta
-        resumed = {**checkpoint.model_config(TransportConfig, old).to_dict(), "cue_delay": 0.0, **m["schedules"],
+        resumed = {**checkpoint.model_config(TransportConfig, old).to_dict(), "cue_delay": 0.0, "keep_delay": 0.0,
+                   **m["schedules"],
                    "max_gap": m.get("max_gap"), "flip": m.get("flip", False)}
     if init is not None:
         parent = checkpoint.model_config(TransportConfig, init).to_dict()
@@ -141,6 +142,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant", "robot_cue",
                                  "depth_target", "depth_input")}
     k, adaptive = slot_count(run, meta["scene"]["objects"], resumed or parent)
+    got["keep_delay"] = got["keep_delay"] if adaptive else 0.0  # a fixed count has no gate to delay
     cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
                           num_slots=k, adaptive=adaptive, sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
@@ -150,8 +152,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
             k: getattr(loop, k) for k in ("restarts", "restart_check", "restart_after", "candidates")}})
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=got["max_gap"],
                          flip=got["flip"], transport_warmup=got["transport_warmup"], key_fade=got["key_fade"],
-                         cue_delay=got["cue_delay"],
-                         eval_data=run.eval_data)
+                         cue_delay=got["cue_delay"], keep_delay=got["keep_delay"], eval_data=run.eval_data)
     if run.eval_data is not None:  # refused now, not at the first check
         if not loop.eval_every:
             raise ValueError("--eval-data is what the held-out checks run on: give --eval-every N as well")

@@ -38,7 +38,7 @@ SCHEDULED = tuple(SCHEDULES)  # the task's schedules, fractions of the planned s
 ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + w ROBOT_WEIGHT L_robot, w faded in after --cue-delay
 DEPTH_WEIGHT = 1.0  # --depth-target: + DEPTH_WEIGHT L_depth, L_depth = metrics.depth_mse ([-1, 1] units, as RGB)
 KEEP_WEIGHT = 0.002  # --slots auto: + w KEEP_WEIGHT mean_i softplus(l_i) = -log(1 - p_i), l_i the keep logits (w faded
-# in with the transport); unlike mean p_i, its gradient stays at w KEEP_WEIGHT / (B K) on a gate saturated open
+# in after keep_delay); unlike mean p_i, its gradient stays at w KEEP_WEIGHT / (B K) on a gate saturated open
 
 
 def silhouette_loss(masks: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
@@ -78,6 +78,7 @@ class TransportTask:
     transport_warmup: float = 0.0  # fraction of the run without transport, then as much to fade it in
     key_fade: float = 0.0  # fraction of the run with position in the keys, then as much to fade it out
     cue_delay: float = 0.0  # fraction of the run before the robot cue's target, then as much to fade it in
+    keep_delay: float = 0.0  # --slots auto: fraction of the run with every slot in use, then f_keep's cost fades in
     kind: str = "transport"
     images_per_item: int = 2  # each pair is two images, both encoded and reconstructed
 
@@ -96,7 +97,8 @@ class TransportTask:
         self.steps = {name: 0 if getattr(self, name) == 0 else None for name in SCHEDULED}
 
     def plan(self, planned: int) -> None:
-        """Place the schedules (SCHEDULED: the transport warm-up, the key fade, the cue delay) on the planned steps."""
+        """Place the schedules (SCHEDULED: the transport warm-up, the key fade, the cue and keep delays) on the planned
+        steps."""
         self.steps = {name: schedule_steps(getattr(self, name), planned) for name in self.steps}
 
     def batches(self, rank: int) -> PairBatches:
@@ -110,6 +112,8 @@ class TransportTask:
         extra = batch[2] if len(batch) > 2 else {}
         robot = extra["robot_mask"].to(device) if "robot_mask" in extra else None  # the silhouettes (--robot-cue)
         mix = transport_mix(step, self.steps["transport_warmup"])  # the model ignores it under --no-transport
+        if self.model_cfg.adaptive:  # every slot in use until keep_delay, then f_keep's draws
+            self.model.f_keep.drawing = self.steps["keep_delay"] is not None and step >= self.steps["keep_delay"]
         kp = key_pos(step, self.steps["key_fade"])
         self.model.f_enc.key_pos.fill_(kp)  # a buffer: checkpoints keep it, DDP broadcasts it
         # through DDP's forward when distributed, so gradients are all-reduced; the gate takes the silhouettes
@@ -124,7 +128,7 @@ class TransportTask:
         if self.model_cfg.adaptive:  # fewer slots in use, faded in with the transport (the slots bind first)
             logit = out["keep_logit"]
             keep_cost = torch.nn.functional.softplus(logit).mean()
-            loss = loss + KEEP_WEIGHT * transport_mix(step, self.steps["transport_warmup"]) * keep_cost
+            loss = loss + KEEP_WEIGHT * transport_mix(step, self.steps["keep_delay"]) * keep_cost
             logs["slots_in_use"] = round(float(out["keep"].detach().sum(1).mean()), 3)
             logs["keep_prob"] = round(float(torch.sigmoid(logit.detach()).mean()), 4)
         if self.model_cfg.depth_target:  # the depths of src then tgt, as the images are encoded
