@@ -118,6 +118,8 @@ def cell(v) -> str:
         return "yes" if v else "no"
     if isinstance(v, list):
         return ", ".join(cell(x) for x in v)
+    if isinstance(v, dict):  # e.g. slot_count_error: {"-1": share, "0": share}
+        return ", ".join(f"{k}: {cell(x)}" for k, x in v.items())
     return str(v).replace("|", "\\|").replace("\n", " ")
 
 
