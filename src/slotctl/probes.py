@@ -38,10 +38,10 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
         return {**out, "miou": None, "miou_consistent": None, "entity_iou": None, "edge_share": None,
                 "visibility": None, "slot_count_accuracy": None, "slot_count_error": None}
     scores = metrics.slot_scores(torch.cat(preds), gt, episode, model.cfg.num_slots, num_entities)
+    count_error = metrics.slot_count_error(in_use, gt, num_entities)
     return {**out, "miou": float(scores["miou"].mean()), "miou_consistent": float(scores["miou_consistent"].mean()),
             "entity_iou": scores["entity_iou"], "edge_share": scores["edge_share"], "visibility": scores["visibility"],
-            "slot_count_accuracy": metrics.slot_count_accuracy(in_use, gt, num_entities),
-            "slot_count_error": metrics.slot_count_error(in_use, gt, num_entities)}
+            "slot_count_accuracy": count_error.get("0", 0.0), "slot_count_error": count_error}
 
 
 @torch.no_grad()

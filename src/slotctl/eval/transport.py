@@ -55,6 +55,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     if picture is not None:
         _picture(model, frames, dev, picture)
     masks = frames.masks is not None
+    count_error = None if m["slot_count_error"] is None else {k: _round(v) for k, v in m["slot_count_error"].items()}
     return {"kind": "transport", "checkpoint": str(ck.path), "data": str(data), "split": split,
             "precision": precision.active(dev),
             "transport": model.cfg.transport, "robot_cue": model.cfg.robot_cue, "silhouettes": cue,
@@ -63,7 +64,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
             "depth_mse": depth_error, "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
             "adaptive": model.cfg.adaptive, "slots_in_use": round(m["slots_in_use"], 3),
-            "slot_count_accuracy": _round(m["slot_count_accuracy"]), "slot_count_error": m["slot_count_error"],
+            "slot_count_accuracy": _round(m["slot_count_accuracy"]), "slot_count_error": count_error,
             "miou_error": None if masks else NO_MASKS.format(data=data),
             "visibility": _visibility(m["visibility"]) if masks else None,
             "entities": [{"name": ds.legend.get(e, str(e)), "iou": _round(m["entity_iou"][e]),

@@ -125,7 +125,7 @@ class TransportTask:
             robot_loss = silhouette_loss(out["masks"][:, :, 0], robot)
             loss = loss + ROBOT_WEIGHT * transport_mix(step, self.steps["cue_delay"]) * robot_loss
             logs["robot_bce"] = round(float(robot_loss.detach()), 4)
-        if self.model_cfg.adaptive:  # fewer slots in use, faded in with the transport (the slots bind first)
+        if self.model_cfg.adaptive:  # fewer slots in use, faded in after keep_delay (the slots bind first)
             logit = out["keep_logit"]
             keep_cost = torch.nn.functional.softplus(logit).mean()
             loss = loss + KEEP_WEIGHT * transport_mix(step, self.steps["keep_delay"]) * keep_cost
