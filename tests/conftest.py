@@ -15,12 +15,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 SMALL = ["--episodes", "2", "--steps", "3", "--size", "64"]
 
 
-IN_PROCESS = ("info",)  # commands that only read files: run here (in_process), without an interpreter start each
+# commands run here (in_process), without an interpreter start each: a subprocess of them spends most of its time
+# importing torch (torch.optim's first use imports torch._dynamo, 3 s); collect's workers and the tests that signal
+# a run (sigterm_once_logging, Popen) keep real processes
+IN_PROCESS = ("info", "train-transport", "train-gnn", "evaluate", "rollout", "plan")
 
 
 def slotctl(*args: str, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
-    """Run the real command line in a subprocess (IN_PROCESS commands in this one); returns the completed process
-    (stdout, stderr, returncode)."""
+    """Run the real command line: IN_PROCESS commands in this process (main(), as `slotctl` runs it), the others in
+    a subprocess; returns the completed process (stdout, stderr, returncode)."""
     if args and str(args[0]) in IN_PROCESS:
         proc = in_process(*args)
     else:
@@ -34,8 +37,8 @@ def slotctl(*args: str, check: bool = True, timeout: float = 600) -> subprocess.
 def in_process(*args: str) -> subprocess.CompletedProcess:
     """Run the real command line's main() in this process and return what a subprocess would (returncode, stdout,
     stderr): for refusals, which end before any work, and for IN_PROCESS commands, so a loop of them costs no
-    interpreter start each. A test of refusals keeps one case through a real subprocess (`slotctl`), the exit code
-    as a shell sees it."""
+    interpreter start each. collect's refusals, test_precision's commands and the signalled runs go through real
+    subprocesses: the exit code as a shell sees it."""
     from contextlib import redirect_stderr, redirect_stdout
 
     from slotctl.cli import main
