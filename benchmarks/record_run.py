@@ -21,7 +21,7 @@ from emit import write_record
 KEEP = ("steps", "seconds", "img_per_s", "precision", "restarts", "planned_steps", "mse", "miou", "miou_consistent",
         "n_images", "mse_1step", "miou_1step", "miou_1step_consistent", "success_rate", "n_trials",
         "mean_final_error_cm", "mean_start_error_cm", "replan_ms_mean", "episodes", "pushes_per_s", "slots_in_use",
-        "slot_count_accuracy")
+        "slot_count_accuracy", "tau", "against")
 
 
 def stage_row(name: str, out: dict) -> dict:
@@ -29,6 +29,8 @@ def stage_row(name: str, out: dict) -> dict:
     row = {"stage": name, **{k: out[k] for k in KEEP if isinstance(out.get(k), (int, float, str, bool))}}
     if isinstance(out.get("slot_count_error"), dict):  # frames by slots in use minus entities present
         row["slot_count_error"] = out["slot_count_error"]
+    if isinstance(out.get("sweep"), list):  # slot_count_loo.py: the count and mIoU at each threshold
+        row["sweep"] = [{k: r[k] for k in ("tau", "slot_count_accuracy", "miou_consistent")} for r in out["sweep"]]
     if isinstance(out.get("success_ci95"), list):  # a planning rate's 95 % Wilson interval
         row["success_ci95"] = out["success_ci95"]
     if isinstance(out.get("rollout_mse"), list) and out["rollout_mse"]:

@@ -1,0 +1,88 @@
+"""Issue 53's count read off the reconstruction instead of a trained gate: slot i is in use where taking it out
+changes the reconstruction, d_i > tau, with I_hat_{-i} = (I_hat - M^i R^i) / (1 - M^i) (the other slots' masks
+renormalised over its pixels) and d_i = MSE(I_hat_{-i}, I_hat) (--against recon: from the slots alone, as a planner
+has them) or MSE(I_hat_{-i}, I) - MSE(I_hat, I) (--against image). tau is chosen on CALIBRATE's frames (training
+data) as the one whose count is right most often, then the count and the consistent mIoU (the argmax over the slots
+in use) are measured on DATA's held-out frames. A model with f_keep counts only the slots it keeps.
+
+    python benchmarks/slot_count_loo.py RUN DATA --calibrate TRAIN [--against recon|image] [--frames 630] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+from emit import emit
+
+from slotctl import checkpoint, episodes, metrics, precision
+from slotctl.data import Frames, to_float
+from slotctl.loaders import load_transport
+
+TAUS = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 3e-4, 5e-4, 1e-3)
+
+
+@torch.no_grad()
+def importance(model, frames: Frames, n: int, against: str, batch: int = 64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """d (N, K) per slot, masks (N, K, H, W) and the gate's keep (N, K) of the first n frames."""
+    cue = frames.encode_inputs(slice(None)).get("robot")
+    d, masks, keep = [], [], []
+    for i in range(0, n, batch):
+        x = to_float(frames.images[i:min(i + batch, n)], "cpu")
+        with precision.autocast(torch.device("cpu")):
+            out = model(x, robot=None if cue is None else cue[i:i + len(x)])
+        m, drawn = out["masks"].float(), (out["masks"] * out["rgb"]).float()
+        recon = drawn.sum(1)
+        without = (recon[:, None] - drawn) / (1 - m).clamp_min(1e-6)  # (B, K, 3, H, W): I_hat_{-i}
+        if against == "recon":
+            d.append(((without.clamp(0, 1) - recon.clamp(0, 1)[:, None]) ** 2).mean((2, 3, 4)))
+        else:
+            base = ((recon.clamp(0, 1) - x) ** 2).mean((1, 2, 3))
+            d.append(((without.clamp(0, 1) - x[:, None]) ** 2).mean((2, 3, 4)) - base[:, None])
+        masks.append(m[:, :, 0])
+        keep.append(out["keep"].float() if "keep" in out else torch.ones(m.shape[:2]))
+    return torch.cat(d), torch.cat(masks), torch.cat(keep) > 0.5
+
+
+def sweep(model, data: str, n: int | None, against: str) -> list[dict]:
+    """The count and consistent mIoU of every tau in TAUS on data's frames (all splits, the first n)."""
+    ds = episodes.Dataset.open(data)
+    frames = Frames(ds, "all", "memory", with_masks=True, extras=("robot_mask",) if model.cfg.gated else ())
+    n = len(frames) if n is None else min(n, len(frames))
+    d, masks, keep = importance(model, frames, n, against)
+    gt, e = frames.masks[:n], len(ds.legend)
+    episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)[:n]
+    rows = []
+    for tau in TAUS:
+        use = (d > tau) & keep
+        scores = metrics.slot_scores((masks * use[:, :, None, None]).argmax(1), gt, episode, model.cfg.num_slots, e)
+        error = metrics.slot_count_error(use.sum(1).numpy(), gt, e)
+        rows.append({"tau": tau, "slot_count_accuracy": round(error.get("0", 0.0), 4),
+                     "slot_count_error": {k: round(v, 4) for k, v in error.items()},
+                     "slots_in_use": round(float(use.sum(1).float().mean()), 3),
+                     "miou_consistent": round(float(scores["miou_consistent"].mean()), 4), "n_images": n})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run")
+    ap.add_argument("data", help="held-out episodes (every split is measured)")
+    ap.add_argument("--calibrate", required=True, help="training episodes on which tau is chosen")
+    ap.add_argument("--frames", type=int, default=630, help="calibration frames (the file's first)")
+    ap.add_argument("--against", choices=("recon", "image"), default="recon")
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--save", default=None)
+    args = ap.parse_args()
+    model = load_transport(checkpoint.load(args.run, kind="transport")).eval()
+    calib = sweep(model, args.calibrate, args.frames, args.against)
+    best = max(calib, key=lambda r: r["slot_count_accuracy"])
+    held = sweep(model, args.data, None, args.against)
+    chosen = next(r for r in held if r["tau"] == best["tau"])
+    emit({"run": args.run, "data": args.data, "calibrate": args.calibrate, "against": args.against, **chosen, "calibration": calib,
+          "sweep": held}, args.json, args.save, title="Slots in use read off the reconstruction (leave one out)")
+
+
+if __name__ == "__main__":
+    main()
