@@ -1,9 +1,10 @@
 """Issue 53's count read off the reconstruction instead of a trained gate: slot i is in use where taking it out
 changes the reconstruction, d_i > tau, with I_hat_{-i} = (I_hat - M^i R^i) / (1 - M^i) (the other slots' masks
 renormalised over its pixels) and d_i = MSE(I_hat_{-i}, I_hat) (--against recon: from the slots alone, as a planner
-has them) or MSE(I_hat_{-i}, I) - MSE(I_hat, I) (--against image). tau is chosen on CALIBRATE's frames (training
-data) as the one whose count is right most often, then the count and the consistent mIoU (the argmax over the slots
-in use) are measured on DATA's held-out frames. A model with f_keep counts only the slots it keeps.
+has them; `--slots auto`'s rule, slot_effect) or MSE(I_hat_{-i}, I) - MSE(I_hat, I) (--against image). tau is
+chosen on CALIBRATE's frames (training data) as the one whose count is right most often, then the count and the
+consistent mIoU (the argmax over the slots in use) are measured on DATA's held-out frames. A model with f_keep
+counts only the slots it keeps; RUN is a fixed-K or gated run (an auto run's own count is `slotctl evaluate`'s).
 
     python benchmarks/slot_count_loo.py RUN DATA --calibrate TRAIN [--against recon|image] [--frames 630] [--json]
 """
@@ -19,12 +20,14 @@ from emit import emit
 from slotctl import checkpoint, episodes, metrics, precision
 from slotctl.data import Frames, to_float
 from slotctl.loaders import load_transport
+from slotctl.models.transport import slot_effect
 
 TAUS = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 3e-4, 5e-4, 1e-3)
 
 
 @torch.no_grad()
-def importance(model, frames: Frames, n: int, against: str, batch: int = 64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def importance(model, frames: Frames, n: int, against: str,
+               batch: int = 64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """d (N, K) per slot, masks (N, K, H, W) and the gate's keep (N, K) of the first n frames."""
     cue = frames.encode_inputs(slice(None)).get("robot")
     d, masks, keep = [], [], []
@@ -33,11 +36,11 @@ def importance(model, frames: Frames, n: int, against: str, batch: int = 64) -> 
         with precision.autocast(torch.device("cpu")):
             out = model(x, robot=None if cue is None else cue[i:i + len(x)])
         m, drawn = out["masks"].float(), (out["masks"] * out["rgb"]).float()
-        recon = drawn.sum(1)
-        without = (recon[:, None] - drawn) / (1 - m).clamp_min(1e-6)  # (B, K, 3, H, W): I_hat_{-i}
-        if against == "recon":
-            d.append(((without.clamp(0, 1) - recon.clamp(0, 1)[:, None]) ** 2).mean((2, 3, 4)))
+        if against == "recon":  # the rule --slots auto applies (models/transport.py)
+            d.append(slot_effect(m, out["rgb"].float()))
         else:
+            recon = drawn.sum(1)
+            without = (recon[:, None] - drawn) / (1 - m).clamp_min(1e-6)  # (B, K, 3, H, W): I_hat_{-i}
             base = ((recon.clamp(0, 1) - x) ** 2).mean((1, 2, 3))
             d.append(((without.clamp(0, 1) - x[:, None]) ** 2).mean((2, 3, 4)) - base[:, None])
         masks.append(m[:, :, 0])
@@ -80,8 +83,9 @@ def main() -> None:
     best = max(calib, key=lambda r: r["slot_count_accuracy"])
     held = sweep(model, args.data, None, args.against)
     chosen = next(r for r in held if r["tau"] == best["tau"])
-    emit({"run": args.run, "data": args.data, "calibrate": args.calibrate, "against": args.against, **chosen, "calibration": calib,
-          "sweep": held}, args.json, args.save, title="Slots in use read off the reconstruction (leave one out)")
+    emit({"run": args.run, "data": args.data, "calibrate": args.calibrate, "against": args.against, **chosen,
+          "calibration": calib, "sweep": held}, args.json, args.save,
+         title="Slots in use read off the reconstruction (leave one out)")
 
 
 if __name__ == "__main__":

@@ -67,7 +67,7 @@ def test_substeps_apply_the_push_piece_by_piece_along_its_path():
 
 @pytest.mark.parametrize("model,rounds", [("gnn", 1), ("gnn", 2), ("mlp", 1)])
 def test_slots_off_stay_as_they_are_and_do_not_reach_the_slots_in_use(model, rounds):
-    """--slots auto: what SlotGNN (and SlotMLP) predict for the slots in use does not depend on the values held in
+    """--slots gate: what SlotGNN (and SlotMLP) predict for the slots in use does not depend on the values held in
     the slots that are off, and those pass through the push unchanged; every slot in use is the plain model's."""
     torch.manual_seed(0)
     net = _untrained(build(DynamicsConfig(num_slots=5, slot_dim=16, hidden=32, rounds=rounds, model=model,

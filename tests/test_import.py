@@ -13,7 +13,7 @@ import pytest
 
 from conftest import slotctl, slotctl_json
 from slotctl import checkpoint, episodes
-from slotctl.train.config import TransportRun
+from slotctl.train.config import IN_USE_TAU, TransportRun
 from slotctl.train.run import slot_count
 
 
@@ -65,16 +65,19 @@ def test_import_folder_round_trips_exactly(recorded):
 
 
 def test_import_without_objects_leaves_the_count_to_the_model(recorded, tmp_path):
-    """No --objects: the file says the count is not known and train-transport defaults to --slots auto (9 slots at
-    most); a known count keeps the fixed objects + 2, and a resumed or --init run without --slots keeps its own."""
+    """No --objects: the file says the count is not known and train-transport defaults to --slots auto (8 slots at
+    most, those in use read off the reconstruction); a known count keeps the fixed objects + 2, --slots gate takes
+    + 3, and a resumed or --init run without --slots keeps its own."""
     root = recorded[0]
     assert episodes.Dataset.open(root / "rec.h5").meta["scene"]["objects"] is None
     slotctl_json("train-transport", root / "rec.h5", "--out", tmp_path / "auto", "--batch", "4", "--steps", "1")
     cfg = checkpoint.load(tmp_path / "auto").meta["model"]
-    assert cfg["adaptive"] is True and cfg["num_slots"] == 9
+    assert cfg["adaptive"] is False and cfg["in_use_tau"] == IN_USE_TAU and cfg["num_slots"] == 8
     run = TransportRun(data=root / "rec.h5")
-    assert slot_count(run, 3) == (5, False) and slot_count(replace(run, slots="auto"), 3) == (6, True)
-    assert slot_count(run, 3, before=cfg) == (9, True) and slot_count(replace(run, slots=4), None, cfg) == (4, False)
+    assert slot_count(run, 3) == (5, False, 0.0) and slot_count(replace(run, slots="auto"), 3) == (5, False, IN_USE_TAU)
+    assert slot_count(replace(run, slots="gate"), 3) == (6, True, 0.0)
+    assert slot_count(run, 3, before=cfg) == (8, False, IN_USE_TAU)
+    assert slot_count(replace(run, slots=4), None, cfg) == (4, False, 0.0)
 
 
 def test_import_video_round_trips_within_codec_error(small_dataset, tmp_path):
@@ -172,10 +175,13 @@ def test_init_transport_starts_from_the_weights_and_records_them(small_dataset, 
     assert info["schedule_steps"] == {"transport_warmup": 0, "key_fade": 0, "cue_delay": 0, "keep_delay": 0}
     assert info["flip"] is True and checkpoint.load(tmp_path / "fresh").meta["flip"] is False  # mirrored pairs
     assert "started from" in slotctl("info", tmp_path / "tuned").stderr
-    gated = _first_loss(*common, "--out", tmp_path / "gated", "--slots", "auto", "--init", trained[0])
+    gated = _first_loss(*common, "--out", tmp_path / "gated", "--slots", "gate", "--init", trained[0])
     assert gated < 0.6 * fresh, (gated, fresh)  # a fixed-K parent gains a keep gate (AdaSlot's recipe), open at first
     cfg = checkpoint.load(tmp_path / "gated").meta["model"]
     assert cfg["adaptive"] and cfg["num_slots"] == parent.meta["model"]["num_slots"]
+    _first_loss(*common, "--out", tmp_path / "counted", "--slots", "auto", "--init", trained[0])  # no new weights
+    cfg = checkpoint.load(tmp_path / "counted").meta["model"]
+    assert cfg["in_use_tau"] == IN_USE_TAU and cfg["num_slots"] == parent.meta["model"]["num_slots"]
     proc = slotctl(*common, "--out", tmp_path / "k3", "--slots", "3", "--init", trained[0], "--steps", "1",
                    check=False)
     assert proc.returncode == 2 and "num_slots" in proc.stderr and "\n" not in proc.stderr.strip()

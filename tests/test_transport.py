@@ -16,7 +16,7 @@ from conftest import in_process, sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
-from slotctl.models.transport import SlotTransport, kept_masks, transport
+from slotctl.models.transport import SlotTransport, kept_masks, slot_effect, transport
 from slotctl.train.transport import colour_explained
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
@@ -42,13 +42,39 @@ def test_shapes_and_masks_sum_to_one(ups, refine):
 
 
 def test_slots_off_draw_nothing_and_the_rest_still_partition_the_image():
-    """--slots auto: M^i over the slots kept only (k_i M^i / sum_j k_j M^j); a slot turned off claims no pixel."""
+    """--slots auto and gate: M^i over the slots kept only (k_i M^i / sum_j k_j M^j); a slot off claims no pixel."""
     masks = torch.softmax(torch.randn(2, 4, 1, 8, 8), dim=1)
     keep = torch.tensor([[1.0, 0.0, 1.0, 1.0], [1.0, 1.0, 0.0, 0.0]])
     m = kept_masks(masks, keep)
     assert torch.allclose(m.sum(1), torch.ones(2, 1, 8, 8), atol=1e-6)
     assert (m[0, 1] == 0).all() and (m[1, 2:] == 0).all()
     assert torch.allclose(m[1, :2], masks[1, :2] / masks[1, :2].sum(0, keepdim=True))
+
+
+def test_a_slot_that_changes_nothing_is_off_and_the_rest_keep_their_objects():
+    """--slots auto: slot i is in use where taking it out changes I_hat (d_i > tau). A grey table, a red and a blue
+    square and a spare slot; in the second frame the blue square is gone, in the third back: its slot goes off and
+    comes back, the table and the red square keep theirs."""
+    side, tau = 16, 1e-4
+    logits = torch.full((3, 4, 1, side, side), -8.0)
+    logits[:, 0] = 0.0  # the table, everywhere
+    logits[:, 1, :, 2:6, 2:6] = 8.0  # the red square, every frame
+    logits[[0, 2], 2, :, 9:13, 9:13] = 8.0  # the blue square, not in frame 1
+    masks = torch.softmax(logits, dim=1)
+    rgb = torch.tensor([[0.5, 0.5, 0.5], [0.9, 0.1, 0.1], [0.1, 0.1, 0.9], [0.2, 0.8, 0.2]])
+    rgb = rgb[None, :, :, None, None].expand(3, 4, 3, side, side)
+    use = slot_effect(masks, rgb) > tau
+    assert use.tolist() == [[True, True, True, False], [True, True, False, False], [True, True, True, False]]
+    claim = kept_masks(masks, use.float()).argmax(1)[:, 0]
+    assert (claim[:, 2:6, 2:6] == 1).all() and (claim[1, 9:13, 9:13] == 0).all()
+    assert (claim[[0, 2], 9:13, 9:13] == 2).all()
+    torch.manual_seed(0)
+    model = SlotTransport(TransportConfig(num_slots=5, in_use_tau=tau)).eval()
+    img = torch.rand(2, 3, 64, 64)
+    out = model(img)
+    assert torch.equal(out["keep"].bool(), model.in_use(out["slots"])) and model.f_keep is None
+    assert torch.allclose(out["masks"].sum(1), torch.ones(2, 1, 64, 64), atol=1e-5)
+    assert "keep" not in model.train().pair(img, img.flip(0))  # trained as a fixed K: every slot drawn
 
 
 def test_the_keep_gate_decides_in_eval_and_learns_through_its_draws_in_training():

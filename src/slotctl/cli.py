@@ -64,13 +64,13 @@ def _objects(text: str) -> tuple[int, int]:
 
 
 def _slot_count(text: str | None) -> int | str | None:
-    """--slots K or auto."""
-    if text is None or text == "auto":
+    """--slots K, auto or gate."""
+    if text is None or text in ("auto", "gate"):
         return text
     try:
         return int(text)
     except ValueError:
-        raise ValueError(f"--slots must be a count K or auto, got {text!r}")
+        raise ValueError(f"--slots must be a count K, auto or gate, got {text!r}")
 
 
 # Help groups, in the order `--help` shows them: what a user needs first, tuning knobs and ablations last.
@@ -218,10 +218,11 @@ _ROBOT_CUE = opt(TransportRun.robot_cue, "--robot-cue", group=MODEL, help=inheri
     "train-gnn, no goal images)"))
 _EVAL_EVERY = opt(TRANSPORT_LOOP.eval_every, group=BUDGET, help="Held-out MSE and mIoU every N steps (0: never).")
 _SLOTS = opt(TransportRun.slots, group=MODEL, help="Slots K (default: objects + 2, for table and robot; a resumed or "
-             "--init run's own; auto where the data's count is not known), or auto: the model decides per frame "
-             "which of --max-slots slots are in use.")
-_MAX_SLOTS = opt(TransportRun.max_slots, group=MODEL, help="With --slots auto: the most slots a frame may use "
-                 "(default: the most objects an episode holds + 3).")
+             "--init run's own; auto where the data's count is not known); auto: --max-slots slots trained, and in "
+             "each frame those in use whose removal would change the reconstruction; gate: a learned keep gate "
+             "decides (AdaSlot; it counts right less often).")
+_MAX_SLOTS = opt(TransportRun.max_slots, group=MODEL, help="With --slots auto or gate: the most slots a frame may use "
+                 "(default: the most objects an episode holds + 2; + 3 with gate).")
 _CUE_DELAY = opt(TransportRun.cue_delay, group=SCHEDULE, help=inherited_help(
     "cue_delay", "With the robot cue as a target: fraction of the run the slots bind without it, then as much to fade "
     "it in"))

@@ -43,7 +43,7 @@ class ImportConfig:
     out: Path
     size: int | None = None  # resize frames to size x size (area interpolation); None: keep them (square only)
     objects: int | None = None  # objects in the recorded scene (train-transport's default K is objects + 2); None:
-    # not known, train-transport's default is then --slots auto (MAX_OBJECTS + 3 slots at most)
+    # not known, train-transport's default is then --slots auto (MAX_OBJECTS + 2 slots at most)
     seed: int = 0  # seeds the train/valid split, as collect's --seed does
     overwrite: bool = False
 

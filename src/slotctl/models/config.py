@@ -43,7 +43,8 @@ class TransportConfig:
     robot_cue: str = "off"  # a slot for the robot from its silhouette (the episodes' robot_mask): ROBOT_CUES
     depth_target: bool = False  # f_rec draws each slot's depth too, a target beside RGB (SAVi++); input stays RGB
     depth_input: bool = False  # f_enc sees the depth (depth_target's units) as a fourth channel: RGB-D in
-    adaptive: bool = False  # --slots auto: f_keep decides per frame which of the num_slots slots are in use
+    adaptive: bool = False  # --slots gate: f_keep decides per frame which of the num_slots slots are in use
+    in_use_tau: float = 0.0  # --slots auto: slot i in use where taking it out changes I_hat by > this MSE; 0: all
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,

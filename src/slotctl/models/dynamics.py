@@ -51,7 +51,7 @@ class SlotGNN(nn.Module):
         """z (B, K, d), a (B, 4) in [0, 1] -> z^{t+1} (B, K, d), with cfg.substeps M the push's segment cut into M
         equal sub-pushes a^m = (x0 + m/M (x1 - x0), x0 + (m+1)/M (x1 - x0)), one `step` each: a local rule applied
         along the pusher's path, as a physics integrator would. Equivariant to any permutation of the slots.
-        active (B, K) bool: the slots in use (--slots auto); a slot off sends no message and stays as it is."""
+        active (B, K) bool: the slots in use (--slots gate); a slot off sends no message and stays as it is."""
         m = self.cfg.substeps
         if m == 1:
             return self.step(z, a, active)
@@ -176,7 +176,7 @@ class WorldModel(nn.Module):
 
     Every dynamics checkpoint loads as a world with this interface (ForwGNN and KINet too): encode(img, gt) -> state
     z (B, K, d) whose last four entries are a frame [p, s]; context(img) -> what decode needs beside z (None here);
-    decode(z, ctx) -> {"recon", "masks" where it has them}; in_use(z) the slots in use (--slots auto); step(z, a) one
+    decode(z, ctx) -> {"recon", "masks" where it has them}; in_use(z) the slots in use (--slots auto, gate); step(z, a) one
     push; forward(z, pushes) a rollout."""
 
     needs_gt = False  # encode reads the frame's ground truth (ForwGNN)
@@ -224,7 +224,8 @@ class WorldModel(nn.Module):
         return self.transport.in_use(z.reshape(-1, *z.shape[-2:])).reshape(z.shape[:-1])
 
     def step(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """One push: z^{t+1} of z^t (B, K, d); with an adaptive transport the slots it has off stay off."""
+        """One push: z^{t+1} of z^t (B, K, d); the slots a gate (--slots gate) has off stay off (under --slots auto
+        every slot is a node, as SlotGNN was trained)."""
         return self.dynamics(z, a, self.transport.in_use(z)) if self.transport.cfg.adaptive else self.dynamics(z, a)
 
     def forward(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

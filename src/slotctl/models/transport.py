@@ -174,6 +174,15 @@ class KeepGate(nn.Module):
         return (soft > 0.5).float() + soft - soft.detach(), logit
 
 
+def slot_effect(masks: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
+    """d_i = MSE(I_hat_{-i}, I_hat), I_hat_{-i} = (I_hat - M^i R^i) / (1 - M^i) the image without slot i (the others'
+    masks renormalised over its pixels), both clamped to [0, 1]: (B, K, 1, H, W), (B, K, 3, H, W) -> (B, K)."""
+    drawn = (masks * rgb).float()
+    recon = drawn.sum(1, keepdim=True)
+    without = (recon - drawn) / (1 - masks.float()).clamp_min(1e-6)
+    return ((without.clamp(0, 1) - recon.clamp(0, 1)) ** 2).mean((2, 3, 4))
+
+
 def kept_masks(masks: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
     """M^i restricted to the slots in use: k_i M^i / sum_j k_j M^j, (B, K, 1, H, W) and keep weights (B, K)."""
     m = masks * keep[:, :, None, None, None].to(masks.dtype)
@@ -255,6 +264,10 @@ class SlotTransport(nn.Module):
         phi, logits = self.alpha(slots, robot)
         masks, keep = self._masks(logits, slots)
         drawn = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
+        if self.cfg.in_use_tau > 0 and not self.training:  # --slots auto: a slot that changes nothing is off
+            d = slot_effect(masks, drawn[:, :, :3])  # the slot that changes most stays on: a frame is never empty
+            use = ((d > self.cfg.in_use_tau) | (d == d.amax(1, keepdim=True))).float()
+            masks, keep = kept_masks(masks, use), {"keep": use}
         recon = self._render(phi, masks, drawn)
         out = {"masks": masks, "rgb": drawn[:, :, :3], "recon": recon[:, :3], "phi": phi, **keep}
         return {**out, "depth": recon[:, 3:]} if self.cfg.depth_target else out
@@ -269,10 +282,13 @@ class SlotTransport(nn.Module):
         return kept_masks(masks, keep), {"keep": keep, "keep_logit": logit}
 
     def in_use(self, slots: torch.Tensor) -> torch.Tensor:
-        """(B, K) bool: the slots in use, f_keep's decision (every slot with a fixed count)."""
-        if self.f_keep is None:
-            return torch.ones(slots.shape[:2], dtype=torch.bool, device=slots.device)
-        return self.f_keep.logit(slots) > 0
+        """(B, K) bool: the slots in use: f_keep's decision (--slots gate), the slots whose effect on I_hat exceeds
+        cfg.in_use_tau (--slots auto), else every slot."""
+        if self.f_keep is not None:
+            return self.f_keep.logit(slots) > 0
+        if self.cfg.in_use_tau > 0:
+            return self.decode(slots)["keep"] > 0.5
+        return torch.ones(slots.shape[:2], dtype=torch.bool, device=slots.device)
 
     def _render(self, phi: torch.Tensor, masks: torch.Tensor, rgb: torch.Tensor | None = None) -> torch.Tensor:
         """I_hat from maps Phi^i and composing masks M^i: sum_i M^i R^i with R^i = f_rec(Phi^i) (given or computed),

@@ -11,8 +11,13 @@ from slotctl.models.config import ROBOT_CUES, DynamicsConfig, TransportConfig
 # SlotTransport's schedules as fractions of the run's planned steps, and their defaults (docs/architecture.md):
 # plain slot attention before the transport fades in; position in slot attention's keys before it fades out; the
 # slots bind on their own before the robot cue's target fades in (taught from step 0, the default scene's slots
-# split its table into regions instead: docs/experiments.md); with --slots auto, every slot in use before f_keep's
+# split its table into regions instead: docs/experiments.md); with --slots gate, every slot in use before f_keep's
 # draws begin and its cost fades in (the gate on slots that already bind, as AdaSlot trains it on a trained model).
+# --slots auto: slot i is in use where taking it out changes the reconstruction by more than this MSE (on scenes of
+# 2-5 primitives the count most often right on training frames, 84-86 % of held-out frames from 5e-5 to 2e-4:
+# docs/experiments.md); --slots gate: f_keep, AdaSlot's gate, trained (below the rule there)
+IN_USE_TAU = 1e-4
+SLOT_RULES = ("auto", "gate")
 SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05, "keep_delay": 0.4}
 
 # --robot-cue auto (the default): the cue as a target where the data has the robot's silhouettes, else off. With it
@@ -157,8 +162,8 @@ class TransportRun:
 
     data: Path
     out: Path = Path("checkpoints/transport")
-    slots: int | str | None = None  # K, or "auto" (f_keep); None: the dataset's objects + 2 (table and robot)
-    max_slots: int | None = None  # with slots "auto": K; None: the dataset's most objects + 3
+    slots: int | str | None = None  # K, "auto" (IN_USE_TAU) or "gate" (f_keep); None: the objects + 2 (table, robot)
+    max_slots: int | None = None  # with slots "auto" or "gate": K; None: the most objects + 2 (auto), + 3 (gate)
     transport: bool = True  # False: the plain Slot Attention baseline
     key_position: bool = False
     dec_upsamples: int | None = None
@@ -181,10 +186,10 @@ class TransportRun:
         return {**given, **{k: v for k, v in RECIPES[self.recipe].items() if k in INHERITED}}
 
     def validate(self) -> None:
-        if isinstance(self.slots, str) and self.slots != "auto":
-            raise ValueError(f"--slots must be a count K or auto, got {self.slots!r}")
-        if self.max_slots is not None and self.slots != "auto":
-            raise ValueError("--max-slots bounds --slots auto: give --slots auto, or --slots K alone")
+        if isinstance(self.slots, str) and self.slots not in SLOT_RULES:
+            raise ValueError(f"--slots must be a count K, auto or gate, got {self.slots!r}")
+        if self.max_slots is not None and self.slots not in SLOT_RULES:
+            raise ValueError("--max-slots bounds --slots auto or gate: give one of them, or --slots K alone")
         if self.max_slots is not None and self.max_slots < 2:
             raise ValueError(f"--max-slots must be at least 2, got {self.max_slots}")
         if self.recipe not in RECIPES:

@@ -10,8 +10,8 @@ from slotctl import episodes
 from slotctl.precision import use as use_precision
 from slotctl.recorded import MAX_OBJECTS as UNKNOWN_OBJECTS
 from slotctl.models.config import BASELINES
-from slotctl.train.config import (DYNAMICS_LOOP, INHERITED, LR_WARMUP, RECIPES, TRANSPORT_LOOP, DynamicsRun,
-                                  LoopConfig, TransportRun, inherit, resolve_cue)
+from slotctl.train.config import (DYNAMICS_LOOP, IN_USE_TAU, INHERITED, LR_WARMUP, RECIPES, SLOT_RULES, TRANSPORT_LOOP,
+                                  DynamicsRun, LoopConfig, TransportRun, inherit, resolve_cue)
 from slotctl.train.loop import train
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
@@ -68,10 +68,11 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     if ck is None:
         return {}
     theirs = ck.meta.get("model") or {}
-    # the cue has no weights: a fine-tune takes any mode, whatever its parent's; a fixed-K parent may gain f_keep
+    # the cue and the in-use rule have no weights: a fine-tune takes any, whatever its parent's; a fixed-K parent
+    # may gain f_keep
     gains_gate = cfg.get("adaptive") and not theirs.get("adaptive", False)
     diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items()
-            if theirs.get(k, v) != v and k != "robot_cue" and not (k == "adaptive" and gains_gate)]
+            if theirs.get(k, v) != v and k not in ("robot_cue", "in_use_tau") and not (k == "adaptive" and gains_gate)]
     if diff:
         raise ValueError(f"--init {ck.path}: another model shape than this run's: {', '.join(diff)}; pass the flags "
                          "it was trained with")
@@ -86,17 +87,19 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
                           "dataset": (ck.meta.get("dataset") or {}).get("path")}}
 
 
-def slot_count(run: TransportRun, objects: int | None, before: dict | None = None) -> tuple[int, bool]:
-    """(K, adaptive): --slots K; --slots auto, or a scene of unknown count (an import without --objects): K is
-    --max-slots, default `before`'s K, else objects + 3 (UNKNOWN_OBJECTS + 3); no --slots: `before`'s, else
-    objects + 2 (table and robot). before: the resumed run's or the --init parent's TransportConfig dict."""
+def slot_count(run: TransportRun, objects: int | None, before: dict | None = None) -> tuple[int, bool, float]:
+    """(K, adaptive, in_use_tau): --slots K; --slots auto (the slots in use by their effect, IN_USE_TAU) or gate
+    (f_keep), or a scene of unknown count (an import without --objects: auto): K is --max-slots, default `before`'s
+    K, else objects + 2 (auto) or + 3 (gate), UNKNOWN_OBJECTS where the count is not known; no --slots: `before`'s,
+    else objects + 2 (table and robot). before: the resumed run's or the --init parent's TransportConfig dict."""
     if run.slots is None and before is not None:
-        return before["num_slots"], before.get("adaptive", False)
-    if run.slots == "auto" or (run.slots is None and objects is None):
-        if run.max_slots is not None:
-            return run.max_slots, True
-        return (before["num_slots"] if before is not None else (objects or UNKNOWN_OBJECTS) + 3), True
-    return (run.slots if run.slots is not None else objects + 2), False
+        return before["num_slots"], before.get("adaptive", False), before.get("in_use_tau", 0.0)
+    rule = run.slots if run.slots in SLOT_RULES else "auto" if run.slots is None and objects is None else None
+    if rule is None:
+        return (run.slots if run.slots is not None else objects + 2), False, 0.0
+    k = run.max_slots or (before["num_slots"] if before is not None else
+                          (objects or UNKNOWN_OBJECTS) + (3 if rule == "gate" else 2))
+    return k, rule == "gate", IN_USE_TAU if rule == "auto" else 0.0
 
 
 def _transport_settings(old, init) -> tuple[dict | None, dict | None]:
@@ -141,10 +144,11 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
         loop = replace(loop, restarts=0, candidates=1)
     model = {k: got[k] for k in ("dec_upsamples", "slot_frames", "bilevel", "transport_variant", "robot_cue",
                                  "depth_target", "depth_input")}
-    k, adaptive = slot_count(run, meta["scene"]["objects"], resumed or parent)
-    got["keep_delay"] = got["keep_delay"] if adaptive else 0.0  # a fixed count has no gate to delay
+    k, adaptive, tau = slot_count(run, meta["scene"]["objects"], resumed or parent)
+    got["keep_delay"] = got["keep_delay"] if adaptive else 0.0  # only a gate has a delay
     cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
-                          num_slots=k, adaptive=adaptive, sampled_init=recipe.get("sampled_init", False), **model)
+                          num_slots=k, adaptive=adaptive, in_use_tau=tau,
+                          sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
     if old is not None:
         refuse_changed(run.out, resumed, {**cfg.to_dict(), **{k: got[k] for k in INHERITED}})

@@ -37,7 +37,7 @@ def schedule_steps(fraction: float, planned: int) -> int:
 SCHEDULED = tuple(SCHEDULES)  # the task's schedules, fractions of the planned steps (train/config.py)
 ROBOT_WEIGHT = 0.1  # --robot-cue target: L = L_rec + w ROBOT_WEIGHT L_robot, w faded in after --cue-delay
 DEPTH_WEIGHT = 1.0  # --depth-target: + DEPTH_WEIGHT L_depth, L_depth = metrics.depth_mse ([-1, 1] units, as RGB)
-KEEP_WEIGHT = 0.002  # --slots auto: + w KEEP_WEIGHT mean_i softplus(l_i) = -log(1 - p_i), l_i the keep logits (w faded
+KEEP_WEIGHT = 0.002  # --slots gate: + w KEEP_WEIGHT mean_i softplus(l_i) = -log(1 - p_i), l_i the keep logits (w faded
 # in after keep_delay); unlike mean p_i, its gradient stays at w KEEP_WEIGHT / (B K) on a gate saturated open
 
 
@@ -78,7 +78,7 @@ class TransportTask:
     transport_warmup: float = 0.0  # fraction of the run without transport, then as much to fade it in
     key_fade: float = 0.0  # fraction of the run with position in the keys, then as much to fade it out
     cue_delay: float = 0.0  # fraction of the run before the robot cue's target, then as much to fade it in
-    keep_delay: float = 0.0  # --slots auto: fraction of the run with every slot in use, then f_keep's cost fades in
+    keep_delay: float = 0.0  # --slots gate: fraction of the run with every slot in use, then f_keep's cost fades in
     kind: str = "transport"
     images_per_item: int = 2  # each pair is two images, both encoded and reconstructed
 
