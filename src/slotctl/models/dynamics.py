@@ -176,8 +176,8 @@ class WorldModel(nn.Module):
 
     Every dynamics checkpoint loads as a world with this interface (ForwGNN and KINet too): encode(img, gt) -> state
     z (B, K, d) whose last four entries are a frame [p, s]; context(img) -> what decode needs beside z (None here);
-    decode(z, ctx) -> {"recon", "masks" where it has them}; in_use(z) the slots in use (--slots auto, gate); step(z, a) one
-    push; forward(z, pushes) a rollout."""
+    decode(z, ctx) -> {"recon", "masks" where it has them}; in_use(z) the slots in use (--slots auto or gate);
+    step(z, a) one push; forward(z, pushes) a rollout."""
 
     needs_gt = False  # encode reads the frame's ground truth (ForwGNN)
     has_masks = True  # decode returns per-node masks (mIoU is defined)
