@@ -3,7 +3,8 @@ changes the reconstruction, d_i > tau, with I_hat_{-i} = (I_hat - M^i R^i) / (1 
 renormalised over its pixels) and d_i = MSE(I_hat_{-i}, I_hat) (--against recon: from the slots alone, as a planner
 has them; `--slots auto`'s rule, slot_effect) or MSE(I_hat_{-i}, I) - MSE(I_hat, I) (--against image). tau is
 chosen on CALIBRATE's frames (training data) as the one whose count is right most often, then the count and the
-consistent mIoU (the argmax over the slots in use) are measured on DATA's held-out frames. A model with f_keep
+consistent mIoU (the argmax over the slots in use) are measured on DATA's held-out frames, with the share of frames
+counted short where the partition itself leaves an entity in view to no slot (short_unseparated). A model with f_keep
 counts only the slots it keeps; RUN is a fixed-K or gated run (an auto run's own count is `slotctl evaluate`'s).
 
     python benchmarks/slot_count_loo.py RUN DATA --calibrate TRAIN [--against recon|image] [--frames 630] [--json]
@@ -55,7 +56,9 @@ def sweep(model, data: str, n: int | None, against: str) -> list[dict]:
     n = len(frames) if n is None else min(n, len(frames))
     d, masks, keep = importance(model, frames, n, against)
     gt, e = frames.masks[:n], len(ds.legend)
+    present = torch.nn.functional.one_hot(gt.flatten(1).long(), e).sum(1).gt(0).sum(1)  # entities in view
     episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)[:n]
+    unseparated = torch.from_numpy(_unseparated(masks.argmax(1), gt, model.cfg.num_slots, e))
     rows = []
     for tau in TAUS:
         use = (d > tau) & keep
@@ -64,8 +67,19 @@ def sweep(model, data: str, n: int | None, against: str) -> list[dict]:
         rows.append({"tau": tau, "slot_count_accuracy": round(error.get("0", 0.0), 4),
                      "slot_count_error": {k: round(v, 4) for k, v in error.items()},
                      "slots_in_use": round(float(use.sum(1).float().mean()), 3),
-                     "miou_consistent": round(float(scores["miou_consistent"].mean()), 4), "n_images": n})
+                     "miou_consistent": round(float(scores["miou_consistent"].mean()), 4), "n_images": n,
+                     "short_unseparated": round(float(((use.sum(1) < present) & unseparated).float().mean()), 4)})
     return rows
+
+
+def _unseparated(pred: torch.Tensor, gt: torch.Tensor, k: int, e: int) -> np.ndarray:
+    """(N,) bool: frames where an entity in view is the majority of no slot's pixels in the argmax over every slot
+    (the partition does not separate it, whatever the count reads)."""
+    slot = torch.nn.functional.one_hot(pred.flatten(1).long(), k).float()  # (N, HW, K)
+    ent = torch.nn.functional.one_hot(gt.flatten(1).long(), e).float()  # (N, HW, E)
+    counts = torch.einsum("npk,npe->nke", slot, ent)
+    major = torch.nn.functional.one_hot(counts.argmax(-1), e).bool() & (counts.sum(-1, keepdim=True) > 0)
+    return (ent.sum(1).gt(0) & ~major.any(1)).any(1).numpy()
 
 
 def main() -> None:
