@@ -56,19 +56,20 @@ def sweep(model, data: str, n: int | None, against: str) -> list[dict]:
     n = len(frames) if n is None else min(n, len(frames))
     d, masks, keep = importance(model, frames, n, against)
     gt, e = frames.masks[:n], len(ds.legend)
-    present = torch.nn.functional.one_hot(gt.flatten(1).long(), e).sum(1).gt(0).sum(1)  # entities in view
     episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)[:n]
-    unseparated = torch.from_numpy(_unseparated(masks.argmax(1), gt, model.cfg.num_slots, e))
+    unseparated = _unseparated(masks.argmax(1), gt, model.cfg.num_slots, e)
     rows = []
     for tau in TAUS:
         use = (d > tau) & keep
         scores = metrics.slot_scores((masks * use[:, :, None, None]).argmax(1), gt, episode, model.cfg.num_slots, e)
-        error = metrics.slot_count_error(use.sum(1).numpy(), gt, e)
+        in_use = use.sum(1).numpy()
+        error = metrics.slot_count_error(in_use, gt, e)
+        short = metrics.slot_count_diff(in_use, gt, e) < 0
         rows.append({"tau": tau, "slot_count_accuracy": round(error.get("0", 0.0), 4),
                      "slot_count_error": {k: round(v, 4) for k, v in error.items()},
-                     "slots_in_use": round(float(use.sum(1).float().mean()), 3),
+                     "slots_in_use": round(float(in_use.mean()), 3),
                      "miou_consistent": round(float(scores["miou_consistent"].mean()), 4), "n_images": n,
-                     "short_unseparated": round(float(((use.sum(1) < present) & unseparated).float().mean()), 4)})
+                     "short_unseparated": round(float((short & unseparated).mean()), 4)})
     return rows
 
 

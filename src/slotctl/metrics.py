@@ -202,17 +202,18 @@ def _entity_breakdown(pred: torch.Tensor, gt: torch.Tensor, iou: np.ndarray, pre
 
 def slot_count_accuracy(in_use: np.ndarray, gt: torch.Tensor, num_entities: int) -> float:
     """The share of frames whose slots in use (N,) equal the entities present (any pixel) in their masks (N, H, W)."""
-    return float((_count_diff(in_use, gt, num_entities) == 0).mean())
+    return float((slot_count_diff(in_use, gt, num_entities) == 0).mean())
 
 
 def slot_count_error(in_use: np.ndarray, gt: torch.Tensor, num_entities: int) -> dict[str, float]:
     """The share of frames by slots in use minus entities present, {"-1": share, "0": share, "+2": ...}; its "0" is
     slot_count_accuracy."""
-    values, counts = np.unique(_count_diff(in_use, gt, num_entities), return_counts=True)
+    values, counts = np.unique(slot_count_diff(in_use, gt, num_entities), return_counts=True)
     return {f"{v:+d}" if v else "0": float(c) / counts.sum() for v, c in zip(values, counts)}
 
 
-def _count_diff(in_use: np.ndarray, gt: torch.Tensor, num_entities: int) -> np.ndarray:
+def slot_count_diff(in_use: np.ndarray, gt: torch.Tensor, num_entities: int) -> np.ndarray:
+    """Per frame (N,): slots in use minus the entities present (any pixel) in its mask; below 0, slots short."""
     return np.asarray(in_use) - _present(gt, num_entities).sum(1)
 
 
