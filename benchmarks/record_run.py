@@ -21,7 +21,7 @@ from emit import write_record
 KEEP = ("steps", "seconds", "img_per_s", "precision", "restarts", "planned_steps", "mse", "miou", "miou_consistent",
         "n_images", "mse_1step", "miou_1step", "miou_1step_consistent", "success_rate", "n_trials",
         "mean_final_error_cm", "mean_start_error_cm", "replan_ms_mean", "episodes", "pushes_per_s", "slots_in_use",
-        "slot_count_accuracy", "tau", "against", "short_unseparated")
+        "slot_count_accuracy", "tau", "against", "area", "short_unseparated", "in_use_area")
 
 
 def stage_row(name: str, out: dict) -> dict:

@@ -5,14 +5,17 @@ has them; `--slots auto`'s rule, slot_effect) or MSE(I_hat_{-i}, I) - MSE(I_hat,
 chosen on CALIBRATE's frames (training data) as the one whose count is right most often, then the count and the
 consistent mIoU (the argmax over the slots in use) are measured on DATA's held-out frames, with the share of frames
 counted short where the partition itself leaves an entity in view to no slot (short_unseparated). A model with f_keep
-counts only the slots it keeps; RUN is a fixed-K or gated run (an auto run's own count is `slotctl evaluate`'s).
+counts only the slots it keeps. RUN's slots are drawn all K (an auto run's own rule is set aside), so any fixed-K,
+gated or auto run can be read; --area A also keeps a slot front-most on more than A of the pixels (`--slots auto`'s
+IN_USE_AREA; 0, the default here: the effect alone).
 
-    python benchmarks/slot_count_loo.py RUN DATA --calibrate TRAIN [--against recon|image] [--frames 630] [--json]
+    python benchmarks/slot_count_loo.py RUN DATA --calibrate TRAIN [--against recon|image] [--area A] [--frames 630]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 import torch
@@ -20,18 +23,19 @@ from emit import emit
 
 from slotctl import checkpoint, episodes, metrics, precision
 from slotctl.data import Frames, to_float
-from slotctl.loaders import load_transport
-from slotctl.models.transport import slot_effect
+from slotctl.models.config import TransportConfig
+from slotctl.models.transport import SlotTransport, slot_area, slot_effect
 
 TAUS = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 3e-4, 5e-4, 1e-3)
 
 
 @torch.no_grad()
 def importance(model, frames: Frames, n: int, against: str,
-               batch: int = 64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """d (N, K) per slot, masks (N, K, H, W) and the gate's keep (N, K) of the first n frames."""
+               batch: int = 64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """d (N, K) per slot, the share of pixels each is front-most on (N, K), masks (N, K, H, W) and the gate's keep
+    (N, K) of the first n frames."""
     cue = frames.encode_inputs(slice(None)).get("robot")
-    d, masks, keep = [], [], []
+    d, area, masks, keep = [], [], [], []
     for i in range(0, n, batch):
         x = to_float(frames.images[i:min(i + batch, n)], "cpu")
         with precision.autocast(torch.device("cpu")):
@@ -44,23 +48,25 @@ def importance(model, frames: Frames, n: int, against: str,
             without = (recon[:, None] - drawn) / (1 - m).clamp_min(1e-6)  # (B, K, 3, H, W): I_hat_{-i}
             base = ((recon.clamp(0, 1) - x) ** 2).mean((1, 2, 3))
             d.append(((without.clamp(0, 1) - x[:, None]) ** 2).mean((2, 3, 4)) - base[:, None])
+        area.append(slot_area(m))
         masks.append(m[:, :, 0])
         keep.append(out["keep"].float() if "keep" in out else torch.ones(m.shape[:2]))
-    return torch.cat(d), torch.cat(masks), torch.cat(keep) > 0.5
+    return torch.cat(d), torch.cat(area), torch.cat(masks), torch.cat(keep) > 0.5
 
 
-def sweep(model, data: str, n: int | None, against: str) -> list[dict]:
-    """The count and consistent mIoU of every tau in TAUS on data's frames (all splits, the first n)."""
+def sweep(model, data: str, n: int | None, against: str, min_area: float = 0.0) -> list[dict]:
+    """The count and consistent mIoU of every tau in TAUS (or a front-most share above min_area, where > 0) on
+    data's frames (all splits, the first n)."""
     ds = episodes.Dataset.open(data)
     frames = Frames(ds, "all", "memory", with_masks=True, extras=("robot_mask",) if model.cfg.gated else ())
     n = len(frames) if n is None else min(n, len(frames))
-    d, masks, keep = importance(model, frames, n, against)
+    d, area, masks, keep = importance(model, frames, n, against)
     gt, e = frames.masks[:n], len(ds.legend)
     episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)[:n]
     unseparated = _unseparated(masks.argmax(1), gt, model.cfg.num_slots, e)
     rows = []
     for tau in TAUS:
-        use = (d > tau) & keep
+        use = ((d > tau) | (area > min_area) if min_area > 0 else d > tau) & keep
         scores = metrics.slot_scores((masks * use[:, :, None, None]).argmax(1), gt, episode, model.cfg.num_slots, e)
         in_use = use.sum(1).numpy()
         error = metrics.slot_count_error(in_use, gt, e)
@@ -90,15 +96,21 @@ def main() -> None:
     ap.add_argument("--calibrate", required=True, help="training episodes on which tau is chosen")
     ap.add_argument("--frames", type=int, default=630, help="calibration frames (the file's first)")
     ap.add_argument("--against", choices=("recon", "image"), default="recon")
+    ap.add_argument("--area", type=float, default=0.0, help="also in use where front-most on more than this share")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--save", default=None)
     args = ap.parse_args()
-    model = load_transport(checkpoint.load(args.run, kind="transport")).eval()
-    calib = sweep(model, args.calibrate, args.frames, args.against)
+    ck = checkpoint.load(args.run, kind="transport")
+    cfg = dataclasses.replace(checkpoint.model_config(TransportConfig, ck), in_use_tau=0.0)  # every slot drawn
+    model = SlotTransport(cfg)
+    model.load_state_dict(ck.model)
+    model.eval()
+    calib = sweep(model, args.calibrate, args.frames, args.against, args.area)
     best = max(calib, key=lambda r: r["slot_count_accuracy"])
-    held = sweep(model, args.data, None, args.against)
+    held = sweep(model, args.data, None, args.against, args.area)
     chosen = next(r for r in held if r["tau"] == best["tau"])
-    emit({"run": args.run, "data": args.data, "calibrate": args.calibrate, "against": args.against, **chosen,
+    emit({"run": args.run, "data": args.data, "calibrate": args.calibrate, "against": args.against,
+          "area": args.area, **chosen,
           "calibration": calib, "sweep": held}, args.json, args.save,
          title="Slots in use read off the reconstruction (leave one out)")
 

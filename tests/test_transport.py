@@ -16,7 +16,7 @@ from conftest import in_process, sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
-from slotctl.models.transport import SlotTransport, kept_masks, slot_effect, transport
+from slotctl.models.transport import SlotTransport, in_use_rule, kept_masks, slot_area, slot_effect, transport
 from slotctl.train.transport import colour_explained
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
@@ -75,6 +75,23 @@ def test_a_slot_that_changes_nothing_is_off_and_the_rest_keep_their_objects():
     assert torch.equal(out["keep"].bool(), model.in_use(out["slots"])) and model.f_keep is None
     assert torch.allclose(out["masks"].sum(1), torch.ones(2, 1, 64, 64), atol=1e-5)
     assert "keep" not in model.train().pair(img, img.flip(0))  # trained as a fixed K: every slot drawn
+
+
+def test_a_slot_that_owns_pixels_stays_in_use_though_it_draws_what_the_others_would():
+    """--slots auto: a white arm over a white table changes I_hat by almost nothing when taken out (d_i <= tau), yet
+    it is front-most on its pixels (a_i > area): in use. A spare slot owns none and stays off; with area 0 the effect
+    alone reads the arm off."""
+    side, tau, area = 16, 1e-4, 1e-3
+    logits = torch.full((1, 3, 1, side, side), -8.0)
+    logits[:, 0] = 0.0  # the white table, everywhere
+    logits[:, 1, :, 4:10, 4:10] = 8.0  # the arm: 36 of 256 pixels, drawn nearly as white as the table
+    masks = torch.softmax(logits, dim=1)
+    rgb = torch.tensor([[0.95, 0.95, 0.95], [0.94, 0.94, 0.95], [0.2, 0.8, 0.2]])[None, :, :, None, None]
+    rgb = rgb.expand(1, 3, 3, side, side)
+    assert slot_effect(masks, rgb)[0, 1] < tau
+    assert torch.allclose(slot_area(masks), torch.tensor([[220 / 256, 36 / 256, 0.0]]))
+    assert in_use_rule(masks, rgb, tau, area).tolist() == [[True, True, False]]
+    assert in_use_rule(masks, rgb, tau).tolist() == [[True, False, False]]
 
 
 def test_the_keep_gate_decides_in_eval_and_learns_through_its_draws_in_training():

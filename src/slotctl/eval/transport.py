@@ -64,7 +64,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
             "lpips": None if m["lpips"] is None else round(m["lpips"], 5), "lpips_error": why,
             "depth_mse": depth_error, "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
             "adaptive": model.cfg.adaptive, "in_use_tau": model.cfg.in_use_tau,
-            "slots_in_use": round(m["slots_in_use"], 3),
+            "in_use_area": model.cfg.in_use_area, "slots_in_use": round(m["slots_in_use"], 3),
             "slot_count_accuracy": _round(m["slot_count_accuracy"]), "slot_count_error": count_error,
             "miou_error": None if masks else NO_MASKS.format(data=data),
             "visibility": _visibility(m["visibility"]) if masks else None,

@@ -45,6 +45,7 @@ class TransportConfig:
     depth_input: bool = False  # f_enc sees the depth (depth_target's units) as a fourth channel: RGB-D in
     adaptive: bool = False  # --slots gate: f_keep decides per frame which of the num_slots slots are in use
     in_use_tau: float = 0.0  # --slots auto: slot i in use where taking it out changes I_hat by > this MSE; 0: all
+    in_use_area: float = 0.0  # --slots auto: also in use where front-most on > this share of the pixels; 0: not
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,

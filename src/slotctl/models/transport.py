@@ -183,6 +183,20 @@ def slot_effect(masks: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
     return ((without.clamp(0, 1) - recon.clamp(0, 1)) ** 2).mean((2, 3, 4))
 
 
+def slot_area(masks: torch.Tensor) -> torch.Tensor:
+    """a_i = the share of pixels where slot i is front-most (argmax_j M^j = i): (B, K, 1, H, W) -> (B, K)."""
+    front = masks.argmax(1).flatten(1)  # (B, H W)
+    return torch.nn.functional.one_hot(front, masks.shape[1]).float().mean(1)
+
+
+def in_use_rule(masks: torch.Tensor, rgb: torch.Tensor, tau: float, area: float = 0.0) -> torch.Tensor:
+    """(B, K) bool: slot i in use where d_i > tau (slot_effect), or a_i > area (slot_area, with area > 0: a slot that
+    owns pixels but draws what the others would, a white arm over a white table), or d_i is the frame's largest."""
+    d = slot_effect(masks, rgb)
+    use = (d > tau) | (d == d.amax(1, keepdim=True))
+    return use | (slot_area(masks) > area) if area > 0 else use
+
+
 def kept_masks(masks: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
     """M^i restricted to the slots in use: k_i M^i / sum_j k_j M^j, (B, K, 1, H, W) and keep weights (B, K)."""
     m = masks * keep[:, :, None, None, None].to(masks.dtype)
@@ -265,8 +279,7 @@ class SlotTransport(nn.Module):
         masks, keep = self._masks(logits, slots)
         drawn = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
         if self.cfg.in_use_tau > 0 and not self.training:  # --slots auto: a slot that changes nothing is off
-            d = slot_effect(masks, drawn[:, :, :3])  # the slot that changes most stays on: a frame is never empty
-            use = ((d > self.cfg.in_use_tau) | (d == d.amax(1, keepdim=True))).float()
+            use = in_use_rule(masks, drawn[:, :, :3], self.cfg.in_use_tau, self.cfg.in_use_area).float()
             masks, keep = kept_masks(masks, use), {"keep": use}
         recon = self._render(phi, masks, drawn)
         out = {"masks": masks, "rgb": drawn[:, :, :3], "recon": recon[:, :3], "phi": phi, **keep}
@@ -282,8 +295,8 @@ class SlotTransport(nn.Module):
         return kept_masks(masks, keep), {"keep": keep, "keep_logit": logit}
 
     def in_use(self, slots: torch.Tensor) -> torch.Tensor:
-        """(B, K) bool: the slots in use: f_keep's decision (--slots gate), the slots whose effect on I_hat exceeds
-        cfg.in_use_tau (--slots auto), else every slot."""
+        """(B, K) bool: the slots in use: f_keep's decision (--slots gate), in_use_rule's (--slots auto), else every
+        slot."""
         if self.f_keep is not None:
             return self.f_keep.logit(slots) > 0
         if self.cfg.in_use_tau > 0:

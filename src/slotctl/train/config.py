@@ -17,6 +17,10 @@ from slotctl.models.config import ROBOT_CUES, DynamicsConfig, TransportConfig
 # 2-5 primitives the count most often right on training frames, 84-86 % of held-out frames from 5e-5 to 2e-4:
 # docs/experiments.md); --slots gate: f_keep, AdaSlot's gate, trained (below the rule there)
 IN_USE_TAU = 1e-4
+# --slots auto: ... or where it is front-most on more than this share of the pixels (4 of 64 x 64): a slot that owns
+# pixels but draws what the others would there (the white arm over the white table) is in use, though its effect is
+# small; an empty slot owns none (docs/experiments.md)
+IN_USE_AREA = 1e-3
 SLOT_RULES = ("auto", "gate")
 SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05, "keep_delay": 0.4}
 

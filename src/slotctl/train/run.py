@@ -10,8 +10,8 @@ from slotctl import episodes
 from slotctl.precision import use as use_precision
 from slotctl.recorded import MAX_OBJECTS as UNKNOWN_OBJECTS
 from slotctl.models.config import BASELINES
-from slotctl.train.config import (DYNAMICS_LOOP, IN_USE_TAU, INHERITED, LR_WARMUP, RECIPES, SLOT_RULES, TRANSPORT_LOOP,
-                                  DynamicsRun, LoopConfig, TransportRun, inherit, resolve_cue)
+from slotctl.train.config import (DYNAMICS_LOOP, IN_USE_AREA, IN_USE_TAU, INHERITED, LR_WARMUP, RECIPES, SLOT_RULES,
+                                  TRANSPORT_LOOP, DynamicsRun, LoopConfig, TransportRun, inherit, resolve_cue)
 from slotctl.train.loop import train
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
@@ -71,8 +71,9 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     # the cue and the in-use rule have no weights: a fine-tune takes any, whatever its parent's; a fixed-K parent
     # may gain f_keep
     gains_gate = cfg.get("adaptive") and not theirs.get("adaptive", False)
+    free = ("robot_cue", "in_use_tau", "in_use_area")
     diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items()
-            if theirs.get(k, v) != v and k not in ("robot_cue", "in_use_tau") and not (k == "adaptive" and gains_gate)]
+            if theirs.get(k, v) != v and k not in free and not (k == "adaptive" and gains_gate)]
     if diff:
         raise ValueError(f"--init {ck.path}: another model shape than this run's: {', '.join(diff)}; pass the flags "
                          "it was trained with")
@@ -147,7 +148,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
     k, adaptive, tau = slot_count(run, meta["scene"]["objects"], resumed or parent)
     got["keep_delay"] = got["keep_delay"] if adaptive else 0.0  # only a gate has a delay
     cfg = TransportConfig(image_size=meta["scene"]["size"], transport=run.transport, key_position=run.key_position,
-                          num_slots=k, adaptive=adaptive, in_use_tau=tau,
+                          num_slots=k, adaptive=adaptive, in_use_tau=tau, in_use_area=IN_USE_AREA if tau else 0.0,
                           sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
     if old is not None:
