@@ -75,3 +75,16 @@ def test_help_of_an_inherited_flag_is_written_from_its_rule():
         text = inherited_help(name, "What it does")
         assert "with --resume the run's own" in text
         assert ("with --init the parent's own" in text) == (rule.fine_tune == PARENT)
+
+
+def test_a_stop_points_to_resume_only_where_the_command_has_it(capsys):
+    """Ctrl-C (and SIGTERM, handled as it) ends in one line: collect and train-* say to rerun with --resume, the
+    others (plan, evaluate, serve ...), which have no --resume, say to run them again."""
+    from slotctl.console import guarded
+
+    for resumable, hint in ((True, "rerun with --resume to continue"), (False, "this command has no --resume")):
+        with pytest.raises(SystemExit) as stop:
+            with guarded(resumable):
+                raise KeyboardInterrupt
+        said = capsys.readouterr().err
+        assert stop.value.code == 130 and hint in said and len(said.strip().splitlines()) == 1, said

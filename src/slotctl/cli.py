@@ -153,7 +153,7 @@ def collect(
 ):
     """Collect robosuite pushing episodes (I_t, a_t, I_t+1) into an HDF5 dataset."""
     flags = dict(locals())
-    with guarded():
+    with guarded(resumable=True):
         from slotctl.sim.collect import collect as run
 
         progress = EpisodeProgress("collect")
@@ -311,7 +311,7 @@ def train_transport(
     --time-limit, of the steps the measured rate fits into the minutes (timed from step 5 to 15, then fixed and
     stored, so --resume keeps them). The learning-rate warm-up and decay follow the clock."""
     flags = {**locals(), "transport": not no_transport}
-    with guarded():
+    with guarded(resumable=True):
         from slotctl.train.run import train_transport as run
 
         flags["slots"] = _slot_count(slots)
@@ -384,7 +384,7 @@ def train_gnn(
     """Train SlotGNN (or SlotMLP) on slots of a frozen SlotTransport: predict z_t+1 from z_t and the push a_t.
     With --model forwgnn or kinet, Table II's baselines, trained from the frames alone (no --transport)."""
     flags = dict(locals())
-    with guarded():
+    with guarded(resumable=True):
         from slotctl.train.run import train_gnn as run
 
         result = run(from_flags(DynamicsRun, flags), from_flags(DYNAMICS_LOOP, flags),

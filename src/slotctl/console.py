@@ -32,17 +32,20 @@ def fail(message: str, code: int = EXIT_USAGE) -> None:
 
 
 @contextmanager
-def guarded():
+def guarded(resumable: bool = False):
     """Map exceptions to the CLI contract: bad input -> exit 2, Ctrl-C -> 130, SIGTERM (handled as Ctrl-C) -> 143,
-    a full disk -> 74, anything else -> exit 1."""
+    a full disk -> 74, anything else -> exit 1. resumable: the command has --resume (collect, train-*), and the
+    stop's message says to use it; the others say to run them again."""
+    then = ("what was finished is saved; rerun with --resume to continue" if resumable
+            else "this command has no --resume; run it again")
     try:
         with terminate_as_interrupt():
             yield
     except Terminated:
-        err.print("[yellow]terminated[/] (SIGTERM): what was finished is saved; rerun with --resume to continue")
+        err.print(f"[yellow]terminated[/] (SIGTERM): {then}")
         raise SystemExit(EXIT_TERMINATED)
     except KeyboardInterrupt:
-        err.print("[yellow]interrupted[/]: what was finished is saved; rerun with --resume to continue")
+        err.print(f"[yellow]interrupted[/]: {then}")
         raise SystemExit(EXIT_INTERRUPTED)
     except (ValueError, FileNotFoundError, PermissionError, FileExistsError, IsADirectoryError) as exc:
         fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
