@@ -28,7 +28,8 @@ for setting in $SETTINGS; do
   esac
   "$BIN/slotctl" plan "$GNN" --sim --trials "$TRIALS" --seed "$SEED" "${flags[@]}" \
     $([ -n "$MLP" ] && echo "--compare $MLP") $([ -n "$ORACLE" ] && echo --oracle) $EXTRA \
-    --out "$OUT/strips_$setting" --json > "$OUT/plan_$setting.json"
+    --out "$OUT/strips_$setting" --json > "$OUT/plan_$setting.json.part"
+  mv "$OUT/plan_$setting.json.part" "$OUT/plan_$setting.json"  # a run that fails keeps the last one's figures
 done
 if [ -n "${SAVE:-}" ]; then
   "$BIN/python" benchmarks/record_run.py "$OUT" --name "$SAVE" --title "${TITLE:-Planning: $SETTINGS, $TRIALS trials each}" \
