@@ -43,7 +43,7 @@ def score(pred: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, legend: dic
     """Consistent mIoU of label maps pred, and each entity's IoU against its own perturbed mask."""
     k = len(legend)
     iou = metrics.iou_matrix(pred, gt, k, k).numpy()
-    present = gt.flatten(1)[:, :, None].eq(torch.arange(k)).any(1).numpy()
+    present = metrics._present(gt, k)  # (N, K) bool: the entities in each frame, as evaluate counts them
     own = {legend[e]: round(float(iou[present[:, e], e, e].mean()), 3) for e in range(k) if present[:, e].any()}
     return {"miou_consistent": round(float(metrics.miou_consistent(pred, gt, episode, k, k).mean()), 3),
             "iou_by_entity": own}
