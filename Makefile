@@ -56,7 +56,7 @@ $(R)/collect-test.json: | $(STAMP)
 $(R)/train-transport.json: $(R)/collect-train.json
 	@$(STAGE) "train SlotTransport: $(T_STEPS) steps or $(T_MIN) minutes, whichever comes first" $@ -- \
 	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-transport --steps $(T_STEPS) --time-limit $(T_MIN) \
-	  --eval-every 1000 --resume --json
+	  --eval-every 1000 --candidates 2 --resume --json
 $(R)/train-slot-attention.json: $(R)/collect-train.json
 	@$(STAGE) "train the Slot Attention baseline (--no-transport): $(B_STEPS) steps or $(B_MIN) minutes" $@ -- \
 	  $(SC) train-transport $(TRAIN) --out checkpoints/demo-slot-attention --no-transport --steps $(B_STEPS) \
