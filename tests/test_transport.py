@@ -506,6 +506,19 @@ def test_candidates_keep_the_lowest_held_out_reconstruction_error(small_dataset,
     assert "candidates" in said and "reconstruction" in said  # the row that lists the scores
 
 
+def test_a_stuck_candidate_gets_a_successor_when_only_its_start_fits(small_dataset, tmp_path):
+    """--candidates 2 where the second one's check would end past half of the run (a slow machine plans fewer
+    steps): the first one, stuck at its check (step 6 of 14), is not kept as it is; the second starts there, by half
+    of the run, as a restart would."""
+    data, run = small_dataset[0], tmp_path / "run"
+    out = slotctl_json("train-transport", data, "--out", run, "--steps", "14", "--candidates", "2",
+                       "--restart-check", "0.43", "--restart-after", "1", "--transport-warmup", "0.5", *FAST[:-4],
+                       "--ckpt-every", "7", "--precision", "fp32")
+    tried = out["candidates"]
+    assert tried[0]["stuck"] and [c["origin"] for c in tried] == [0, 6]
+    assert [c["seed"] for c in tried] == [0, 1000] and out["chosen"] in (0, 1)
+
+
 class _Evil:
     def __reduce__(self):
         return (os.system, ("echo pwned > /dev/null",))

@@ -32,9 +32,17 @@ def best(tried: list[dict]) -> int:
     return min(pool, key=lambda i: tried[i]["score"])
 
 
+def another(cfg, tried: list[dict], done: int, planned: int) -> bool:
+    """Room for one more candidate: its check ends by half of the run; or, while every one tried is stuck, it starts
+    by half of the run (as a restart would: a slower machine plans fewer steps, and a stuck one is not worth keeping)."""
+    if done + check_steps(cfg, planned) <= planned / 2:
+        return True
+    return all(c["stuck"] for c in tried) and done <= planned / 2
+
+
 def check(run, done: int) -> None:
     """Score the current candidate and keep it on disk; start the next one from a fresh initialisation (seed +
-    1000 n), or, after the last one (or when another would end past a half of the run), go on with the best."""
+    1000 n), or, after the last one (or when there is no room for another), go on with the best."""
     task, cfg, dist = run.task, run.cfg, run.dist
     tried = run.init.setdefault("candidates", [])
     n = len(tried)
@@ -47,7 +55,7 @@ def check(run, done: int) -> None:
         checkpoint.save(folder(run.out, n), task.kind, done, {**task.meta(), "candidate": tried[-1]},
                         run.model.state_dict(), state)
     planned = run.clock.planned
-    if n + 1 < cfg.candidates and done + check_steps(cfg, planned) <= planned / 2:
+    if n + 1 < cfg.candidates and another(cfg, tried, done, planned):
         task.reinit(run.model, cfg.seed + 1000 * (n + 1))
         run.fresh(done)
         run.say.candidate(done, n, score, why, None)
