@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch._dynamo  # noqa: F401  torch.optim's first use imports it (and triton), which crashes once EGL is loaded
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 SMALL = ["--episodes", "2", "--steps", "3", "--size", "64"]
