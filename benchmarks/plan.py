@@ -1,8 +1,9 @@
 """Speed of one replanning step: S samples x horizon h x I iterations of CEM (or --optimizer mppi / grad) through
 SlotGNN, and where time goes (defaults: `slotctl plan`'s).
 
-    python benchmarks/plan.py [--samples 512] [--horizon 1] [--iters 3] [--cost frames] [--proposals 0.25] [--optimizer cem]
-                              [--repeats 10] [--precision auto] [--json] [--save] [--name NAME]
+    python benchmarks/plan.py [--samples 512] [--horizon 1] [--iters 3] [--cost frames] [--proposals 0.25]
+                              [--arm-probes 64] [--optimizer cem] [--repeats 10] [--precision auto] [--json]
+                              [--save] [--name NAME]
 
 Uses a SlotGNN of train-gnn's defaults (K = 5 slots of 64 + 4 frame entries, hidden 128, the push in each slot's
 frame, --substeps sub-pushes a push) with random weights: speed does not depend on the weights. `dynamics_ms` is the
@@ -39,6 +40,7 @@ def main() -> None:
     ap.add_argument("--substeps", type=int, default=None, help="SlotGNN's sub-pushes a push (train-gnn's default)")
     ap.add_argument("--cost", default=PlanConfig.cost)
     ap.add_argument("--proposals", type=float, default=PlanConfig.proposals)
+    ap.add_argument("--arm-probes", type=int, default=PlanConfig.arm_probes, help="random pushes that find the arm")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--precision", default="auto", help="auto, bf16 or fp32, as plan --precision")
     ap.add_argument("--json", action="store_true")
@@ -55,7 +57,8 @@ def main() -> None:
     world.eval()
     ws = [[0.169, 0.311], [0.022, 0.806], [0.978, 0.806], [0.831, 0.311]]  # the default angled camera's workspace
     planner = SlotPlanner(world, PlanConfig(horizon=args.horizon, samples=args.samples, iters=args.iters,
-                                            cost=args.cost, proposals=args.proposals, optimizer=args.optimizer), ws)
+                                            cost=args.cost, proposals=args.proposals, optimizer=args.optimizer,
+                                            arm_probes=args.arm_probes), ws)
     z, zg = torch.randn(5, tcfg.z_dim), torch.randn(5, tcfg.z_dim)
     for _ in range(3):
         planner.plan(z, zg)
@@ -78,7 +81,7 @@ def main() -> None:
     emit({"samples": args.samples, "horizon": args.horizon, "iters": args.iters, "optimizer": args.optimizer,
           "model": args.model,
           "rounds": args.rounds, "substeps": substeps,
-          "cost": args.cost, "proposals": args.proposals,
+          "cost": args.cost, "proposals": args.proposals, "arm_probes": args.arm_probes,
           "threads": torch.get_num_threads(), "replan_ms": round(statistics.median(total), 1),
           "dynamics_ms": round(statistics.median(dyn), 1),
           "rolled_per_plan": round(statistics.mean(n), 1),

@@ -18,7 +18,7 @@ class PlanConfig:
     min_length: float = 0.03  # pushes shorter than this (normalised) are not worth a robot motion
     max_length: float = 0.3  # nor longer than the collection's pushes (3-15 cm in contact: 0.05-0.33 of the image)
     arm_slot: str = "auto"  # the slot left out of the cost: auto (the one the push moves most), none, or an index
-    arm_probes: int = 256  # auto: random pushes whose one-step predictions find the arm's slot
+    arm_probes: int = 64  # auto: random pushes whose one-step predictions find the arm's slot (256 chose the same)
     cost: str = "frames"  # slots: L_slot over every slot but the arm's; frames: the object slots' centres p_i only
     proposals: float = 0.25  # share of the first iteration's samples whose first push is aimed at an object slot
     seed: int = 0
