@@ -83,6 +83,35 @@ def test_bad_precision_is_refused_with_one_line(trained, small_dataset, dyn, tmp
         assert "--precision must be auto, bf16 or fp32" in proc.stderr
 
 
+_FAULTS = """
+import resource, torch
+from slotctl import precision
+precision.use("fp32")
+def step():  # tensors of 1-24 MB alive together, then freed: a rollout's or a training step's pattern
+    return [torch.ones(n << 18) for n in (1, 2, 4, 8, 16, 24)]
+step()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    step()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
+def test_big_tensors_are_reused_from_the_heap_not_faulted_in_afresh():
+    """Every command's setup keeps glibc from unmapping freed tensors of a few MB: 20 steps of new ones cost a
+    fraction of the page faults of glibc's defaults (SLOTCTL_MALLOC_TUNE=0), which map and fault most of them in
+    afresh each step (55 MB a step: 14,080 pages)."""
+    def faults(tune: str) -> int:
+        env = {**os.environ, "SLOTCTL_MALLOC_TUNE": tune}
+        proc = subprocess.run([sys.executable, "-c", _FAULTS], capture_output=True, text=True, env=env, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        return int(proc.stdout.split()[-1])
+
+    tuned, default = faults("1"), faults("0")
+    assert default > 20 * 5000 and tuned < default / 4, (tuned, default)
+
+
 def test_schedules_have_the_same_shape_at_any_step_rate():
     """A 30-minute run on a CPU three times slower plans a third of the steps; its warm-up, fade-in and key fade
     sit at the same fractions of it, so the weights at a given share of the run are the same."""

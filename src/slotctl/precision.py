@@ -116,15 +116,19 @@ def autocast(device: torch.device | str):
 
 
 def setup_cpu() -> None:
-    """Flush denormal floats to zero. Sharp slot masks hold values under 1e-38 (a softmax far from its argmax); on
-    x86 every product with such a number takes a slow microcode path, which made fp32 training 3x slower once the
-    slots had formed (docs/architecture.md, Precision). Values this small change no result.
+    """Flush denormal floats to zero, and keep glibc from unmapping big tensors' memory (malloc.py). Sharp slot
+    masks hold values under 1e-38 (a softmax far from its argmax); on x86 every product with such a number takes a
+    slow microcode path, which made fp32 training 3x slower once the slots had formed (docs/architecture.md,
+    Precision). Values this small change no result.
 
     Threads take the flag from the thread that starts them, so each command sets its precision before its first
     parallel work. numpy's float limits are read first: read under the flag, numpy warns that the smallest
     subnormal is zero."""
     import numpy as np
 
+    from slotctl.malloc import keep_freed_memory
+
     for t in (np.float16, np.float32, np.float64):
         np.finfo(t)
     torch.set_flush_denormal(True)
+    keep_freed_memory()  # big tensors reused from the heap, not mapped and faulted in afresh each time
