@@ -83,33 +83,35 @@ def test_bad_precision_is_refused_with_one_line(trained, small_dataset, dyn, tmp
         assert "--precision must be auto, bf16 or fp32" in proc.stderr
 
 
-_FAULTS = """
-import resource, torch
+_MAPPED = """
+import ctypes, torch
 from slotctl import precision
+class Info(ctypes.Structure):  # glibc's struct mallinfo2
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks",
+                                                 "uordblks", "fordblks", "keepcost")]
+info = ctypes.CDLL(None).mallinfo2
+info.restype = Info
 precision.use("fp32")
-def step():  # tensors of 1-24 MB alive together, then freed: a rollout's or a training step's pattern
-    return [torch.ones(n << 18) for n in (1, 2, 4, 8, 16, 24)]
-step()
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(20):
-    step()
-print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+before = info().hblkhd
+x = torch.ones(30 << 18)  # a 30 MB tensor
+print((info().hblkhd - before) >> 20)  # MB of it in blocks of its own, mmap'd (and unmapped when freed)
 """
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
-def test_big_tensors_are_reused_from_the_heap_not_faulted_in_afresh():
-    """Every command's setup keeps glibc from unmapping freed tensors of a few MB: 20 steps of new ones cost a
-    fraction of the page faults of glibc's defaults (SLOTCTL_MALLOC_TUNE=0), which map and fault most of them in
-    afresh each step (55 MB a step: 14,080 pages)."""
-    def faults(tune: str) -> int:
+def test_big_tensors_come_from_the_heap_not_a_fresh_mapping_each():
+    """Every command's setup raises glibc's mmap threshold: a 30 MB tensor is served from the heap (reused when
+    freed), where glibc's defaults (SLOTCTL_MALLOC_TUNE=0) map it on its own, to be unmapped, mapped and
+    page-faulted in again by the next one."""
+    def mapped_mb(tune: str) -> int:
         env = {**os.environ, "SLOTCTL_MALLOC_TUNE": tune}
-        proc = subprocess.run([sys.executable, "-c", _FAULTS], capture_output=True, text=True, env=env, timeout=120)
+        proc = subprocess.run([sys.executable, "-c", _MAPPED], capture_output=True, text=True, env=env, timeout=120)
+        if proc.returncode != 0 and "mallinfo2" in proc.stderr:
+            pytest.skip("glibc before 2.33 has no mallinfo2")
         assert proc.returncode == 0, proc.stderr
         return int(proc.stdout.split()[-1])
 
-    tuned, default = faults("1"), faults("0")
-    assert default > 20 * 5000 and tuned < default / 4, (tuned, default)
+    assert mapped_mb("1") == 0 and mapped_mb("0") == 30
 
 
 def test_schedules_have_the_same_shape_at_any_step_rate():
