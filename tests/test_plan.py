@@ -134,6 +134,46 @@ def test_the_frame_cost_with_proposals_finds_the_push_and_stays_in_the_workspace
         PlanConfig(cost="pixels").validate()
 
 
+class _ContactDynamics(_FrameDynamics):
+    """_FrameDynamics, but slot 1 moves only when the push starts within 0.1 of its centre (u, v): a contact."""
+
+    def forward(self, z, a):
+        out = super().forward(z, a)
+        near = ((a[:, :2] - ((z[:, 1, 4:6] + 1) / 2).flip(-1)).norm(dim=-1) < 0.1)[:, None]
+        out[:, 1] = torch.where(near, out[:, 1], z[:, 1])
+        return out
+
+
+def test_an_object_past_the_workspace_edge_is_pushed_back_from_the_reach_beyond_it():
+    """Slot 1 lies just left of the square, its goal inside: every push that brings it back starts left of the
+    square. Without a reach no feasible push moves it; with one (start in the wider box, end in the square) the
+    planner finds it, and every push still ends inside the square."""
+    world = _random_world()
+    world.dynamics = _ContactDynamics()
+    z = _framed([[0.0, 0.0], [0.0, -0.55], [0.0, 0.0], [0.3, 0.3]], [0.6, 0.03, 0.05, 0.05])  # u = 0.225
+    z_goal = z.clone()
+    z_goal[1, 4:6] = torch.tensor([0.0, -0.2])  # u = 0.4, inside
+    reach = [[0.05, 0.25], [0.75, 0.25], [0.75, 0.75], [0.05, 0.75]]
+    cfg = PlanConfig(horizon=1, samples=128, iters=3, cost="frames", proposals=0.5, arm_slot="2")
+    boxed = SlotPlanner(world, cfg, workspace_uv=SQUARE.tolist()).plan(z, z_goal)
+    reached = SlotPlanner(world, cfg, workspace_uv=SQUARE.tolist(), reach_uv=reach).plan(z, z_goal)
+    assert boxed["cost"] > 0.5 * boxed["start_cost"] and reached["cost"] < 0.1 * reached["start_cost"]
+    a = reached["actions"][0]
+    assert a[0] < 0.25 and bool(inside(a[2:], SQUARE)), a  # started beyond the edge, ended inside
+
+
+def test_the_reach_maps_into_the_image_as_the_camera_projects_it():
+    """reach_uv from the workspace's 4 image corners (a homography of the table plane) is where the camera
+    itself projects the REACH box's corners."""
+    import slotctl.sim.workspace as ws
+
+    cam = {"size": 64, "intrinsics": [[80.0, 0, 32], [0, 80.0, 32], [0, 0, 1]],
+           "extrinsics": [[0, -0.7071, 0.7071, 0.5], [1, 0, 0, 0], [0, 0.7071, 0.7071, 1.3], [0, 0, 0, 1]]}
+    box = ws.workspace_uv(cam)
+    direct = ws.workspace_uv(cam, ws.REACH_X, ws.REACH_Y)
+    assert np.allclose(ws.reach_uv(box), direct, atol=1e-4), (ws.reach_uv(box), direct)
+
+
 def test_the_oracle_reaches_a_one_push_goal_made_by_a_known_push():
     """The simulator as the model: a known push's sequence costs nothing, scoring leaves the scene as it was, and the
     optimiser's choice, executed, reaches the goal."""
@@ -214,7 +254,7 @@ def test_a_disturbance_moves_an_object_between_two_planning_steps_and_is_recorde
 
     def choose(rgb, step):
         seen.append((step, scene.object_pose()[0][:, :2].copy()))
-        return far, None, 0.0, None
+        return far, None, 0.0, None, True
 
     run = _run(scene, pusher, choose, goal_xy, tcfg, shocks)
     d = run["disturbances"][0]
@@ -226,6 +266,29 @@ def test_a_disturbance_moves_an_object_between_two_planning_steps_and_is_recorde
     assert TrialConfig(disturb=0).disturb == 0
     with pytest.raises(ValueError, match="--disturb must be >= 0"):
         TrialConfig(disturb=-1).validate()
+    scene.close()
+
+
+def test_a_push_predicted_not_to_help_is_made_unless_the_trial_stops_when_stuck():
+    """A planner that never predicts a gain: by default each of its pushes is made (the arm moves, the next view
+    changes) and counted as a stall; with stop_when_stuck the trial ends before the first, stopped."""
+    from slotctl.plan.closed_loop import _run
+    from slotctl.plan.config import TrialConfig
+    from slotctl.sim.config import SceneConfig
+    from slotctl.sim.push import Pusher, PushSampler
+    from slotctl.sim.scene import Scene
+
+    scene = Scene(SceneConfig(size=64))
+    pusher = Pusher(scene)
+    scene.reset(np.random.default_rng(2))
+    start, goal_xy = scene.get_state(), scene.object_pose()[0][:, :2] + 0.05  # every object 7 cm off its goal
+    push = PushSampler(scene, pusher, directed=0.0).sample(np.random.default_rng(1))
+    choose = lambda rgb, step: (push, None, 0.0, None, False)  # noqa: E731
+    kept = _run(scene, pusher, choose, goal_xy, TrialConfig(max_steps=2))
+    scene.set_state(start)
+    stuck = _run(scene, pusher, choose, goal_xy, TrialConfig(max_steps=2, stop_when_stuck=True))
+    assert kept["pushes"] == 2 and kept["stalls"] == 2 and not kept["stopped"]
+    assert stuck["pushes"] == 0 and stuck["stalls"] == 1 and stuck["stopped"] and not stuck["success"]
     scene.close()
 
 
@@ -352,7 +415,7 @@ def test_closed_loop_in_simulation(dyn, tmp_path):
                        "--samples", "64", "--iters", "2", "--compare", dyn[0] / "mlp", "--out", tmp_path / "sim",
                        "--oracle", "--oracle-samples", "4", "--disturb", "1")
     for key in ("success_rate", "mean_final_error_cm", "replan_ms_mean", "baseline_random", "trials", "stopped",
-                "start_error_cm", "goal_redraws", "oracle"):
+                "stalls", "start_error_cm", "goal_redraws", "oracle"):
         assert key in out
     trial = out["trials"][0]
     assert trial["pushes"] <= 2 and len(trial["errors_cm"]) == trial["pushes"] + 1

@@ -460,6 +460,9 @@ _PROPOSALS = opt(PlanConfig.proposals, group=PLANNER_TUNING, help="Share of the 
                  "push is aimed at an object slot, from behind it toward its goal position (0: none).")
 _MAX_LENGTH = opt(PlanConfig.max_length, "--max-length", group=PLANNER_TUNING, help="Longest push (normalised): the "
                   "collection's pushes reach 0.33, and a model is not to be trusted beyond what it saw.")
+_REACH = opt(PlanConfig.reach, "--reach/--no-reach", group=PLANNER_TUNING, help="Let pushes start beyond the "
+             "workspace where the robot reaches (16 cm toward it, 6 cm to each side), to push back an object that "
+             "went past its edge; the pushes still end inside it.")
 _ARM_SLOT = opt(PlanConfig.arm_slot, "--arm-slot", group=PLANNER_TUNING, help="Slot left out of the cost: auto (the "
                 "one a push moves most: the robot's, which no goal image can place), none, or a slot index.")
 
@@ -491,6 +494,9 @@ def plan(
     disturb: int = opt(TrialConfig.disturb, "--disturb", metavar="K", group=SIM, help="K times a trial, after a push "
                        "in the budget's first half, an object is slid 5-10 cm by something not the robot; success "
                        "counts after the last."),
+    stop_when_stuck: bool = opt(TrialConfig.stop_when_stuck, "--stop-when-stuck", group=SIM, help="End a trial "
+                                "once no push is predicted to bring the goal nearer (a failure); by default the best "
+                                "push is made anyway, which moves the arm off what it may hide."),
     min_start: float = opt(TrialConfig.min_start, "--min-start", group=SIM, help="Goals whose objects lie closer to "
                            "the start than this times --success-cm are drawn again."),
     horizon: int = _HORIZON,
@@ -500,6 +506,7 @@ def plan(
     cost: str = _COST,
     proposals: float = _PROPOSALS,
     max_length: float = _MAX_LENGTH,
+    reach: bool = _REACH,
     arm_slot: str = _ARM_SLOT,
     device: str = _DEVICE,
     precision: str = _PRECISION,
@@ -536,6 +543,7 @@ def serve(
     cost: str = _COST,
     proposals: float = _PROPOSALS,
     max_length: float = _MAX_LENGTH,
+    reach: bool = _REACH,
     arm_slot: str = _ARM_SLOT,
     seed: int = opt(PlanConfig.seed, group=PLANNER_TUNING, help="The planner's seed (the first push after a goal or a "
                     "reset uses it, as plan --image does)."),

@@ -199,14 +199,15 @@ def print_sim(r: dict) -> None:
         goals += f", {tc['disturb']} disturbances a trial"
     t = Table(title=f"closed-loop planning: {tc['trials']} trials, {goals}, at most "
                     f"{tc['max_steps']} pushes, success < {tc['success_cm']} cm", title_justify="left")
-    for col in ("method", "success %", "95 % interval", "mean final error (cm)", "mean pushes", "stopped early"):
+    for col in ("method", "success %", "95 % interval", "mean final error (cm)", "mean pushes", "stalls",
+                "stopped early"):
         t.add_column(col, justify="right")
 
     def row(name: str, c: dict) -> None:
         lo, hi = c.get("success_ci95") or (None, None)  # a summary from before the intervals has none
         ci = "—" if lo is None else f"{100 * lo:.0f}-{100 * hi:.0f}"
         t.add_row(name, f"{100 * c['success_rate']:.0f}", ci, f"{c['mean_final_error_cm']:.2f}",
-                  f"{c['mean_pushes']:.1f}", str(c["stopped"]))
+                  f"{c['mean_pushes']:.1f}", str(c.get("stalls", "—")), str(c["stopped"]))
 
     for c in r["compare"]:
         row(f"{MODEL_NAMES.get(c['model'], c['model'])} ({c['name']})", c)

@@ -19,6 +19,7 @@ import torch
 
 from slotctl.plan.config import PlanConfig
 from slotctl.plan.mpc import SlotPlanner, warm_start
+from slotctl.sim.workspace import reach_uv
 
 Image = Union[np.ndarray, bytes, str, Path]  # an RGB uint8 array, PNG (or any image file's) bytes, or a file path
 
@@ -81,7 +82,9 @@ def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", truth: 
     if world.needs_gt and not truth:
         raise ValueError(f"{ck.path} is a ForwGNN: it encodes every frame from its ground truth (masks, poses), which "
                          "images lack; plan it with --sim, or plan with a SlotGNN, SlotMLP or KINet checkpoint")
-    return SlotPlanner(world.to(device), cfg, ck.meta.get("workspace_uv"), device), ck
+    ws = ck.meta.get("workspace_uv")
+    reach = reach_uv(ws) if ws and cfg.reach else None
+    return SlotPlanner(world.to(device), cfg, ws, device, reach), ck
 
 
 class Planner:

@@ -61,11 +61,13 @@ def _goal_targets(rng, n_objects: int, goal_pushes: int | str) -> list[int | Non
 
 
 def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig, disturbances: list[dict] = ()) -> dict:
-    """Push with `choose(image, step) -> (action, predicted image or None, replan ms, arm slot or None)` until
-    success or max_steps. Each disturbance comes after its push (or as soon as the goal is reached before it), and
-    success counts only once the last one has come."""
+    """Push with `choose(image, step) -> (action, predicted image or None, replan ms, arm slot or None, whether the
+    push is predicted to bring the goal nearer)` until success or max_steps. A push predicted not to (a stall) is
+    made all the same (it moves the arm, and the next view may show what it hid), or with tcfg.stop_when_stuck ends
+    the trial. Each disturbance comes after its push (or as soon as the goal is reached before it), and success
+    counts only once the last one has come."""
     frames, preds, actions, errors, ms, arms, events = [], [], [], [object_error_cm(scene, goal_xy)], [], [], []
-    pending, now, stopped = list(disturbances), errors[0], False
+    pending, now, stopped, stalls = list(disturbances), errors[0], False, 0
     while True:
         if pending and (len(actions) >= pending[0]["after_push"] or now < tcfg.success_cm):
             moved = disturb(scene, pending.pop(0))
@@ -75,9 +77,10 @@ def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig, disturbances: list[d
         if now < tcfg.success_cm or len(actions) >= tcfg.max_steps:
             break
         rgb, _ = scene.render()
-        action, pred, t, arm = choose(rgb, len(actions))
+        action, pred, t, arm, improves = choose(rgb, len(actions))
         arms.append(arm)
-        if action is None:  # the planner predicts no push sequence gets closer to the goal: it stops
+        stalls += not improves  # the planner predicts no push sequence gets closer to the goal
+        if not improves and tcfg.stop_when_stuck:
             stopped = True
             break
         frames.append(rgb)
@@ -90,7 +93,8 @@ def _run(scene, pusher, choose, goal_xy, tcfg: TrialConfig, disturbances: list[d
     frames.append(scene.render()[0])
     return {"success": now < tcfg.success_cm and not pending, "final_error_cm": round(now, 3),
             "start_error_cm": round(errors[0], 3), "errors_cm": [round(e, 3) for e in errors],
-            "pushes": len(actions), "stopped": stopped, "actions": [a.astype(np.float64).round(4).tolist() for a in actions],
+            "pushes": len(actions), "stopped": stopped, "stalls": stalls,
+            "actions": [a.astype(np.float64).round(4).tolist() for a in actions],
             "replan_ms": ms, "arm_slots": arms, "disturbances": events, "_frames": frames, "_preds": preds}
 
 
@@ -130,13 +134,13 @@ def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int, scene=No
         z = planner.encode(torch.from_numpy(rgb.copy()), scene.truth() if needs else None)
         res = planner.plan(z, z_goal, seed=seed * 1000 + step, init_mean=warm_start(state["plan"]))
         state["plan"] = res["actions"]
-        if res["cost"] >= res["start_cost"]:
-            return None, None, res["replan_ms"], res["arm_slot"]
+        improves = res["cost"] < res["start_cost"]
         with torch.no_grad():
             z1 = planner.world.step(z[None].to(planner.device), res["actions"][:1].to(planner.device))
         ctx = planner.context(torch.from_numpy(rgb.copy()))  # KINet draws it with this frame's features
         pred, _ = decode_images(planner.world, z1, planner.device, ctx=ctx)
-        return res["actions"][0].numpy(), to_uint8(pred[0].permute(1, 2, 0).numpy()), res["replan_ms"], res["arm_slot"]
+        image = to_uint8(pred[0].permute(1, 2, 0).numpy())
+        return res["actions"][0].numpy(), image, res["replan_ms"], res["arm_slot"], improves
 
     return choose
 
@@ -178,9 +182,7 @@ def _oracle_chooser(scene, pusher, goal_xy: np.ndarray, cfg: PlanConfig, planner
         res = optimise(cost, step_cfg, planner.workspace, init, proposals=props)
         state["plan"] = res["actions"]
         ms = round(1000 * (time.perf_counter() - t0), 1)
-        if res["cost"] >= object_error_cm(scene, goal_xy):
-            return None, None, ms, None
-        return res["actions"][0].numpy(), None, ms, None
+        return res["actions"][0].numpy(), None, ms, None, res["cost"] < object_error_cm(scene, goal_xy)
 
     return choose
 
@@ -196,7 +198,7 @@ def _summary(trials: list[dict], max_steps: int) -> dict:
     return {"success_rate": round(k / max(n, 1), 4), "success_ci95": ci(k), "n_trials": n,
             "mean_final_error_cm": round(float(np.mean([t["final_error_cm"] for t in trials])), 3),
             "mean_pushes": round(float(np.mean([t["pushes"] for t in trials])), 2),
-            "stopped": int(sum(t["stopped"] for t in trials)),
+            "stopped": int(sum(t["stopped"] for t in trials)), "stalls": int(sum(t.get("stalls", 0) for t in trials)),
             "success_by_budget": [round(w / max(n, 1), 4) for w in wins],
             "success_by_budget_ci95": [ci(w) for w in wins]}
 
@@ -287,7 +289,8 @@ def simulate(ckpts: list[str | Path], cfg: PlanConfig, tcfg: TrialConfig, out: P
                     for name, planner, _ in methods]
         if tcfg.random_baseline:
             rrng = np.random.default_rng([seed, 1])
-            choosers.append(("random", lambda rgb, step, rrng=rrng: (random_sampler.sample(rrng), None, 0.0, None)))
+            choosers.append(("random", lambda rgb, step, rrng=rrng: (random_sampler.sample(rrng), None, 0.0, None,
+                                                                     True)))
         if tcfg.oracle:
             choosers.append(("oracle", _oracle_chooser(scene, pusher, goal_xy, oracle_cfg, methods[0][1], goal_img,
                                                        seed % 100_000, goal_gt)))

@@ -20,6 +20,7 @@ class PlanConfig:
     arm_slot: str = "auto"  # the slot left out of the cost: auto (the one the push moves most), none, or an index
     arm_probes: int = 64  # auto: random pushes whose one-step predictions find the arm's slot (256 chose the same)
     cost: str = "frames"  # slots: L_slot over every slot but the arm's; frames: the object slots' centres p_i only
+    reach: bool = True  # pushes may start beyond the workspace where the robot reaches (sim.workspace.REACH_X, _Y)
     proposals: float = 0.25  # share of the first iteration's samples whose first push is aimed at an object slot
     seed: int = 0
 
@@ -54,6 +55,7 @@ class TrialConfig:
     oracle: bool = False  # also plan with the simulator as the model: the task's and the optimiser's ceiling
     oracle_samples: int = 32  # the oracle's sequences per iteration (each one is simulated: ~0.1 s a push)
     disturb: int = 0  # objects slid by something not the robot during a trial, after pushes in the budget's first half
+    stop_when_stuck: bool = False  # end a trial once no push is predicted to help (else push the best one anyway)
 
     def __post_init__(self) -> None:
         if isinstance(self.goal_pushes, str) and self.goal_pushes.strip().isdigit():  # the command line's "4"

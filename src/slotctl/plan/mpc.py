@@ -26,12 +26,14 @@ def inside(points: torch.Tensor, polygon: torch.Tensor) -> torch.Tensor:
 def feasible(actions: torch.Tensor, workspace: torch.Tensor | None, min_length: float,
              max_length: float = float("inf")) -> torch.Tensor:
     """Pushes (..., 4) whose both ends lie in the image and the workspace, min_length <= length <= max_length: bool
-    (...)."""
+    (...). workspace (P, 2) holds both ends; (2, P, 2) the start in the first polygon, the end in the second."""
     ends = actions.reshape(*actions.shape[:-1], 2, 2)
     ok = ((actions >= 0) & (actions <= 1)).all(-1)
     length = (ends[..., 1, :] - ends[..., 0, :]).norm(dim=-1)
     ok &= (length >= min_length) & (length <= max_length)
-    if workspace is not None:
+    if workspace is not None and workspace.dim() == 3:
+        ok &= inside(ends[..., 0, :], workspace[0]) & inside(ends[..., 1, :], workspace[1])
+    elif workspace is not None:
         ok &= inside(ends, workspace).all(-1)
     return ok
 
@@ -197,10 +199,13 @@ def warm_start(prev: torch.Tensor | None) -> torch.Tensor | None:
 class SlotPlanner:
     """MPC with a dynamics WorldModel: encode the current and goal images, optimise, return the plan."""
 
-    def __init__(self, world, cfg: PlanConfig, workspace_uv=None, device="cpu"):
+    def __init__(self, world, cfg: PlanConfig, workspace_uv=None, device="cpu", reach_uv=None):
+        """workspace_uv: where pushes go (4 corners in the image); reach_uv: where they may start, if wider."""
         cfg.validate()
         self.world, self.cfg, self.device = world, cfg, torch.device(device)
         self.workspace = torch.tensor(workspace_uv, dtype=torch.float32) if workspace_uv else None
+        if self.workspace is not None and reach_uv:
+            self.workspace = torch.stack([torch.tensor(reach_uv, dtype=torch.float32), self.workspace])
 
     @torch.no_grad()
     def encode(self, image_uint8: torch.Tensor, gt: dict | None = None) -> torch.Tensor:
