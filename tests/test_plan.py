@@ -162,6 +162,28 @@ def test_an_object_past_the_workspace_edge_is_pushed_back_from_the_reach_beyond_
     assert a[0] < 0.25 and bool(inside(a[2:], SQUARE)), a  # started beyond the edge, ended inside
 
 
+def test_a_push_that_moved_nothing_but_the_arm_is_left_out_until_something_moves():
+    """Futile: the views' slots in any order; after a push that moved only the arm (the largest move) that push is
+    banned, after one that moved an object the bans are dropped; optimise never returns a banned first push, even
+    where the cost's optimum is one."""
+    from slotctl.plan.mpc import FUTILE_NEAR, Futile, moved
+
+    before = _framed([[0.0, 0.0], [0.3, -0.2], [-0.4, 0.5]], [0.6, 0.05, 0.05])  # background, an object, the arm
+    arm_moved = _framed([[-0.1, 0.6], [0.0, 0.0], [0.3, -0.2]], [0.05, 0.6, 0.05])  # the arm 0.2 away; reordered
+    box_moved = _framed([[0.0, 0.0], [0.3, 0.1], [0.2, 0.2]], [0.6, 0.05, 0.05])
+    assert moved(before, arm_moved) < 1e-6 and moved(arm_moved, box_moved) > 0.2
+    memory, push = Futile(), torch.tensor([0.3, 0.4, 0.5, 0.4])
+    assert memory.observe(before) is None
+    memory.made(push)
+    assert torch.equal(memory.observe(arm_moved), push[None])  # only the arm moved: that push is left out
+    memory.made(push + 0.1)
+    assert memory.observe(box_moved) is None  # an object moved: nothing is left out any more
+    cfg = PlanConfig(horizon=1, samples=256, iters=4)
+    out = optimise(lambda a: ((a - push) ** 2).sum(dim=(1, 2)), cfg, banned=push[None])
+    assert (out["actions"][0] - push).abs().max() >= FUTILE_NEAR - 1e-6, out["actions"]
+    assert (out["actions"][0] - push).abs().max() < 0.1  # the nearest push it may try
+
+
 def test_the_reach_maps_into_the_image_as_the_camera_projects_it():
     """reach_uv from the workspace's 4 image corners (a homography of the table plane) is where the camera
     itself projects the REACH box's corners."""

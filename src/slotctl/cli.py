@@ -463,6 +463,9 @@ _MAX_LENGTH = opt(PlanConfig.max_length, "--max-length", group=PLANNER_TUNING, h
 _REACH = opt(PlanConfig.reach, "--reach/--no-reach", group=PLANNER_TUNING, help="Let pushes start beyond the "
              "workspace where the robot reaches (16 cm toward it, 6 cm to each side), to push back an object that "
              "went past its edge; the pushes still end inside it.")
+_AVOID_FUTILE = opt(PlanConfig.avoid_futile, "--avoid-futile/--repeat-futile", group=PLANNER_TUNING, help="In a loop "
+                    "of pushes (plan --sim, serve, slotctl.Planner), leave out a push after which nothing but the arm "
+                    "moved until something moves, so a push the model wrongly trusts is not made again and again.")
 _ARM_SLOT = opt(PlanConfig.arm_slot, "--arm-slot", group=PLANNER_TUNING, help="Slot left out of the cost: auto (the "
                 "one a push moves most: the robot's, which no goal image can place), none, or a slot index.")
 
@@ -507,6 +510,7 @@ def plan(
     proposals: float = _PROPOSALS,
     max_length: float = _MAX_LENGTH,
     reach: bool = _REACH,
+    avoid_futile: bool = _AVOID_FUTILE,
     arm_slot: str = _ARM_SLOT,
     device: str = _DEVICE,
     precision: str = _PRECISION,
@@ -544,6 +548,7 @@ def serve(
     proposals: float = _PROPOSALS,
     max_length: float = _MAX_LENGTH,
     reach: bool = _REACH,
+    avoid_futile: bool = _AVOID_FUTILE,
     arm_slot: str = _ARM_SLOT,
     seed: int = opt(PlanConfig.seed, group=PLANNER_TUNING, help="The planner's seed (the first push after a goal or a "
                     "reset uses it, as plan --image does)."),

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from slotctl.plan.config import PlanConfig
-from slotctl.plan.mpc import SlotPlanner, warm_start
+from slotctl.plan.mpc import Futile, SlotPlanner, warm_start
 from slotctl.sim.workspace import reach_uv
 
 Image = Union[np.ndarray, bytes, str, Path]  # an RGB uint8 array, PNG (or any image file's) bytes, or a file path
@@ -91,8 +91,9 @@ class Planner:
     """Model-predictive control toward a goal image with a dynamics checkpoint, kept in memory between pushes.
 
     Every next_push after the first warm-starts from the rest of the previous plan (as `plan --sim` does) with its
-    own seed; reset() forgets it, so the next call plans from scratch with the configured seed, exactly as
-    `slotctl plan --image --goal` does."""
+    own seed, and takes the push it gave to have been made: one after which nothing but the arm moved is left out
+    until something moves (avoid_futile). reset() forgets both, so the next call plans from scratch with the
+    configured seed, exactly as `slotctl plan --image --goal` does."""
 
     def __init__(self, planner: SlotPlanner, checkpoint: Path, warn=None):
         self.mpc, self.checkpoint, self.cfg, self.warn = planner, checkpoint, planner.cfg, warn
@@ -120,8 +121,10 @@ class Planner:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the warm start: the next push is planned from scratch with the configured seed."""
+        """Forget the warm start and the futile pushes: the next push is planned from scratch with the configured
+        seed."""
         self._last, self._calls = None, 0
+        self._futile = Futile() if self.mpc.has_frames() else None
 
     def encode(self, image: Image) -> torch.Tensor:
         """The slots (K, d) of an image."""
@@ -136,8 +139,11 @@ class Planner:
         if self.goal_slots is None:
             raise ValueError("no goal yet: set_goal(image) first")
         seed = self.cfg.seed if self._calls == 0 else self.cfg.seed * 1000 + self._calls
-        res = self.mpc.plan(z, self.goal_slots, seed=seed, init_mean=warm_start(self._last))
+        banned = self._futile.observe(z) if self._futile else None  # each call's push is taken to be made
+        res = self.mpc.plan(z, self.goal_slots, seed=seed, init_mean=warm_start(self._last), banned=banned)
         self._last, self._calls = res["actions"], self._calls + 1
+        if self._futile:
+            self._futile.made(res["actions"][0])
         seq = res["actions"].double().numpy().round(5)
         return Push(action=seq[0].tolist(), action_px=px(seq[0], self.size), plan=seq.tolist(),
                     plan_px=px(seq, self.size), predicted_cost=round(res["cost"], 6),

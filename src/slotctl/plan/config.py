@@ -21,6 +21,7 @@ class PlanConfig:
     arm_probes: int = 64  # auto: random pushes whose one-step predictions find the arm's slot (256 chose the same)
     cost: str = "frames"  # slots: L_slot over every slot but the arm's; frames: the object slots' centres p_i only
     reach: bool = True  # pushes may start beyond the workspace where the robot reaches (sim.workspace.REACH_X, _Y)
+    avoid_futile: bool = True  # a push after which nothing but the arm moved is not tried again until something moves
     proposals: float = 0.25  # share of the first iteration's samples whose first push is aimed at an object slot
     seed: int = 0
 

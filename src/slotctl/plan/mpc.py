@@ -90,15 +90,54 @@ def object_radius(z: torch.Tensor) -> torch.Tensor:
     return 1.5 * z[:, -2:].mean(-1)
 
 
+FUTILE_MOVE = 0.03  # slot centres, in the image's (-1, 1) frame (1 px at 64 x 64): a push moving none more is futile
+FUTILE_NEAR = 0.04  # a first push within this of a futile one, in each normalised coordinate, is not tried again
+
+
+def moved(z_prev: torch.Tensor, z: torch.Tensor) -> float:
+    """How far a push moved the scene, from the slots (K, d) of the views before and after, whatever their order:
+    each slot's distance from its centre p before to the nearest centre after, the second largest (the largest is
+    the arm's, which every push carries to its end)."""
+    d = torch.cdist(z_prev[:, -4:-2].float(), z[:, -4:-2].float()).min(1).values
+    return float(d.topk(min(2, len(d))).values[-1])
+
+
+class Futile:
+    """The pushes after which nothing but the arm moved, remembered until something moves: a robot loop's next plans
+    leave them out (SlotPlanner.plan's `banned`), so a push the model wrongly trusts is not made again and again."""
+
+    def __init__(self):
+        self.pushes, self.last = [], None
+
+    def observe(self, z: torch.Tensor) -> torch.Tensor | None:
+        """The slots (K, d) of the view after the last push made -> the pushes to leave out now (M, 4), or None."""
+        if self.last is not None:
+            z_prev, push = self.last
+            self.pushes = self.pushes + [push] if moved(z_prev, z) < FUTILE_MOVE else []
+        self.last = (z, None)
+        return torch.stack(self.pushes) if self.pushes else None
+
+    def made(self, push: torch.Tensor) -> None:
+        """The push (4,) made from the view last observed."""
+        self.last = (self.last[0], push.detach().cpu().float())
+
+
+def near(first: torch.Tensor, banned: torch.Tensor | None) -> torch.Tensor:
+    """First pushes (N, 4) within FUTILE_NEAR of a banned one (M, 4) in every coordinate: bool (N,)."""
+    if banned is None or not len(banned):
+        return torch.zeros(len(first), dtype=torch.bool)
+    return ((first[:, None] - banned[None]).abs().amax(-1) < FUTILE_NEAR).any(1)
+
+
 def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, init_mean: torch.Tensor | None = None,
-             device="cpu", proposals: torch.Tensor | None = None) -> dict:
+             device="cpu", proposals: torch.Tensor | None = None, banned: torch.Tensor | None = None) -> dict:
     """Minimise cost_fn(actions (N, h, 4)) -> (N,) over push sequences; returns the best sequence found and stats.
 
     Samples are drawn feasible where the distribution allows (see draw); infeasible ones (outside the image or
-    workspace, or too short) are never chosen: their cost is +inf. With `proposals` (M, 4), cfg.proposals of the
-    first iteration's samples start with one of them, jittered (std 0.02)."""
+    workspace, or too short, or starting with a `banned` push) are never chosen: their cost is +inf. With `proposals`
+    (M, 4), cfg.proposals of the first iteration's samples start with one of them, jittered (std 0.02)."""
     if cfg.optimizer == "grad":
-        return optimise_grad(cost_fn, cfg, workspace, init_mean, device, proposals)
+        return optimise_grad(cost_fn, cfg, workspace, init_mean, device, proposals, banned)
     g = torch.Generator(device="cpu").manual_seed(cfg.seed)
     h = cfg.horizon
     mean = torch.full((h, 4), 0.5) if init_mean is None else init_mean.clone().float()
@@ -119,6 +158,7 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
             keep = elite[:max(1, int(ICEM_KEEP * len(elite)))]
             x[-len(keep):] = keep
             ok = feasible(x, ws, cfg.min_length, cfg.max_length).all(-1)
+        ok &= ~near(x[:, 0], banned)
         cost = torch.full((n,), float("inf"))
         if ok.any():  # every sample through the model, so each call has the same shapes (a long-running loop's
             # kernels and caches then stop growing); the infeasible ones' costs are dropped
@@ -149,7 +189,8 @@ GRAD_STEPS, GRAD_LR = 8, 0.04  # --optimizer grad: Adam steps per iteration on t
 
 
 def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None,
-                  init_mean: torch.Tensor | None = None, device="cpu", proposals: torch.Tensor | None = None) -> dict:
+                  init_mean: torch.Tensor | None = None, device="cpu", proposals: torch.Tensor | None = None,
+                  banned: torch.Tensor | None = None) -> dict:
     """--optimizer grad (as Slot-MPC): cfg.samples / 8 sequences, the aimed proposals first and draws around the mean
     after them, each moved down the cost's gradient through the model (Adam, cfg.iters x GRAD_STEPS steps, kept in
     the image); the best feasible sequence met at any step is the plan. cost_fn must be differentiable."""
@@ -169,7 +210,7 @@ def optimise_grad(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = Non
             xg = x.detach().requires_grad_(step < last)  # the last point is only scored
             cost = cost_fn(xg).float()
             total = cost.sum()  # in the grad-enabled block: the planner itself runs under no_grad
-        ok = feasible(x.cpu(), ws, cfg.min_length, cfg.max_length).all(-1)
+        ok = feasible(x.cpu(), ws, cfg.min_length, cfg.max_length).all(-1) & ~near(x[:, 0].cpu(), banned)
         c = torch.where(ok, cost.detach().cpu(), torch.full_like(ok, float("inf"), dtype=torch.float32))
         i = int(c.argmin())
         if c[i] < best_cost:
@@ -292,15 +333,16 @@ class SlotPlanner:
 
     @torch.no_grad()
     def plan(self, z: torch.Tensor, z_goal: torch.Tensor, seed: int | None = None,
-             init_mean: torch.Tensor | None = None) -> dict:
-        """The best push sequence from slots z toward z_goal; its cost and the current one leave out the arm's slot."""
+             init_mean: torch.Tensor | None = None, banned: torch.Tensor | None = None) -> dict:
+        """The best push sequence from slots z toward z_goal, its first push not one of `banned` (M, 4) (Futile's);
+        its cost and the current one leave out the arm's slot."""
         cfg = self.cfg if seed is None else replace(self.cfg, seed=seed)
         t0 = time.perf_counter()
         s = self.setup(z, z_goal, cfg)
         zg, cost, w = z_goal.to(self.device), s["cost"], s["w"]
         model = self.rollout if cfg.optimizer == "grad" else self.predict
         out = optimise(lambda a: cost(model(z, a), zg, w), cfg, self.workspace, init_mean, self.device,
-                       s["proposals"])
+                       s["proposals"], banned if cfg.avoid_futile else None)
         out["replan_ms"] = round(1000 * (time.perf_counter() - t0), 1)
         out["start_cost"] = float(cost(z.to(self.device), zg, w))
         out["arm_slot"] = s["arm"]
