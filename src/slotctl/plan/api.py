@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from slotctl.plan.config import PlanConfig
-from slotctl.plan.mpc import Futile, SlotPlanner, warm_start
+from slotctl.plan.mpc import SlotPlanner, warm_start
 from slotctl.sim.workspace import reach_uv
 
 Image = Union[np.ndarray, bytes, str, Path]  # an RGB uint8 array, PNG (or any image file's) bytes, or a file path
@@ -124,7 +124,7 @@ class Planner:
         """Forget the warm start and the futile pushes: the next push is planned from scratch with the configured
         seed."""
         self._last, self._calls = None, 0
-        self._futile = Futile() if self.mpc.has_frames() else None
+        self._futile = self.mpc.futile()
 
     def encode(self, image: Image) -> torch.Tensor:
         """The slots (K, d) of an image."""
@@ -139,11 +139,10 @@ class Planner:
         if self.goal_slots is None:
             raise ValueError("no goal yet: set_goal(image) first")
         seed = self.cfg.seed if self._calls == 0 else self.cfg.seed * 1000 + self._calls
-        banned = self._futile.observe(z) if self._futile else None  # each call's push is taken to be made
+        banned = self._futile.observe(z)  # each call's push is taken to be made
         res = self.mpc.plan(z, self.goal_slots, seed=seed, init_mean=warm_start(self._last), banned=banned)
         self._last, self._calls = res["actions"], self._calls + 1
-        if self._futile:
-            self._futile.made(res["actions"][0])
+        self._futile.made(res["actions"][0])
         seq = res["actions"].double().numpy().round(5)
         return Push(action=seq[0].tolist(), action_px=px(seq[0], self.size), plan=seq.tolist(),
                     plan_px=px(seq, self.size), predicted_cost=round(res["cost"], 6),

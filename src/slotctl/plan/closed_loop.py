@@ -19,7 +19,7 @@ import torch
 from slotctl import precision
 from slotctl.metrics import wilson_interval
 from slotctl.plan.config import PlanConfig, TrialConfig
-from slotctl.plan.mpc import Futile, SlotPlanner, optimise, warm_start
+from slotctl.plan.mpc import SlotPlanner, optimise, warm_start
 
 MAX_GOAL_DRAWS = 50  # after this many goals too close to the start, the farthest one drawn is kept
 DISTURB_CM = (5.0, 10.0)  # how far a disturbance slides its object
@@ -128,15 +128,14 @@ def _mpc_chooser(planner: SlotPlanner, goal_img: np.ndarray, seed: int, scene=No
 
     needs = planner.world.needs_gt
     z_goal = planner.encode(torch.from_numpy(goal_img.copy()), goal_gt if needs else None)
-    state, futile = {"plan": None}, Futile() if planner.has_frames() else None
+    state, futile = {"plan": None}, planner.futile()
 
     def choose(rgb: np.ndarray, step: int):
         z = planner.encode(torch.from_numpy(rgb.copy()), scene.truth() if needs else None)
-        banned = futile.observe(z) if futile else None
-        res = planner.plan(z, z_goal, seed=seed * 1000 + step, init_mean=warm_start(state["plan"]), banned=banned)
+        res = planner.plan(z, z_goal, seed=seed * 1000 + step, init_mean=warm_start(state["plan"]),
+                           banned=futile.observe(z))
         state["plan"] = res["actions"]
-        if futile:
-            futile.made(res["actions"][0])
+        futile.made(res["actions"][0])
         improves = res["cost"] < res["start_cost"]
         with torch.no_grad():
             z1 = planner.world.step(z[None].to(planner.device), res["actions"][:1].to(planner.device))

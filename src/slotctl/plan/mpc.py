@@ -106,11 +106,14 @@ class Futile:
     """The pushes after which nothing but the arm moved, remembered until something moves: a robot loop's next plans
     leave them out (SlotPlanner.plan's `banned`), so a push the model wrongly trusts is not made again and again."""
 
-    def __init__(self):
-        self.pushes, self.last = [], None
+    def __init__(self, on: bool = True):
+        """on False (PlanConfig.avoid_futile off, or slots without frames): nothing is left out."""
+        self.on, self.pushes, self.last = on, [], None
 
     def observe(self, z: torch.Tensor) -> torch.Tensor | None:
         """The slots (K, d) of the view after the last push made -> the pushes to leave out now (M, 4), or None."""
+        if not self.on:
+            return None
         if self.last is not None:
             z_prev, push = self.last
             self.pushes = self.pushes + [push] if moved(z_prev, z) < FUTILE_MOVE else []
@@ -119,7 +122,8 @@ class Futile:
 
     def made(self, push: torch.Tensor) -> None:
         """The push (4,) made from the view last observed."""
-        self.last = (self.last[0], push.detach().cpu().float())
+        if self.on:
+            self.last = (self.last[0], push.detach().cpu().float())
 
 
 def near(first: torch.Tensor, banned: torch.Tensor | None) -> torch.Tensor:
@@ -248,6 +252,10 @@ class SlotPlanner:
         if self.workspace is not None and reach_uv:
             self.workspace = torch.stack([torch.tensor(reach_uv, dtype=torch.float32), self.workspace])
 
+    def futile(self) -> Futile:
+        """A loop's memory of futile pushes: on where cfg.avoid_futile and the slots have frames (centres)."""
+        return Futile(self.cfg.avoid_futile and self.has_frames())
+
     @torch.no_grad()
     def encode(self, image_uint8: torch.Tensor, gt: dict | None = None) -> torch.Tensor:
         """uint8 (H, W, 3) -> slots (K, d); gt: the view's truth, as Scene.truth gives it (ForwGNN)."""
@@ -334,7 +342,7 @@ class SlotPlanner:
     @torch.no_grad()
     def plan(self, z: torch.Tensor, z_goal: torch.Tensor, seed: int | None = None,
              init_mean: torch.Tensor | None = None, banned: torch.Tensor | None = None) -> dict:
-        """The best push sequence from slots z toward z_goal, its first push not one of `banned` (M, 4) (Futile's);
+        """The best push sequence from slots z toward z_goal, its first push not one of `banned` (M, 4) (futile());
         its cost and the current one leave out the arm's slot."""
         cfg = self.cfg if seed is None else replace(self.cfg, seed=seed)
         t0 = time.perf_counter()
@@ -342,7 +350,7 @@ class SlotPlanner:
         zg, cost, w = z_goal.to(self.device), s["cost"], s["w"]
         model = self.rollout if cfg.optimizer == "grad" else self.predict
         out = optimise(lambda a: cost(model(z, a), zg, w), cfg, self.workspace, init_mean, self.device,
-                       s["proposals"], banned if cfg.avoid_futile else None)
+                       s["proposals"], banned)
         out["replan_ms"] = round(1000 * (time.perf_counter() - t0), 1)
         out["start_cost"] = float(cost(z.to(self.device), zg, w))
         out["arm_slot"] = s["arm"]

@@ -12,10 +12,15 @@ WORKSPACE_X, WORKSPACE_Y = (-0.17, 0.19), (-0.21, 0.21)  # every push point stay
 REACH_X, REACH_Y = (-0.33, 0.19), (-0.27, 0.27)
 
 
+def box_corners(xs, ys) -> np.ndarray:
+    """The box xs x ys's 4 corners (x, y) on the table, in order around it: (4, 2)."""
+    return np.array([(xs[0], ys[0]), (xs[1], ys[0]), (xs[1], ys[1]), (xs[0], ys[1])], dtype=np.float64)
+
+
 def workspace_uv(camera: dict, xs=WORKSPACE_X, ys=WORKSPACE_Y) -> list[list[float]]:
     """The workspace's (or box xs x ys's) 4 corners on the table, in normalised image coordinates of a dataset's
     `camera` attribute (intrinsics in pixels, extrinsics world-from-camera, MuJoCo camera frame), in order around."""
-    corners = np.array([[x, y, TABLE_TOP] for x, y in ((xs[0], ys[0]), (xs[1], ys[0]), (xs[1], ys[1]), (xs[0], ys[1]))])
+    corners = np.concatenate([box_corners(xs, ys), np.full((4, 1), TABLE_TOP)], axis=1)
     ext, k = np.asarray(camera["extrinsics"]), np.asarray(camera["intrinsics"])
     p = (corners - ext[:3, 3]) @ ext[:3, :3]  # camera frame: x right, y up, looking along -z
     depth = -p[:, 2]
@@ -27,12 +32,9 @@ def workspace_uv(camera: dict, xs=WORKSPACE_X, ys=WORKSPACE_Y) -> list[list[floa
 def reach_uv(workspace: list[list[float]]) -> list[list[float]]:
     """The REACH box's 4 corners in the image whose workspace corners (workspace_uv's order) are given: the table
     plane's homography, fixed by those 4 correspondences, maps REACH's corners (no camera needed)."""
-    src = np.array([[WORKSPACE_X[0], WORKSPACE_Y[0]], [WORKSPACE_X[1], WORKSPACE_Y[0]],
-                    [WORKSPACE_X[1], WORKSPACE_Y[1]], [WORKSPACE_X[0], WORKSPACE_Y[1]]])
     dst = np.asarray(workspace, dtype=np.float64)
-    rows = [r for (x, y), (u, v) in zip(src, dst) for r in ([x, y, 1, 0, 0, 0, -u * x, -u * y, -u],
-                                                             [0, 0, 0, x, y, 1, -v * x, -v * y, -v])]
+    rows = [r for (x, y), (u, v) in zip(box_corners(WORKSPACE_X, WORKSPACE_Y), dst)
+            for r in ([x, y, 1, 0, 0, 0, -u * x, -u * y, -u], [0, 0, 0, x, y, 1, -v * x, -v * y, -v])]
     h = np.linalg.svd(np.array(rows))[2][-1].reshape(3, 3)  # the null vector of the 8 x 9 system
-    corners = np.array([[REACH_X[0], REACH_Y[0], 1], [REACH_X[1], REACH_Y[0], 1],
-                        [REACH_X[1], REACH_Y[1], 1], [REACH_X[0], REACH_Y[1], 1]]) @ h.T
+    corners = np.concatenate([box_corners(REACH_X, REACH_Y), np.ones((4, 1))], axis=1) @ h.T
     return (corners[:, :2] / corners[:, 2:]).round(6).tolist()
