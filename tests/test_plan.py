@@ -458,3 +458,30 @@ def test_closed_loop_in_simulation(dyn, tmp_path):
     assert [c["model"] for c in out["compare"]] == ["gnn", "mlp"]
     assert set(out["baseline_random"]) >= {"success_rate", "mean_final_error_cm"}
     assert (tmp_path / "sim" / "trial_000_gnn.png").stat().st_size > 0
+
+
+def test_train_gnn_records_the_push_calibration_and_older_checkpoints_fit_it_from_their_data(dyn, small_dataset,
+                                                                                            monkeypatch, tmp_path):
+    """train-gnn stores plan.aim's fit in the checkpoint (None here: 6 pushes are fewer than it needs); a checkpoint
+    from before it is fitted when loaded from its training data's pushes and slots, as calibrate_episodes fits them
+    (the thresholds opened so that 6 pushes give a fit)."""
+    import slotctl.plan.aim as aim
+    from slotctl import checkpoint, episodes
+    from slotctl.loaders import load_world
+    from slotctl.plan.api import push_calibration
+    from slotctl.slotcache import encode_frames
+
+    world, ck = load_world(dyn[0] / "gnn")
+    assert "aim" in ck.meta and ck.meta["aim"] is None
+    monkeypatch.setenv("SLOTCTL_CACHE", str(tmp_path / "cache"))
+    for name, value in (("MIN_PUSHES", 1), ("MIN_MOVE_CM", 0.0), ("MIN_ALIGN", -1.0), ("OUTLIER_CM", 1e9)):
+        monkeypatch.setattr(aim, name, value)
+    plane = torch.tensor([[0.0, -0.5, 0.3], [0.45, 0.0, -0.2], [0.0, 0.6, 1.0]])
+    older = checkpoint.Checkpoint(**{**ck.__dict__, "meta": {k: v for k, v in ck.meta.items() if k != "aim"}})
+    fitted = push_calibration(older, world, plane.tolist())
+    ds = episodes.Dataset.open(small_dataset[0])
+    eps = ds.split("all")
+    z = torch.cat([encode_frames(world.transport, torch.from_numpy(ds.read(e, "images")), "cpu") for e in eps])
+    a = torch.from_numpy(np.concatenate([ds.read(e, "actions") for e in eps])).float()
+    direct = aim.calibrate_episodes(z, [ds.length(e) + 1 for e in eps], a, plane)
+    assert fitted is not None and fitted == direct, (fitted, direct)

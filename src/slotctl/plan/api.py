@@ -19,7 +19,7 @@ import torch
 
 from slotctl.plan.config import PlanConfig
 from slotctl.plan.mpc import SlotPlanner, warm_start
-from slotctl.sim.workspace import reach_uv
+from slotctl.sim.workspace import reach_uv, table_homography
 
 Image = Union[np.ndarray, bytes, str, Path]  # an RGB uint8 array, PNG (or any image file's) bytes, or a file path
 
@@ -84,7 +84,30 @@ def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", truth: 
                          "images lack; plan it with --sim, or plan with a SlotGNN, SlotMLP or KINet checkpoint")
     ws = ck.meta.get("workspace_uv")
     reach = reach_uv(ws) if ws and cfg.reach else None
-    return SlotPlanner(world.to(device), cfg, ws, device, reach), ck
+    plane = np.linalg.inv(table_homography(ws)).tolist() if ws else None
+    aim = push_calibration(ck, world, plane)
+    return SlotPlanner(world.to(device), cfg, ws, device, reach, plane, aim), ck
+
+
+def push_calibration(ck, world, plane) -> dict | None:
+    """The checkpoint's plan.aim calibration (train-gnn stores it); for one trained before it, fitted now from the
+    pushes of its training data where that file is still there (slots from the slot cache). None: aimed in the image."""
+    if "aim" in ck.meta or plane is None or not getattr(world, "has_frames", False):
+        return ck.meta.get("aim")
+    data = Path(ck.meta.get("dataset", {}).get("path", ""))
+    if not data.is_file() or "fingerprint" not in ck.meta.get("parent", {}):
+        return None
+    from slotctl import episodes, slotcache
+    from slotctl.plan.aim import calibrate_episodes
+
+    ds = episodes.Dataset.open(data)
+    try:
+        table = slotcache.slot_table(ds, world.transport, ck.meta["parent"]["fingerprint"], torch.device("cpu"),
+                                     data_fp=ck.meta["dataset"].get("fingerprint"))
+        actions = torch.from_numpy(np.concatenate([ds.read(e, "actions") for e in ds.split("all")])).float()
+    finally:
+        ds.close()
+    return calibrate_episodes(table.slots, table.lengths, actions, torch.tensor(plane, dtype=torch.float32))
 
 
 class Planner:

@@ -13,6 +13,7 @@ from dataclasses import replace
 import torch
 
 from slotctl import precision
+from slotctl.plan.aim import aimed_on_table
 from slotctl.plan.config import PlanConfig
 
 
@@ -244,10 +245,14 @@ def warm_start(prev: torch.Tensor | None) -> torch.Tensor | None:
 class SlotPlanner:
     """MPC with a dynamics WorldModel: encode the current and goal images, optimise, return the plan."""
 
-    def __init__(self, world, cfg: PlanConfig, workspace_uv=None, device="cpu", reach_uv=None):
-        """workspace_uv: where pushes go (4 corners in the image); reach_uv: where they may start, if wider."""
+    def __init__(self, world, cfg: PlanConfig, workspace_uv=None, device="cpu", reach_uv=None, plane=None,
+                 aim: dict | None = None):
+        """workspace_uv: where pushes go (4 corners in the image); reach_uv: where they may start, if wider; plane:
+        the homography (3, 3) from the image's (u, v) to the table's (x, y) in metres; aim: plan.aim.calibrate's
+        offset and reach (with both: pushes aimed on the table, else in the image)."""
         cfg.validate()
-        self.world, self.cfg, self.device = world, cfg, torch.device(device)
+        self.world, self.cfg, self.device, self.aim = world, cfg, torch.device(device), aim
+        self.plane = None if plane is None else torch.tensor(plane, dtype=torch.float32, device=self.device)
         self.workspace = torch.tensor(workspace_uv, dtype=torch.float32) if workspace_uv else None
         if self.workspace is not None and reach_uv:
             self.workspace = torch.stack([torch.tensor(reach_uv, dtype=torch.float32), self.workspace])
@@ -325,7 +330,10 @@ class SlotPlanner:
         objects = None
         if framed:  # object slots: not the arm's, not the background's, object-sized and in use
             objects = self.weights(z.shape[0], arm, background).cpu() * (object_radius(z.cpu()) <= 0.12) * on.cpu()
-        props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if cfg.proposals > 0 and objects is not None else None
+        props = None
+        if cfg.proposals > 0 and objects is not None:
+            props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if self.aim is None or self.plane is None else \
+                aimed_on_table(z.cpu(), z_goal.cpu(), objects, self.plane.cpu(), self.aim)
         return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props}
 
     def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

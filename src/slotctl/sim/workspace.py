@@ -29,12 +29,17 @@ def workspace_uv(camera: dict, xs=WORKSPACE_X, ys=WORKSPACE_Y) -> list[list[floa
     return (np.stack([px, py], axis=1) / camera["size"]).round(6).tolist()
 
 
-def reach_uv(workspace: list[list[float]]) -> list[list[float]]:
-    """The REACH box's 4 corners in the image whose workspace corners (workspace_uv's order) are given: the table
-    plane's homography, fixed by those 4 correspondences, maps REACH's corners (no camera needed)."""
+def table_homography(workspace: list[list[float]]) -> np.ndarray:
+    """H (3, 3) with (u, v, 1) ~ H (x, y, 1): the table plane (metres) into the image whose workspace corners
+    (workspace_uv's order) are given, fixed by those 4 correspondences (no camera needed)."""
     dst = np.asarray(workspace, dtype=np.float64)
     rows = [r for (x, y), (u, v) in zip(box_corners(WORKSPACE_X, WORKSPACE_Y), dst)
             for r in ([x, y, 1, 0, 0, 0, -u * x, -u * y, -u], [0, 0, 0, x, y, 1, -v * x, -v * y, -v])]
-    h = np.linalg.svd(np.array(rows))[2][-1].reshape(3, 3)  # the null vector of the 8 x 9 system
+    return np.linalg.svd(np.array(rows))[2][-1].reshape(3, 3)  # the null vector of the 8 x 9 system
+
+
+def reach_uv(workspace: list[list[float]]) -> list[list[float]]:
+    """The REACH box's 4 corners in the image whose workspace corners (workspace_uv's order) are given."""
+    h = table_homography(workspace)
     corners = np.concatenate([box_corners(REACH_X, REACH_Y), np.ones((4, 1))], axis=1) @ h.T
     return (corners[:, :2] / corners[:, 2:]).round(6).tolist()

@@ -13,7 +13,8 @@ from slotctl.data import WindowBatches, to_float
 from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import WorldModel
 from slotctl.probes import step_picture
-from slotctl.sim.workspace import workspace_uv
+from slotctl.plan.aim import calibrate_episodes
+from slotctl.sim.workspace import table_homography, workspace_uv
 from slotctl.train.config import DynamicsRun
 
 
@@ -66,6 +67,7 @@ class DynamicsTask:
         self.fingerprint = self.ds.fingerprint()
         self.table = slotcache.slot_table(self.ds, transport, self.parent.fingerprint, torch.device("cpu"),
                                           self.cache_dir, data_fp=self.fingerprint)
+        self.aim = self._calibrate_aim(tcfg.slot_frames)
         if self.shift and not tcfg.slot_frames:
             raise ValueError(f"--shift moves the slots' centres; {self.parent.path}'s slots carry none")
         self.centre = tcfg.slot_dim  # z[centre:centre + 2] is a slot's centre p ([y, x])
@@ -73,6 +75,14 @@ class DynamicsTask:
         self.slot_weights[tcfg.slot_dim:] = self.frame_weight
         self.train_windows = self._windows("train")
         self._valid = None
+
+    def _calibrate_aim(self, framed: bool) -> dict | None:
+        """plan.aim's offset and reach from this data's pushes and slots (where the camera and frames allow)."""
+        if not framed or "camera" not in self.ds.meta:
+            return None
+        h = torch.tensor(np.linalg.inv(table_homography(workspace_uv(self.ds.meta["camera"]))), dtype=torch.float32)
+        actions = torch.from_numpy(np.concatenate([self.ds.read(e, "actions") for e in self.ds.split("all")]))
+        return calibrate_episodes(self.table.slots, self.table.lengths, actions.float(), h)
 
     def _windows(self, split: str, k: int | None = None) -> WindowBatches:
         """Slots, pushes and frames of a split's episodes, back to back."""
@@ -136,5 +146,5 @@ class DynamicsTask:
                 "loss": {name: getattr(self, name) for name in DynamicsRun.LOSS},
                 "slot_cache": {"path": str(self.table.path), "hit": self.table.hit},
                 "workspace_uv": workspace_uv(self.ds.meta["camera"]) if "camera" in self.ds.meta else None,
-                "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
+                "aim": self.aim, "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
                             "legend": self.ds.meta["legend"]}}
