@@ -1,7 +1,7 @@
 """Speed of one replanning step: S samples x horizon h x I iterations of CEM (or --optimizer mppi / grad) through
 SlotGNN, and where time goes (defaults: `slotctl plan`'s).
 
-    python benchmarks/plan.py [--samples 512] [--horizon 1] [--iters 3] [--cost frames] [--proposals 0.25]
+    python benchmarks/plan.py [--samples 512] [--horizon 1] [--iters 1] [--cost frames] [--proposals 0.99]
                               [--arm-probes 64] [--optimizer cem] [--repeats 10] [--precision auto] [--json]
                               [--save] [--name NAME]
 

@@ -186,8 +186,9 @@ def print_plan(r: dict) -> None:
               f"({p[0]:.1f}, {p[1]:.1f}) -> ({p[2]:.1f}, {p[3]:.1f}) px of {r['image_size']}x{r['image_size']}")
     err.print(f"plan of {len(r['plan'])}: " + "; ".join("(" + ", ".join(f"{x:.3f}" for x in s) + ")" for s in r["plan"]))
     arm = "all slots" if r.get("arm_slot") is None else f"slot {r['arm_slot']} (the arm's) left out"
+    iters = f"{r['iters']} iteration" + ("s" if r["iters"] != 1 else "")
     err.print(f"{r.get('cost', 'slots')} cost {r['current_cost']:.5f} now -> {r['predicted_cost']:.5f} predicted after "
-              f"the plan, {arm} ({r['optimizer']}, {r['samples']} samples x {r['iters']} iterations, {r['replan_ms']:.0f} ms)")
+              f"the plan, {arm} ({r['optimizer']}, {r['samples']} samples x {iters}, {r['replan_ms']:.0f} ms)")
     if r.get("picture"):
         err.print(f"current, goal, predicted: {r['picture']}")
 

@@ -10,7 +10,7 @@ class PlanConfig:
     optimizer: str = "cem"  # cem | icem | mppi | grad
     horizon: int = 1  # pushes per planned sequence
     samples: int = 512  # sequences per iteration
-    iters: int = 3
+    iters: int = 1  # one: the model picks among the aimed pushes (refits toward its own errors reached fewer goals)
     elite_frac: float = 0.1  # CEM: the best 10% refit the sampling distribution
     temperature: float = 0.1  # MPPI: weights exp(-(cost - min) / (temperature * cost spread))
     init_std: float = 0.25  # initial std of each push coordinate (the mean starts at the image centre)
@@ -22,7 +22,7 @@ class PlanConfig:
     cost: str = "frames"  # slots: L_slot over every slot but the arm's; frames: the object slots' centres p_i only
     reach: bool = True  # pushes may start beyond the workspace where the robot reaches (sim.workspace.REACH_X, _Y)
     avoid_futile: bool = True  # a push after which nothing but the arm moved is not tried again until something moves
-    proposals: float = 0.25  # share of the first iteration's samples whose first push is aimed at an object slot
+    proposals: float = 0.99  # share of the first iteration's samples whose first push is aimed at an object slot
     seed: int = 0
 
     def validate(self) -> None:
