@@ -32,7 +32,8 @@ def to_table(uv: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
 
 def to_image(xy: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     """Table points (..., 2) in cm into the image by the inverse of h: normalised (u, v)."""
-    q = (xy / 100) @ torch.linalg.inv(h)[:, :2].T + torch.linalg.inv(h)[:, 2]
+    hi = torch.linalg.inv(h)
+    q = (xy / 100) @ hi[:, :2].T + hi[:, 2]
     return q[..., :2] / q[..., 2:]
 
 

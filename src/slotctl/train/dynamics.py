@@ -146,5 +146,6 @@ class DynamicsTask:
                 "loss": {name: getattr(self, name) for name in DynamicsRun.LOSS},
                 "slot_cache": {"path": str(self.table.path), "hit": self.table.hit},
                 "workspace_uv": workspace_uv(self.ds.meta["camera"]) if "camera" in self.ds.meta else None,
-                "aim": self.aim, "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
+                "aim": self.aim,
+                "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
                             "legend": self.ds.meta["legend"]}}
