@@ -94,15 +94,15 @@ def push_calibration(ck, world, plane) -> dict | None:
     pushes of its training data where that file is still there (slots from the slot cache). None: aimed in the image."""
     if "aim" in ck.meta or plane is None or not getattr(world, "has_frames", False):
         return ck.meta.get("aim")
-    data = Path(ck.meta.get("dataset", {}).get("path", ""))
-    if not data.is_file() or "fingerprint" not in ck.meta.get("parent", {}):
-        return None
+    data, parent = Path((ck.meta.get("dataset") or {}).get("path", "")), ck.meta.get("parent") or {}
+    if not data.is_file() or "fingerprint" not in parent or not hasattr(world, "transport"):
+        return None  # no data to fit it from, or a model without a SlotTransport (KINet, ForwGNN)
     from slotctl import episodes, slotcache
     from slotctl.plan.aim import calibrate_episodes
 
     ds = episodes.Dataset.open(data)
     try:
-        table = slotcache.slot_table(ds, world.transport, ck.meta["parent"]["fingerprint"], torch.device("cpu"),
+        table = slotcache.slot_table(ds, world.transport, parent["fingerprint"], torch.device("cpu"),
                                      data_fp=ck.meta["dataset"].get("fingerprint"))
         actions = torch.from_numpy(np.concatenate([ds.read(e, "actions") for e in ds.split("all")])).float()
     finally:
