@@ -40,6 +40,7 @@ def feasible(actions: torch.Tensor, workspace: torch.Tensor | None, min_length: 
 
 
 OVERSAMPLE = 8  # each iteration draws this many times its samples and keeps the feasible ones first
+RETRIES = 5  # iterations past --iters, each wider, while no sample has been feasible (aimed ones all out of reach)
 # iCEM (Pinneri et al. 2020): noise coloured as 1/f^2 along the horizon, the samples shrinking by 1.25 an iteration,
 # and 30 % of the last iteration's elites kept
 ICEM_BETA, ICEM_DECAY, ICEM_KEEP = 2.0, 1.25, 0.3
@@ -151,8 +152,10 @@ def optimise(cost_fn, cfg: PlanConfig, workspace: torch.Tensor | None = None, in
     best, best_cost, history, elite = None, float("inf"), [], None
     ws = workspace.cpu() if workspace is not None else None
     icem = cfg.optimizer == "icem"
-    for it in range(cfg.iters):
-        n = max(2 * n_elite, int(cfg.samples * ICEM_DECAY ** -it)) if icem else cfg.samples
+    for it in range(cfg.iters + RETRIES):
+        if it >= cfg.iters and best is not None:
+            break  # the iterations asked for found a feasible sequence; past them only until one is found
+        n = max(2 * n_elite, int(cfg.samples * ICEM_DECAY ** -min(it, cfg.iters - 1))) if icem else cfg.samples
         x, ok = draw(mean, std, n, g, ws, cfg.min_length, cfg.max_length, ICEM_BETA if icem else 0.0)
         m = int(cfg.proposals * cfg.samples) if proposals is not None and len(proposals) else 0
         if it == 0 and m:
