@@ -255,7 +255,7 @@ class SlotPlanner:
         offset and reach (with both: pushes aimed on the table, else in the image)."""
         cfg.validate()
         self.world, self.cfg, self.device, self.aim = world, cfg, torch.device(device), aim
-        self.plane = None if plane is None else torch.tensor(plane, dtype=torch.float32, device=self.device)
+        self.plane = None if plane is None else torch.tensor(plane, dtype=torch.float32)  # on the CPU, as the aim
         self.workspace = torch.tensor(workspace_uv, dtype=torch.float32) if workspace_uv else None
         if self.workspace is not None and reach_uv:
             self.workspace = torch.stack([torch.tensor(reach_uv, dtype=torch.float32), self.workspace])
@@ -336,7 +336,7 @@ class SlotPlanner:
         props = None
         if cfg.proposals > 0 and objects is not None:
             props = aimed_pushes(z.cpu(), z_goal.cpu(), objects) if self.aim is None or self.plane is None else \
-                aimed_on_table(z.cpu(), z_goal.cpu(), objects, self.plane.cpu(), self.aim)
+                aimed_on_table(z.cpu(), z_goal.cpu(), objects, self.plane, self.aim)
         return {"arm": arm, "w": w, "cost": self.frame_cost if frames else self.slot_cost, "proposals": props}
 
     def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
