@@ -19,7 +19,7 @@ import torch
 
 from slotctl.plan.config import PlanConfig
 from slotctl.plan.mpc import SlotPlanner, warm_start
-from slotctl.sim.workspace import reach_uv, table_homography
+from slotctl.sim.workspace import image_to_table, reach_uv
 
 Image = Union[np.ndarray, bytes, str, Path]  # an RGB uint8 array, PNG (or any image file's) bytes, or a file path
 
@@ -84,7 +84,7 @@ def load_planner(ckpt: str | Path, cfg: PlanConfig, device: str = "cpu", truth: 
                          "images lack; plan it with --sim, or plan with a SlotGNN, SlotMLP or KINet checkpoint")
     ws = ck.meta.get("workspace_uv")
     reach = reach_uv(ws) if ws and cfg.reach else None
-    plane = np.linalg.inv(table_homography(ws)).tolist() if ws else None
+    plane = image_to_table(ws).tolist() if ws else None
     aim = push_calibration(ck, world, plane)
     return SlotPlanner(world.to(device), cfg, ws, device, reach, plane, aim), ck
 

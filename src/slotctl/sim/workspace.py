@@ -38,6 +38,11 @@ def table_homography(workspace: list[list[float]]) -> np.ndarray:
     return np.linalg.svd(np.array(rows))[2][-1].reshape(3, 3)  # the null vector of the 8 x 9 system
 
 
+def image_to_table(workspace: list[list[float]]) -> np.ndarray:
+    """The inverse of table_homography: (x, y, 1) in metres ~ H^-1 (u, v, 1), (3, 3)."""
+    return np.linalg.inv(table_homography(workspace))
+
+
 def reach_uv(workspace: list[list[float]]) -> list[list[float]]:
     """The REACH box's 4 corners in the image whose workspace corners (workspace_uv's order) are given."""
     h = table_homography(workspace)

@@ -14,7 +14,7 @@ from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import WorldModel
 from slotctl.probes import step_picture
 from slotctl.plan.aim import calibrate_episodes
-from slotctl.sim.workspace import table_homography, workspace_uv
+from slotctl.sim.workspace import image_to_table, workspace_uv
 from slotctl.train.config import DynamicsRun
 
 
@@ -80,7 +80,7 @@ class DynamicsTask:
         """plan.aim's offset and reach from this data's pushes and slots (where the camera and frames allow)."""
         if not framed or "camera" not in self.ds.meta:
             return None
-        h = torch.tensor(np.linalg.inv(table_homography(workspace_uv(self.ds.meta["camera"]))), dtype=torch.float32)
+        h = torch.tensor(image_to_table(workspace_uv(self.ds.meta["camera"])), dtype=torch.float32)
         actions = torch.from_numpy(np.concatenate([self.ds.read(e, "actions") for e in self.ds.split("all")]))
         return calibrate_episodes(self.table.slots, self.table.lengths, actions.float(), h)
 
