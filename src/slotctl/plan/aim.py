@@ -18,10 +18,15 @@ OUTLIER_CM = 3.0  # the fit is done again without the observations it misses by 
 MARGIN_CM = 2.0  # an aimed push starts this far behind the object's back, reach included
 
 
+def centre_uv(z: torch.Tensor) -> torch.Tensor:
+    """The slots' centres p = z[..., -4:-2] ([y, x] in (-1, 1)) as (u, v) in (0, 1), the pushes' coordinates:
+    (..., K, d) -> (..., K, 2)."""
+    return (z[..., -4:-2].flip(-1) + 1) / 2
+
+
 def on_plane(z: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     """The slots' centres (..., K, d) taken onto the table by the homography h (3, 3): (x, y) in cm, (..., K, 2)."""
-    uv = (z[..., -4:-2].float().flip(-1) + 1) / 2
-    return to_table(uv, h)
+    return to_table(centre_uv(z), h)
 
 
 def to_table(uv: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
@@ -91,3 +96,10 @@ def calibrate_episodes(slots: torch.Tensor, lengths, actions: torch.Tensor, h: t
     objects[int(moved.float().mean(0).argmax())] = False
     objects[int(slots[..., -2:].mean((0, 2)).argmax())] = False
     return calibrate(z, actions, h, objects)
+
+
+def calibrate_dataset(ds, table, h: torch.Tensor) -> dict | None:
+    """calibrate_episodes over an episodes.Dataset's pushes and its slotcache.SlotTable (both in ds.split("all")'s
+    order)."""
+    actions = torch.cat([torch.from_numpy(ds.read(e, "actions")) for e in ds.split("all")]).float()
+    return calibrate_episodes(table.slots, table.lengths, actions, h)

@@ -98,16 +98,15 @@ def push_calibration(ck, world, plane) -> dict | None:
     if not data.is_file() or "fingerprint" not in parent or not hasattr(world, "transport"):
         return None  # no data to fit it from, or a model without a SlotTransport (KINet, ForwGNN)
     from slotctl import episodes, slotcache
-    from slotctl.plan.aim import calibrate_episodes
+    from slotctl.plan.aim import calibrate_dataset
 
     ds = episodes.Dataset.open(data)
     try:
         table = slotcache.slot_table(ds, world.transport, parent["fingerprint"], torch.device("cpu"),
                                      data_fp=ck.meta["dataset"].get("fingerprint"))
-        actions = torch.from_numpy(np.concatenate([ds.read(e, "actions") for e in ds.split("all")])).float()
+        return calibrate_dataset(ds, table, torch.tensor(plane, dtype=torch.float32))
     finally:
         ds.close()
-    return calibrate_episodes(table.slots, table.lengths, actions, torch.tensor(plane, dtype=torch.float32))
 
 
 class Planner:

@@ -13,7 +13,7 @@ from dataclasses import replace
 import torch
 
 from slotctl import precision
-from slotctl.plan.aim import aimed_on_table
+from slotctl.plan.aim import aimed_on_table, centre_uv
 from slotctl.plan.config import PlanConfig
 
 
@@ -79,11 +79,6 @@ def aimed_pushes(z: torch.Tensor, z_goal: torch.Tensor, w: torch.Tensor, margin:
     u = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     pushes = torch.cat([p - (r + margin) * u, pg - r * u], dim=-1)  # (K, 4)
     return pushes[(w > 0).cpu() & (d.norm(dim=-1) > 0.02).cpu()]
-
-
-def centre_uv(z: torch.Tensor) -> torch.Tensor:
-    """The slots' centres p = z[-4:-2] ([y, x] in (-1, 1)) as (u, v) in (0, 1), the pushes' coordinates: (K, 2)."""
-    return (z[:, -4:-2].flip(-1) + 1) / 2
 
 
 def object_radius(z: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,7 @@ from slotctl.data import WindowBatches, to_float
 from slotctl.models.config import DynamicsConfig
 from slotctl.models.dynamics import WorldModel
 from slotctl.probes import step_picture
-from slotctl.plan.aim import calibrate_episodes
+from slotctl.plan.aim import calibrate_dataset
 from slotctl.sim.workspace import image_to_table, workspace_uv
 from slotctl.train.config import DynamicsRun
 
@@ -81,8 +81,7 @@ class DynamicsTask:
         if not framed or "camera" not in self.ds.meta:
             return None
         h = torch.tensor(image_to_table(workspace_uv(self.ds.meta["camera"])), dtype=torch.float32)
-        actions = torch.from_numpy(np.concatenate([self.ds.read(e, "actions") for e in self.ds.split("all")]))
-        return calibrate_episodes(self.table.slots, self.table.lengths, actions.float(), h)
+        return calibrate_dataset(self.ds, self.table, h)
 
     def _windows(self, split: str, k: int | None = None) -> WindowBatches:
         """Slots, pushes and frames of a split's episodes, back to back."""
