@@ -16,7 +16,8 @@ from conftest import in_process, sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
-from slotctl.models.transport import SlotTransport, in_use_rule, kept_masks, slot_area, slot_effect, transport
+from slotctl.models.transport import (SlotTransport, in_use_rule, kept_masks, slot_area, slot_effect, transport,
+                                     best_offer, unexplained_region)
 from slotctl.train.transport import colour_explained
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
@@ -92,6 +93,53 @@ def test_a_slot_that_owns_pixels_stays_in_use_though_it_draws_what_the_others_wo
     assert torch.allclose(slot_area(masks), torch.tensor([[220 / 256, 36 / 256, 0.0]]))
     assert in_use_rule(masks, rgb, tau, area).tolist() == [[True, True, False]]
     assert in_use_rule(masks, rgb, tau).tolist() == [[True, False, False]]
+
+
+def test_the_unexplained_region_is_the_worst_blob_widened():
+    """The pixels over the threshold connected to the frame's worst, one pixel wider; a second blob elsewhere is left
+    for the next round, and a frame drawn everywhere within the threshold offers nothing."""
+    err = torch.zeros(2, 16, 16)
+    err[0, 2:5, 2:5] = 0.4  # the object no slot took
+    err[0, 3, 3] = 0.6
+    err[0, 10:13, 10:13] = 0.2  # a second, smaller error
+    err[1] = 0.01
+    r = unexplained_region(err, 0.05)
+    want = torch.zeros(16, 16)
+    want[1:6, 1:6] = 1
+    assert torch.equal(r[0], want) and r[1].sum() == 0
+
+
+def test_each_frame_takes_its_best_acceptable_offer_or_none():
+    """Offers to spare slots, three frames: frame 0 has two acceptable (the lower error wins), frame 1 only an
+    unacceptable one (keeps its slots), frame 2 a tie (the first)."""
+    frame = torch.tensor([0, 0, 0, 1, 2, 2])
+    err = torch.tensor([0.30, 0.10, 0.05, 0.01, 0.2, 0.2])
+    ok = torch.tensor([True, True, False, False, True, True])
+    assert best_offer(frame, err, ok, 3).tolist() == [1, -1, 4]
+
+
+def test_offering_spare_slots_never_raises_a_frames_error():
+    """--slots auto at inference (seed_error > 0): a frame's slots change only to a draw of lower MSE with more
+    slots in use; every other frame keeps slot attention's; training never offers."""
+    torch.manual_seed(0)
+    img = torch.full((6, 3, 64, 64), 0.5)
+    for b in range(6):
+        img[b, :, 8 + 6 * b:20 + 6 * b, 10:22] = torch.tensor([0.9, 0.1, 0.1])[:, None, None]
+        img[b, :, 40:50, 30 + 3 * b:40 + 3 * b] = torch.tensor([0.1, 0.2, 0.9])[:, None, None]
+    cfg = TransportConfig(num_slots=5, in_use_tau=3e-3)
+    model = SlotTransport(cfg).eval()
+    with torch.no_grad():
+        plain = model.slots(img)
+        model.cfg = TransportConfig(**{**cfg.to_dict(), "seed_error": 1e-3, "seed_gain": 1e-4})
+        offered = model.slots(img)
+        before, after = model.decode(plain), model.decode(offered)
+    e = [(o["recon"].clamp(0, 1) - img).square().mean((1, 2, 3)) for o in (before, after)]
+    changed = (offered != plain).flatten(1).any(1)
+    assert torch.equal(offered[~changed], plain[~changed])
+    assert (e[1][changed] < e[0][changed] - 1e-4).all()
+    assert (after["keep"][changed] >= before["keep"][changed]).all()
+    with torch.no_grad():
+        assert torch.allclose(model.train().slots(img), plain)
 
 
 def test_the_keep_gate_decides_in_eval_and_learns_through_its_draws_in_training():

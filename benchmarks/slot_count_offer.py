@@ -1,0 +1,97 @@
+"""Issue 53's count with spare slots offered the worst-drawn blob (SlotTransport._offer_spares): a `--slots auto`
+RUN's weights read three ways on each held-out DATA file (every split): every slot drawn (the fixed K), the rule
+alone (seed_error 0), and the rule with the offer (seed_error, seed_gain: the committed SEED_ERROR, SEED_GAIN unless
+given). Per reading: consistent mIoU, slots in use, the count right (the share of frames whose slots in use equal
+the entities present), its 95 % interval over frames (Wilson) and over episodes (a bootstrap of whole episodes:
+the misses come in runs along an episode), and the same over every file together.
+
+    python benchmarks/slot_count_offer.py RUN DATA [DATA ...] [--seed-error E] [--seed-gain G] [--json] [--save N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import numpy as np
+import torch
+from emit import emit
+
+from slotctl import checkpoint, episodes, metrics, precision
+from slotctl.data import Frames, to_float
+from slotctl.loaders import load_transport
+from slotctl.train.config import IN_USE_AREA, IN_USE_TAU, SEED_ERROR, SEED_GAIN
+
+
+@torch.no_grad()
+def read(model, frames: Frames, batch: int = 64) -> tuple[torch.Tensor, np.ndarray]:
+    """The argmax over the slots in use (N, H, W) and the slots in use (N,) of every frame."""
+    extra = frames.encode_inputs(slice(None))
+    preds, in_use = [], []
+    for i in range(0, len(frames.images), batch):
+        x = to_float(frames.images[i:i + batch], "cpu")
+        with precision.autocast(torch.device("cpu")):
+            out = model(x, **{k: v[i:i + batch] for k, v in extra.items()})
+        preds.append(out["masks"][:, :, 0].float().argmax(1))
+        in_use.append(out["keep"].sum(1).round().long() if "keep" in out else torch.full((len(x),), model.cfg.num_slots))
+    return torch.cat(preds), torch.cat(in_use).numpy()
+
+
+def episode_interval(right: np.ndarray, episode: np.ndarray, draws: int = 2000) -> list[float]:
+    """95 % interval of the share of right frames, whole episodes resampled with replacement."""
+    ids = np.unique(episode)
+    per = np.array([[right[episode == e].sum(), (episode == e).sum()] for e in ids])
+    pick = np.random.default_rng(0).integers(0, len(ids), (draws, len(ids)))
+    share = per[pick, 0].sum(1) / per[pick, 1].sum(1)
+    return [round(float(np.quantile(share, q)), 4) for q in (0.025, 0.975)]
+
+
+def summary(right: np.ndarray, episode: np.ndarray) -> dict:
+    k, n = int(right.sum()), len(right)
+    return {"slot_count_accuracy": round(k / n, 4), "frames": n, "episodes": len(np.unique(episode)),
+            "ci95_frames": [round(v, 4) for v in metrics.wilson_interval(k, n)],
+            "ci95_episodes": episode_interval(right, episode)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run")
+    ap.add_argument("data", nargs="+", help="held-out episodes (every split is measured)")
+    ap.add_argument("--seed-error", type=float, default=SEED_ERROR)
+    ap.add_argument("--seed-gain", type=float, default=SEED_GAIN)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--save", default=None)
+    args = ap.parse_args()
+    ck = checkpoint.load(args.run, kind="transport")
+    model = load_transport(ck).eval()
+    tau, area = model.cfg.in_use_tau or IN_USE_TAU, model.cfg.in_use_area or IN_USE_AREA
+    readings = {"every_slot": dict(in_use_tau=0.0, in_use_area=0.0, seed_error=0.0),
+                "rule": dict(in_use_tau=tau, in_use_area=area, seed_error=0.0),
+                "offer": dict(in_use_tau=tau, in_use_area=area, seed_error=args.seed_error, seed_gain=args.seed_gain)}
+    rows, pooled = [], {name: ([], []) for name in readings}
+    for f, data in enumerate(args.data):
+        ds = episodes.Dataset.open(data)
+        frames = Frames(ds, "all", "memory", with_masks=True)
+        episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)
+        for name, setting in readings.items():
+            model.cfg = dataclasses.replace(model.cfg, **setting)
+            torch.manual_seed(0)
+            preds, in_use = read(model, frames)
+            scores = metrics.slot_scores(preds, frames.masks, episode, model.cfg.num_slots, len(ds.legend))
+            diff = metrics.slot_count_diff(in_use, frames.masks, len(ds.legend))
+            pooled[name][0].append(diff == 0)
+            pooled[name][1].append(episode + 1000 * f)
+            rows.append({"data": data, "reading": name, **setting,
+                         "miou_consistent": round(float(scores["miou_consistent"].mean()), 4),
+                         "slots_in_use": round(float(in_use.mean()), 3), **summary(diff == 0, episode),
+                         "slot_count_error": {k: round(v, 4) for k, v in
+                                              metrics.slot_count_error(in_use, frames.masks, len(ds.legend)).items()}})
+    every = [{"data": "all", "reading": name, **summary(np.concatenate(r), np.concatenate(e))}
+             for name, (r, e) in pooled.items()]
+    emit({"run": args.run, "step": ck.meta["step"], "seed_error": args.seed_error, "seed_gain": args.seed_gain,
+          "runs": rows + every}, args.json, args.save,
+         title="--slots auto: spare slots offered the worst-drawn blob")
+
+
+if __name__ == "__main__":
+    main()
