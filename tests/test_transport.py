@@ -16,8 +16,8 @@ from conftest import in_process, sigterm_once_logging, slotctl, slotctl_json
 from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
-from slotctl.models.transport import (SlotTransport, in_use_rule, kept_masks, slot_area, slot_effect, transport,
-                                     best_offer, unexplained_region)
+from slotctl.models.recount import best_offer, leave_outs, spare_offers, touching, unexplained_region
+from slotctl.models.transport import SlotTransport, in_use_rule, kept_masks, slot_area, slot_effect, transport
 from slotctl.train.transport import colour_explained
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
@@ -116,6 +116,36 @@ def test_each_frame_takes_its_best_acceptable_offer_or_none():
     err = torch.tensor([0.30, 0.10, 0.05, 0.01, 0.2, 0.2])
     ok = torch.tensor([True, True, False, False, True, True])
     assert best_offer(frame, err, ok, 3).tolist() == [1, -1, 4]
+
+
+def test_a_spare_is_offered_the_blob_and_a_half_of_a_split_object_is_left_out():
+    """One frame, slots 0 (the table), 1 and 2 in use, 3 off. The blob no slot drew goes to the spare slot 3 only, and
+    a retry is kept where the MSE falls by the gain with every slot in use still so. Slots 1 and 2 touch (the two
+    halves of one box) and the table touches them: each is tried left out, kept out where the MSE rises by less than
+    merge_gain and the rest stay; slot 3, off, is not tried."""
+    from types import SimpleNamespace
+
+    cfg = SimpleNamespace(seed_error=0.05, seed_gain=1e-3, merge_gain=1e-4)
+    model = SimpleNamespace(cfg=cfg)
+    use = torch.tensor([[True, True, True, False]])
+    err = torch.zeros(1, 16, 16)
+    err[0, 10:13, 10:13] = 0.5
+    front = torch.zeros(1, 16, 16, dtype=torch.long)
+    front[0, 2:6, 2:5], front[0, 2:6, 5:8] = 1, 2
+    f, j, row, accept = spare_offers(model, use, err, 8, front)
+    assert f.tolist() == [0] and j.tolist() == [3] and row.shape == (1, 64) and row.max() == 0 and row.min() < -20
+    e0 = err.mean()
+    got = torch.tensor([[True, True, True, True]])
+    assert accept(got, e0[None] - 2e-3).tolist() == [True]
+    assert accept(got, e0[None] - 5e-4).tolist() == [False]  # too small a gain
+    assert accept(torch.tensor([[True, False, True, True]]), e0[None] - 2e-3).tolist() == [False]  # one lost
+    assert touching(front, 4)[0].tolist() == [[False, True, True, False], [True, False, True, False],
+                                              [True, True, False, False], [False] * 4]
+    f, j, row, accept = leave_outs(model, use, err, 8, front)
+    assert f.tolist() == [0, 0, 0] and j.tolist() == [0, 1, 2] and (row == -30).all()
+    joined = torch.tensor([[True, True, True, False], [True, False, True, False], [True, True, False, False]])
+    assert accept(joined, e0 + torch.tensor([0.0, 5e-5, 2e-4])).tolist() == [False, True, False]
+    assert accept(torch.tensor([[True, True, True, False]] * 3), e0.expand(3)).tolist() == [False] * 3
 
 
 def test_offering_spare_slots_never_raises_a_frames_error():

@@ -65,6 +65,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
             "depth_mse": depth_error, "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
             "adaptive": model.cfg.adaptive, "in_use_tau": model.cfg.in_use_tau,
             "in_use_area": model.cfg.in_use_area, "seed_error": model.cfg.seed_error, "seed_gain": model.cfg.seed_gain,
+            "merge_gain": model.cfg.merge_gain,
             "slots_in_use": round(m["slots_in_use"], 3),
             "slot_count_accuracy": _round(m["slot_count_accuracy"]), "slot_count_error": count_error,
             "miou_error": None if masks else NO_MASKS.format(data=data),

@@ -48,6 +48,8 @@ class TransportConfig:
     in_use_area: float = 0.0  # --slots auto: also in use where front-most on > this share of the pixels; 0: not
     seed_error: float = 0.0  # --slots auto: a spare slot is offered the worst blob of pixels drawn with a squared
     seed_gain: float = 0.0  # error > seed_error, kept where the frame's MSE falls by > seed_gain; 0: never offered
+    merge_gain: float = 0.0  # --slots auto: a slot left out of slot attention stays off where the MSE rises < this;
+    # the three: models/recount.py, at inference only
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,

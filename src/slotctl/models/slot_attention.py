@@ -22,6 +22,14 @@ def centres(h: int, w: int, device=None) -> torch.Tensor:
     return torch.stack([y, x], dim=-1)
 
 
+FLOOR = -30.0  # log r where r = 0: a slot's logit bias where it may not attend (e^-30 of its share)
+
+
+def log_share(r: torch.Tensor) -> torch.Tensor:
+    """log r, FLOOR where r = 0: a share r in [0, 1] of a token as a bias on a slot's attention logits."""
+    return r.clamp_min(1e-13).log().clamp_min(FLOOR)
+
+
 MIN_SCALE = 0.02  # a slot's spread, in the (-1, 1) frame of the image: under a pixel is treated as a pixel
 
 

@@ -7,7 +7,8 @@ from torch import nn
 
 from slotctl.models.config import TransportConfig
 from slotctl.models.depth import depth_target
-from slotctl.models.slot_attention import MIN_SCALE, SlotAttention, SoftPositionEmbed, centres, frames
+from slotctl.models.recount import recount
+from slotctl.models.slot_attention import FLOOR, MIN_SCALE, SlotAttention, SoftPositionEmbed, centres, frames, log_share
 
 
 class Encoder(nn.Module):
@@ -197,33 +198,6 @@ def in_use_rule(masks: torch.Tensor, rgb: torch.Tensor, tau: float, area: float 
     return use | (slot_area(masks) > area) if area > 0 else use
 
 
-SEED_PASSES = 2  # --slots auto: rounds of offering spare slots the worst-drawn blob (SlotTransport._offer_spares)
-
-
-def unexplained_region(err: torch.Tensor, thresh: float, grow: int = 12, dilate: int = 1) -> torch.Tensor:
-    """(B, H, W) squared errors -> (B, H, W) in {0, 1}: the pixels of err > thresh 8-connected (within `grow` steps)
-    to the frame's worst, widened by `dilate` pixels; all 0 where no pixel exceeds thresh."""
-    bad = (err > thresh).float()[:, None]
-    flat = (err * bad[:, 0]).flatten(1)
-    blob = nn.functional.one_hot(flat.argmax(1), flat.shape[1]).float().view_as(bad) * bad
-    for _ in range(grow):
-        blob = nn.functional.max_pool2d(blob, 3, 1, 1) * bad
-    for _ in range(dilate):
-        blob = nn.functional.max_pool2d(blob, 3, 1, 1)
-    return blob[:, 0]
-
-
-def best_offer(frame: torch.Tensor, err: torch.Tensor, ok: torch.Tensor, n: int) -> torch.Tensor:
-    """Per frame of n, the offer (index into the P offers of frame (P,), error (P,), acceptable (P,)) of lowest
-    error among the acceptable ones, the first on a tie; -1 where none is acceptable."""
-    e = torch.where(ok, err, torch.inf)
-    best = e.new_full((n,), torch.inf).scatter_reduce(0, frame, e, "amin")
-    win = ok & (e == best[frame])
-    index = torch.arange(len(frame), device=frame.device)
-    first = torch.full((n,), len(frame), device=frame.device).scatter_reduce(0, frame[win], index[win], "amin")
-    return torch.where(first < len(frame), first, -1)
-
-
 def kept_masks(masks: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
     """M^i restricted to the slots in use: k_i M^i / sum_j k_j M^j, (B, K, 1, H, W) and keep weights (B, K)."""
     m = masks * keep[:, :, None, None, None].to(masks.dtype)
@@ -235,17 +209,12 @@ class RobotCue(nn.Module):
     the logits' grid, in slot attention (B, K, N) and in f_dec's alpha (B, K, 1, H, W): slot 0 may take only the
     robot's pixels and competes there as any slot does. Without a silhouette (None) nothing is added."""
 
-    FLOOR = -30.0  # log r where r = 0: slot 0's share there is e^-30 of what its logit alone would give
-
-    @classmethod
-    def log(cls, r: torch.Tensor) -> torch.Tensor:
-        """log r, FLOOR where r = 0."""
-        return r.clamp_min(1e-13).log().clamp_min(cls.FLOOR)
+    FLOOR = FLOOR  # log r where r = 0: slot 0's share there is e^-30 of what its logit alone would give
 
     @classmethod
     def _bias(cls, r: torch.Tensor, k: int) -> torch.Tensor:
         """(B, *S) silhouette -> (B, K, *S) logits: log r on slot 0 (FLOOR where r = 0), 0 on the others."""
-        first = cls.log(r)[:, None]
+        first = log_share(r)[:, None]
         return torch.cat([first, first.new_zeros(first.shape[0], k - 1, *first.shape[2:])], dim=1)
 
     def attention(self, robot: torch.Tensor, side: int, k: int) -> torch.Tensor:
@@ -292,48 +261,14 @@ class SlotTransport(nn.Module):
         cue = self._cue(robot)
         bias = None if cue is None else cue.attention(robot, img.shape[-1] // 2, self.cfg.num_slots)
         z = self._attend(w, w_keys, bias)
-        if self.cfg.seed_error > 0 and self.cfg.in_use_tau > 0 and not self.training:
-            z = self._offer_spares(img, z, w, w_keys, bias, robot)
+        if self.cfg.in_use_tau > 0 and not self.training and (self.cfg.seed_error > 0 or self.cfg.merge_gain > 0):
+            z = recount(self, img, z, (w, w_keys, bias), robot)
         return z
 
     def _attend(self, w: torch.Tensor, w_keys: torch.Tensor | None, bias: torch.Tensor | None) -> torch.Tensor:
         """f_slot over f_enc's tokens -> z (B, K, z_dim), with slot_frames its frame [p, s] appended."""
         z, attn = self.f_slot(w, keys=w_keys, bias=bias)
         return torch.cat([z, frames(attn, self.token_coords)], dim=-1) if self.cfg.slot_frames else z
-
-    def _offer_spares(self, img: torch.Tensor, z: torch.Tensor, w: torch.Tensor, w_keys: torch.Tensor | None,
-                      bias: torch.Tensor | None, robot: torch.Tensor | None) -> torch.Tensor:
-        """--slots auto at inference: an object no slot took (drawn wrong by the background's) is offered to a spare.
-        For every frame whose worst blob (unexplained_region) holds more error than cfg.seed_gain, and every slot the
-        rule reads off there, f_slot again with log r added to that slot's logits, r the blob on f_enc's grid; the
-        frame keeps the draw of lowest MSE where it falls by > cfg.seed_gain, the spare then in use and the others kept. Up to
-        SEED_PASSES rounds on the frames that took one, for two objects missed."""
-        k, side, x = self.cfg.num_slots, img.shape[-1] // 2, img.float()
-        z, idx = z.clone(), torch.arange(len(z), device=z.device)  # idx: the frames still offered
-        for _ in range(SEED_PASSES):
-            out = self.decode(z[idx], None if robot is None else robot[idx])
-            err = (out["recon"].float().clamp(0, 1) - x[idx]).square().mean(1)  # (b, H, W)
-            region = unexplained_region(err, self.cfg.seed_error)
-            worth = (err * region).mean((1, 2)) > self.cfg.seed_gain
-            f, j = ((out["keep"] < 0.5) & worth[:, None]).nonzero(as_tuple=True)  # (P,): a frame and a spare slot
-            if len(f) == 0:
-                break
-            pair, g = torch.arange(len(f), device=z.device), idx[f]
-            r = nn.functional.adaptive_avg_pool2d(region[f, None], side).flatten(1)  # (P, N)
-            offer = torch.zeros(len(f), k, side * side, device=z.device)
-            offer[pair, j] = RobotCue.log(r)
-            zz = self._attend(w[g], None if w_keys is None else w_keys[g], offer if bias is None else offer + bias[g])
-            got = self.decode(zz, None if robot is None else robot[g])
-            e = (got["recon"].float().clamp(0, 1) - x[g]).square().mean((1, 2, 3))
-            kept = (got["keep"] >= out["keep"][f]).all(1) & (got["keep"][pair, j] > 0.5)  # one more in use
-            ok = kept & (e < err.mean((1, 2))[f] - self.cfg.seed_gain)
-            first = best_offer(f, e, ok, len(idx))
-            won = first >= 0
-            if not won.any():
-                break
-            z[idx[won]] = zz[first[won]].to(z.dtype)
-            idx = idx[won]
-        return z
 
     def alpha(self, slots: torch.Tensor, robot: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """f_dec's maps Phi^i and alpha logits, the robot cue added to slot 0's where a silhouette is given."""

@@ -21,10 +21,11 @@ IN_USE_TAU = 1e-4
 # pixels but draws what the others would there (the white arm over the white table) is in use, though its effect is
 # small; an empty slot owns none (docs/experiments.md)
 IN_USE_AREA = 1e-3
-# --slots auto at inference: a spare slot is offered the worst blob of pixels drawn with a squared error > SEED_ERROR
-# and kept where the frame's MSE falls by > SEED_GAIN (an object slot attention left to the background's slot; both
-# chosen on held-out frames of seed 2: docs/experiments.md)
-SEED_ERROR, SEED_GAIN = 0.05, 1e-3
+# --slots auto at inference (models/recount.py): a spare slot is offered the worst blob of pixels drawn with a squared
+# error > SEED_ERROR, kept where the frame's MSE falls by > SEED_GAIN (an object slot attention left to the
+# background's slot); a slot left out of slot attention stays off where the MSE rises by < MERGE_GAIN (one object
+# split over two slots). Chosen on held-out frames of seed 2 (docs/experiments.md)
+SEED_ERROR, SEED_GAIN, MERGE_GAIN = 0.05, 1e-3, 1e-4
 SLOT_RULES = ("auto", "gate")
 SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05, "keep_delay": 0.4}
 

@@ -1,11 +1,12 @@
-"""Issue 53's count with spare slots offered the worst-drawn blob (SlotTransport._offer_spares): a `--slots auto`
-RUN's weights read three ways on each held-out DATA file (every split): every slot drawn (the fixed K), the rule
-alone (seed_error 0), and the rule with the offer (seed_error, seed_gain: the committed SEED_ERROR, SEED_GAIN unless
-given). Per reading: consistent mIoU, slots in use, the count right (the share of frames whose slots in use equal
+"""Issue 53's count recounted by slot attention run again (models/recount.py): a `--slots auto` RUN's weights read
+four ways on each held-out DATA file (every split): every slot drawn (the fixed K), the rule alone, the rule with
+spare slots offered the worst-drawn blob (seed_error, seed_gain), and that with split objects joined (merge_gain);
+the committed SEED_ERROR, SEED_GAIN, MERGE_GAIN unless given. Per reading: consistent mIoU, slots in use, the count right (the share of frames whose slots in use equal
 the entities present), its 95 % interval over frames (Wilson) and over episodes (a bootstrap of whole episodes:
 the misses come in runs along an episode), and the same over every file together.
 
-    python benchmarks/slot_count_offer.py RUN DATA [DATA ...] [--seed-error E] [--seed-gain G] [--json] [--save N]
+    python benchmarks/slot_count_recount.py RUN DATA [DATA ...] [--seed-error E] [--seed-gain G] [--merge-gain M]
+        [--json] [--save N]
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from emit import emit
 from slotctl import checkpoint, episodes, metrics, precision
 from slotctl.data import Frames, to_float
 from slotctl.loaders import load_transport
-from slotctl.train.config import IN_USE_AREA, IN_USE_TAU, SEED_ERROR, SEED_GAIN
+from slotctl.train.config import IN_USE_AREA, IN_USE_TAU, MERGE_GAIN, SEED_ERROR, SEED_GAIN
 
 
 @torch.no_grad()
@@ -59,15 +60,17 @@ def main() -> None:
     ap.add_argument("data", nargs="+", help="held-out episodes (every split is measured)")
     ap.add_argument("--seed-error", type=float, default=SEED_ERROR)
     ap.add_argument("--seed-gain", type=float, default=SEED_GAIN)
+    ap.add_argument("--merge-gain", type=float, default=MERGE_GAIN)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--save", default=None)
     args = ap.parse_args()
     ck = checkpoint.load(args.run, kind="transport")
     model = load_transport(ck).eval()
     tau, area = model.cfg.in_use_tau or IN_USE_TAU, model.cfg.in_use_area or IN_USE_AREA
-    readings = {"every_slot": dict(in_use_tau=0.0, in_use_area=0.0, seed_error=0.0),
-                "rule": dict(in_use_tau=tau, in_use_area=area, seed_error=0.0),
-                "offer": dict(in_use_tau=tau, in_use_area=area, seed_error=args.seed_error, seed_gain=args.seed_gain)}
+    offer = dict(in_use_tau=tau, in_use_area=area, seed_error=args.seed_error, seed_gain=args.seed_gain)
+    readings = {"every_slot": dict(in_use_tau=0.0, in_use_area=0.0, seed_error=0.0, merge_gain=0.0),
+                "rule": dict(in_use_tau=tau, in_use_area=area, seed_error=0.0, merge_gain=0.0),
+                "offer": {**offer, "merge_gain": 0.0}, "recount": {**offer, "merge_gain": args.merge_gain}}
     rows, pooled = [], {name: ([], []) for name in readings}
     for f, data in enumerate(args.data):
         ds = episodes.Dataset.open(data)
@@ -84,13 +87,15 @@ def main() -> None:
             rows.append({"data": data, "reading": name, **setting,
                          "miou_consistent": round(float(scores["miou_consistent"].mean()), 4),
                          "slots_in_use": round(float(in_use.mean()), 3), **summary(diff == 0, episode),
+                         "entity_iou": {ds.legend.get(e, str(e)): round(float(v), 4)
+                                        for e, v in enumerate(scores["entity_iou"])},
                          "slot_count_error": {k: round(v, 4) for k, v in
                                               metrics.slot_count_error(in_use, frames.masks, len(ds.legend)).items()}})
     every = [{"data": "all", "reading": name, **summary(np.concatenate(r), np.concatenate(e))}
              for name, (r, e) in pooled.items()]
     emit({"run": args.run, "step": ck.meta["step"], "seed_error": args.seed_error, "seed_gain": args.seed_gain,
-          "runs": rows + every}, args.json, args.save,
-         title="--slots auto: spare slots offered the worst-drawn blob")
+          "merge_gain": args.merge_gain, "runs": rows + every}, args.json, args.save,
+         title="--slots auto recounted: spare slots offered what no slot drew, split objects joined")
 
 
 if __name__ == "__main__":
