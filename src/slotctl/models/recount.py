@@ -95,7 +95,7 @@ def retry(model, img: torch.Tensor, z: torch.Tensor, enc: tuple, robot: torch.Te
         g = idx[f]
         logits = torch.zeros(len(f), k, side * side, device=z.device)
         logits[torch.arange(len(f), device=z.device), j] = row
-        zz = model._attend(w[g], pick(w_keys, g), logits if bias is None else logits + bias[g])
+        zz = model.attend(w[g], pick(w_keys, g), logits if bias is None else logits + bias[g])
         got = model.decode(zz, pick(robot, g))
         e = (got["recon"].float().clamp(0, 1) - x[g]).square().mean((1, 2, 3))
         first = best_offer(f, e, accept(got["keep"] > 0.5, e), len(idx))

@@ -256,16 +256,17 @@ class SlotTransport(nn.Module):
               depth: torch.Tensor | None = None) -> torch.Tensor:
         """z_{1:K} (B, K, cfg.z_dim) of images (B, 3, H, W) in [0, 1]; with slot_frames [z, p, s], the frame from
         the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for the gate
-        (cfg.gated); depth: the frames' depth (B, H, W) mm, for an RGB-D encoder (cfg.depth_input)."""
+        (cfg.gated); depth: the frames' depth (B, H, W) mm, for an RGB-D encoder (cfg.depth_input). --slots auto at
+        inference: recounted (models/recount.py)."""
         w, w_keys = self.f_enc(img, depth)
         cue = self._cue(robot)
         bias = None if cue is None else cue.attention(robot, img.shape[-1] // 2, self.cfg.num_slots)
-        z = self._attend(w, w_keys, bias)
+        z = self.attend(w, w_keys, bias)
         if self.cfg.in_use_tau > 0 and not self.training and (self.cfg.seed_error > 0 or self.cfg.merge_gain > 0):
             z = recount(self, img, z, (w, w_keys, bias), robot)
         return z
 
-    def _attend(self, w: torch.Tensor, w_keys: torch.Tensor | None, bias: torch.Tensor | None) -> torch.Tensor:
+    def attend(self, w: torch.Tensor, w_keys: torch.Tensor | None, bias: torch.Tensor | None) -> torch.Tensor:
         """f_slot over f_enc's tokens -> z (B, K, z_dim), with slot_frames its frame [p, s] appended."""
         z, attn = self.f_slot(w, keys=w_keys, bias=bias)
         return torch.cat([z, frames(attn, self.token_coords)], dim=-1) if self.cfg.slot_frames else z
