@@ -1,9 +1,10 @@
 """Issue 53's count recounted by slot attention run again (models/recount.py): a `--slots auto` RUN's weights read
 four ways on each held-out DATA file (every split): every slot drawn (the fixed K), the rule alone, the rule with
 spare slots offered the worst-drawn blob (seed_error, seed_gain), and that with split objects joined (merge_gain);
-the committed SEED_ERROR, SEED_GAIN, MERGE_GAIN unless given. Per reading: consistent mIoU, slots in use, the count right (the share of frames whose slots in use equal
-the entities present), its 95 % interval over frames (Wilson) and over episodes (a bootstrap of whole episodes:
-the misses come in runs along an episode), and the same over every file together.
+the committed SEED_ERROR, SEED_GAIN, MERGE_GAIN unless given. Per reading: consistent mIoU, slots in use, the count
+right (the share of frames whose slots in use equal the entities present), its 95 % interval over frames (Wilson)
+and over episodes (a bootstrap of whole episodes: the misses come in runs along an episode), the entities' IoU, and
+the count over every file together.
 
     python benchmarks/slot_count_recount.py RUN DATA [DATA ...] [--seed-error E] [--seed-gain G] [--merge-gain M]
         [--json] [--save N]
@@ -34,7 +35,8 @@ def read(model, frames: Frames, batch: int = 64) -> tuple[torch.Tensor, np.ndarr
         with precision.autocast(torch.device("cpu")):
             out = model(x, **{k: v[i:i + batch] for k, v in extra.items()})
         preds.append(out["masks"][:, :, 0].float().argmax(1))
-        in_use.append(out["keep"].sum(1).round().long() if "keep" in out else torch.full((len(x),), model.cfg.num_slots))
+        every = torch.full((len(x),), model.cfg.num_slots)
+        in_use.append(out["keep"].sum(1).round().long() if "keep" in out else every)
     return torch.cat(preds), torch.cat(in_use).numpy()
 
 

@@ -62,8 +62,8 @@ def touching(front: torch.Tensor, k: int) -> torch.Tensor:
 
 def leave_outs(model, use: torch.Tensor, err: torch.Tensor, side: int, front: torch.Tensor):
     """Every slot in use that touches another in use beside the frame's widest (the background's; two halves of one
-    object meet, as may two of the table), left out of slot attention: FLOOR on its logits. Kept where the rule then reads it off, the others
-    stay as they were and the MSE rises by < cfg.merge_gain."""
+    object meet, as may two of the table), left out of slot attention: FLOOR on its logits. Kept where the rule then
+    reads it off, the others stay as they were and the MSE rises by < cfg.merge_gain."""
     k = use.shape[1]
     area = nn.functional.one_hot(front.flatten(1), k).sum(1)  # (B, K) pixels front-most
     other = use & (area < area.amax(1, keepdim=True))  # in use and not the widest
@@ -79,9 +79,10 @@ def leave_outs(model, use: torch.Tensor, err: torch.Tensor, side: int, front: to
 
 
 def retry(model, img: torch.Tensor, z: torch.Tensor, enc: tuple, robot: torch.Tensor | None, propose) -> torch.Tensor:
-    """Up to PASSES rounds: propose(model, use (b, K), err (b, H, W), side, front-most slot (b, H, W)) -> (frames f (P,), slots j (P,), logit
-    rows (P, N), accept(use (P, K), mse (P,))); f_slot again on those frames with row added to slot j's logits
-    (beside the robot cue's bias); each frame takes its acceptable retry of lowest MSE (best_offer)."""
+    """Up to PASSES rounds: propose(model, use (b, K), err (b, H, W), side, front-most slot (b, H, W)) -> (frames f
+    (P,), slots j (P,), logit rows (P, N), accept(use (P, K), mse (P,))); f_slot again on those frames with row added
+    to slot j's logits (beside the robot cue's bias); each frame takes its acceptable retry of lowest MSE
+    (best_offer)."""
     w, w_keys, bias = enc
     k, side, x = model.cfg.num_slots, img.shape[-1] // 2, img.float()
     z, idx = z.clone(), torch.arange(len(z), device=z.device)  # idx: the frames still retried
