@@ -46,10 +46,12 @@ class TransportConfig:
     adaptive: bool = False  # --slots gate: f_keep decides per frame which of the num_slots slots are in use
     in_use_tau: float = 0.0  # --slots auto: slot i in use where taking it out changes I_hat by > this MSE; 0: all
     in_use_area: float = 0.0  # --slots auto: also in use where front-most on > this share of the pixels; 0: not
-    seed_error: float = 0.0  # --slots auto: a spare slot is offered the worst blob of pixels drawn with a squared
-    seed_gain: float = 0.0  # error > seed_error, kept where the frame's MSE falls by > seed_gain; 0: never offered
-    merge_gain: float = 0.0  # --slots auto: a slot left out of slot attention stays off where the MSE rises < this;
-    # the three: models/recount.py, at inference only
+    # --slots auto's recount at inference (models/recount.py), 0: off. A spare slot offered the worst blob of pixels
+    # drawn with squared error > seed_error, kept where the MSE falls by > seed_gain; a slot left out of slot
+    # attention, kept off where the MSE rises by < merge_gain
+    seed_error: float = 0.0
+    seed_gain: float = 0.0
+    merge_gain: float = 0.0
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
