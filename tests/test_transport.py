@@ -132,7 +132,8 @@ def test_a_spare_is_offered_the_blob_and_a_half_of_a_split_object_is_left_out():
     err[0, 10:13, 10:13] = 0.5
     front = torch.zeros(1, 16, 16, dtype=torch.long)
     front[0, 2:6, 2:5], front[0, 2:6, 5:8] = 1, 2
-    f, j, row, accept = spare_offers(model, use, err, 8, front)
+    f, j, row, accept, fill = spare_offers(model, use, err, 8, front)
+    assert fill is None
     assert f.tolist() == [0] and j.tolist() == [3] and row.shape == (1, 64) and row.max() == 0 and row.min() < -20
     e0 = err.mean()
     got = torch.tensor([[True, True, True, True]])
@@ -141,8 +142,9 @@ def test_a_spare_is_offered_the_blob_and_a_half_of_a_split_object_is_left_out():
     assert accept(torch.tensor([[True, False, True, True]]), e0[None] - 2e-3).tolist() == [False]  # one lost
     assert touching(front, 4)[0].tolist() == [[False, True, True, False], [True, False, True, False],
                                               [True, True, False, False], [False] * 4]
-    f, j, row, accept = leave_outs(model, use, err, 8, front)
+    f, j, row, accept, fill = leave_outs(model, use, err, 8, front)
     assert f.tolist() == [0, 0, 0] and j.tolist() == [0, 1, 2] and (row == -30).all()
+    assert fill.tolist() == [3, 3, 3]  # each left-out slot then drawn as slot 3, which the rule reads off
     joined = torch.tensor([[True, True, True, False], [True, False, True, False], [True, True, False, False]])
     assert accept(joined, e0 + torch.tensor([0.0, 5e-5, 2e-4])).tolist() == [False, True, False]
     assert accept(torch.tensor([[True, True, True, False]] * 3), e0.expand(3)).tolist() == [False] * 3

@@ -49,7 +49,7 @@ def spare_offers(model, use: torch.Tensor, err: torch.Tensor, side: int, front: 
 
     def accept(got: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
         return (got >= before).all(1) & got[pair, j] & (e < e0 - model.cfg.seed_gain)
-    return f, j, row, accept
+    return f, j, row, accept, None
 
 
 def touching(front: torch.Tensor, k: int) -> torch.Tensor:
@@ -62,8 +62,9 @@ def touching(front: torch.Tensor, k: int) -> torch.Tensor:
 
 def leave_outs(model, use: torch.Tensor, err: torch.Tensor, side: int, front: torch.Tensor):
     """Every slot in use that touches another in use beside the frame's widest (the background's; two halves of one
-    object meet, as may two of the table), left out of slot attention: FLOOR on its logits. Kept where the rule then
-    reads it off, the others stay as they were and the MSE rises by < cfg.merge_gain."""
+    object meet, as may two of the table), left out of slot attention: FLOOR on its logits, and its z then that of a
+    slot the rule reads off in the frame (left out, a slot still draws the tokens' mean), where there is one. Kept
+    where the rule then reads it off, the others stay as they were and the MSE rises by < cfg.merge_gain."""
     k = use.shape[1]
     area = nn.functional.one_hot(front.flatten(1), k).sum(1)  # (B, K) pixels front-most
     other = use & (area < area.amax(1, keepdim=True))  # in use and not the widest
@@ -72,17 +73,18 @@ def leave_outs(model, use: torch.Tensor, err: torch.Tensor, side: int, front: to
     pair = torch.arange(len(f), device=use.device)
     after, e0 = use[f].clone(), err.mean((1, 2))[f]
     after[pair, j] = False
+    empty = torch.where((~use[f]).any(1), (~use[f]).float().argmax(1), -1)  # (P,): a slot off there, or -1
 
     def accept(got: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
         return (got == after).all(1) & (e < e0 + model.cfg.merge_gain)
-    return f, j, row, accept
+    return f, j, row, accept, empty
 
 
 def retry(model, img: torch.Tensor, z: torch.Tensor, enc: tuple, robot: torch.Tensor | None, propose) -> torch.Tensor:
     """Up to PASSES rounds: propose(model, use (b, K), err (b, H, W), side, front-most slot (b, H, W)) -> (frames f
-    (P,), slots j (P,), logit rows (P, N), accept(use (P, K), mse (P,))); f_slot again on those frames with row added
-    to slot j's logits (beside the robot cue's bias); each frame takes its acceptable retry of lowest MSE
-    (best_offer)."""
+    (P,), slots j (P,), logit rows (P, N), accept(use (P, K), mse (P,)), fill (P,) or None); f_slot again on those
+    frames with row added to slot j's logits (beside the robot cue's bias), slot j's z then the frame's slot fill's
+    where fill >= 0; each frame takes its acceptable retry of lowest MSE (best_offer)."""
     w, w_keys, bias = enc
     k, side, x = model.cfg.num_slots, img.shape[-1] // 2, img.float()
     z, idx = z.clone(), torch.arange(len(z), device=z.device)  # idx: the frames still retried
@@ -90,13 +92,16 @@ def retry(model, img: torch.Tensor, z: torch.Tensor, enc: tuple, robot: torch.Te
     for _ in range(PASSES):
         out = model.decode(z[idx], pick(robot, idx))
         err = (out["recon"].float().clamp(0, 1) - x[idx]).square().mean(1)  # (b, H, W)
-        f, j, row, accept = propose(model, out["keep"] > 0.5, err, side, out["masks"][:, :, 0].argmax(1))
+        f, j, row, accept, fill = propose(model, out["keep"] > 0.5, err, side, out["masks"][:, :, 0].argmax(1))
         if len(f) == 0:
             break
-        g = idx[f]
+        g, pair = idx[f], torch.arange(len(f), device=z.device)
         logits = torch.zeros(len(f), k, side * side, device=z.device)
-        logits[torch.arange(len(f), device=z.device), j] = row
+        logits[pair, j] = row
         zz = model.attend(w[g], pick(w_keys, g), logits if bias is None else logits + bias[g])
+        if fill is not None:  # slot j drawn as the slot `fill` the rule reads off in that frame
+            has = fill >= 0
+            zz[pair[has], j[has]] = z[g[has], fill[has]].to(zz.dtype)
         got = model.decode(zz, pick(robot, g))
         e = (got["recon"].float().clamp(0, 1) - x[g]).square().mean((1, 2, 3))
         first = best_offer(f, e, accept(got["keep"] > 0.5, e), len(idx))
