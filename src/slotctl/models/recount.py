@@ -11,6 +11,7 @@ from torch import nn
 from slotctl.models.slot_attention import FLOOR, log_share
 
 PASSES = 2  # rounds of each, on the frames that took the last one's: two objects missed, or split
+DRAWN = ("recon", "keep", "masks")  # what the retries read of a decode
 
 
 def unexplained_region(err: torch.Tensor, thresh: float, grow: int = 12, dilate: int = 1) -> torch.Tensor:
@@ -80,17 +81,21 @@ def leave_outs(model, use: torch.Tensor, err: torch.Tensor, side: int, front: to
     return f, j, row, accept, empty
 
 
-def retry(model, img: torch.Tensor, z: torch.Tensor, enc: tuple, robot: torch.Tensor | None, propose) -> torch.Tensor:
+def retry(model, img: torch.Tensor, z: torch.Tensor, enc: tuple, robot: torch.Tensor | None, propose,
+          drawn: dict | None = None) -> tuple[torch.Tensor, dict]:
     """Up to PASSES rounds: propose(model, use (b, K), err (b, H, W), side, front-most slot (b, H, W)) -> (frames f
     (P,), slots j (P,), logit rows (P, N), accept(use (P, K), mse (P,)), fill (P,) or None); f_slot again on those
     frames with row added to slot j's logits (beside the robot cue's bias), slot j's z then the frame's slot fill's
-    where fill >= 0; each frame takes its acceptable retry of lowest MSE (best_offer)."""
+    where fill >= 0; each frame takes its acceptable retry of lowest MSE (best_offer). drawn: z's decode (DRAWN),
+    where known. Returns z and that decode, a frame that took a retry with the retry's: no frame is decoded twice."""
     w, w_keys, bias = enc
     k, side, x = model.cfg.num_slots, img.shape[-1] // 2, img.float()
     z, idx = z.clone(), torch.arange(len(z), device=z.device)  # idx: the frames still retried
     pick = lambda t, i: None if t is None else t[i]  # noqa: E731
+    if drawn is None:
+        drawn = {key: v for key, v in model.decode(z, robot).items() if key in DRAWN}
     for _ in range(PASSES):
-        out = model.decode(z[idx], pick(robot, idx))
+        out = {key: v[idx] for key, v in drawn.items()}
         err = (out["recon"].float().clamp(0, 1) - x[idx]).square().mean(1)  # (b, H, W)
         f, j, row, accept, fill = propose(model, out["keep"] > 0.5, err, side, out["masks"][:, :, 0].argmax(1))
         if len(f) == 0:
@@ -109,15 +114,17 @@ def retry(model, img: torch.Tensor, z: torch.Tensor, enc: tuple, robot: torch.Te
         if not won.any():
             break
         z[idx[won]] = zz[first[won]].to(z.dtype)
+        drawn = {key: v.index_copy(0, idx[won], got[key][first[won]].to(v.dtype)) for key, v in drawn.items()}
         idx = idx[won]
-    return z
+    return z, drawn
 
 
 def recount(model, img: torch.Tensor, z: torch.Tensor, enc: tuple, robot: torch.Tensor | None = None) -> torch.Tensor:
     """z (B, K, z_dim) of images (B, 3, H, W) recounted: spare slots offered what no slot drew (cfg.seed_error > 0),
     then split objects joined (cfg.merge_gain > 0). enc: f_enc's (W, W_keys) and the cue's attention bias or None."""
+    drawn = None
     if model.cfg.seed_error > 0:
-        z = retry(model, img, z, enc, robot, spare_offers)
+        z, drawn = retry(model, img, z, enc, robot, spare_offers)
     if model.cfg.merge_gain > 0:
-        z = retry(model, img, z, enc, robot, leave_outs)
+        z, drawn = retry(model, img, z, enc, robot, leave_outs, drawn)
     return z

@@ -8,7 +8,7 @@ from torch import nn
 from slotctl.models.config import TransportConfig
 from slotctl.models.depth import depth_target
 from slotctl.models.recount import recount
-from slotctl.models.slot_attention import FLOOR, MIN_SCALE, SlotAttention, SoftPositionEmbed, centres, frames, log_share
+from slotctl.models.slot_attention import MIN_SCALE, SlotAttention, SoftPositionEmbed, centres, frames, log_share
 
 
 class Encoder(nn.Module):
@@ -209,11 +209,9 @@ class RobotCue(nn.Module):
     the logits' grid, in slot attention (B, K, N) and in f_dec's alpha (B, K, 1, H, W): slot 0 may take only the
     robot's pixels and competes there as any slot does. Without a silhouette (None) nothing is added."""
 
-    FLOOR = FLOOR  # log r where r = 0: slot 0's share there is e^-30 of what its logit alone would give
-
     @classmethod
     def _bias(cls, r: torch.Tensor, k: int) -> torch.Tensor:
-        """(B, *S) silhouette -> (B, K, *S) logits: log r on slot 0 (FLOOR where r = 0), 0 on the others."""
+        """(B, *S) silhouette -> (B, K, *S) logits: log r on slot 0 (log_share: FLOOR where r = 0), 0 on the others."""
         first = log_share(r)[:, None]
         return torch.cat([first, first.new_zeros(first.shape[0], k - 1, *first.shape[2:])], dim=1)
 
