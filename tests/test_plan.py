@@ -74,12 +74,11 @@ def test_pushes_stay_inside_the_workspace_and_the_image():
 def test_one_iteration_whose_samples_are_all_infeasible_draws_again_until_one_is_feasible():
     """--iters 1 with every sample but the mean an aimed push outside the workspace (and the mean, off the image
     centre, infeasible too): the planner draws again, wider, rather than fail, and returns a feasible push."""
-    square = torch.tensor([[0.25, 0.25], [0.75, 0.25], [0.75, 0.75], [0.25, 0.75]])
     cfg = PlanConfig(horizon=1, samples=8, iters=1, proposals=0.99)
     outside = torch.tensor([[0.05, 0.05, 0.1, 0.05]])
-    out = optimise(lambda a: ((a - 0.5) ** 2).sum(dim=(1, 2)), cfg, workspace=square, proposals=outside,
+    out = optimise(lambda a: ((a - 0.5) ** 2).sum(dim=(1, 2)), cfg, workspace=SQUARE, proposals=outside,
                    init_mean=outside[None].clone())
-    assert feasible(out["actions"], square, cfg.min_length).all() and len(out["history"]) > 1
+    assert feasible(out["actions"], SQUARE, cfg.min_length).all() and len(out["history"]) > 1
 
 
 SQUARE = torch.tensor([[0.25, 0.25], [0.75, 0.25], [0.75, 0.75], [0.25, 0.75]])
