@@ -4,10 +4,12 @@ spare slots offered the worst-drawn blob (seed_error, seed_gain), and that with 
 the committed SEED_ERROR, SEED_GAIN, MERGE_GAIN unless given. Per reading: consistent mIoU, slots in use, the count
 right (the share of frames whose slots in use equal the entities present), its 95 % interval over frames (Wilson)
 and over episodes (a bootstrap of whole episodes: the misses come in runs along an episode), the entities' IoU, and
-the count over every file together.
+the count over every file together. A run with the target cue reads the files' silhouettes (its arm slot in use
+exactly where r is in view, models/transport.py RobotCue); one from before arm_slot finds it on --arm-data (its
+training file) as training now does.
 
     python benchmarks/slot_count_recount.py RUN DATA [DATA ...] [--seed-error E] [--seed-gain G] [--merge-gain M]
-        [--json] [--save N]
+        [--arm-data TRAIN] [--json] [--save N]
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from emit import emit
 from slotctl import checkpoint, episodes, metrics, precision
 from slotctl.data import Frames, to_float
 from slotctl.loaders import load_transport
+from slotctl.train.transport import check_batches, found_arm_slot
 from slotctl.train.config import IN_USE_AREA, IN_USE_TAU, MERGE_GAIN, SEED_ERROR, SEED_GAIN
 
 
@@ -63,11 +66,16 @@ def main() -> None:
     ap.add_argument("--seed-error", type=float, default=SEED_ERROR)
     ap.add_argument("--seed-gain", type=float, default=SEED_GAIN)
     ap.add_argument("--merge-gain", type=float, default=MERGE_GAIN)
+    ap.add_argument("--arm-data", default=None, help="find a run's arm slot on this file where it has none")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--save", default=None)
     args = ap.parse_args()
     ck = checkpoint.load(args.run, kind="transport")
     model = load_transport(ck).eval()
+    if args.arm_data is not None and model.cfg.robot_cue == "target" and model.cfg.arm_slot < 0:
+        train = Frames(episodes.Dataset.open(args.arm_data), "train", "memory", extras=("robot_mask",))
+        model.cfg = dataclasses.replace(model.cfg, arm_slot=found_arm_slot(model, check_batches(train, "cpu")))
+    cue = ("robot_mask",) if model.cfg.robot_cue == "target" and model.cfg.arm_slot >= 0 else ()
     tau, area = model.cfg.in_use_tau or IN_USE_TAU, model.cfg.in_use_area or IN_USE_AREA
     offer = dict(in_use_tau=tau, in_use_area=area, seed_error=args.seed_error, seed_gain=args.seed_gain)
     readings = {"every_slot": dict(in_use_tau=0.0, in_use_area=0.0, seed_error=0.0, merge_gain=0.0),
@@ -76,7 +84,7 @@ def main() -> None:
     rows, pooled = [], {name: ([], []) for name in readings}
     for f, data in enumerate(args.data):
         ds = episodes.Dataset.open(data)
-        frames = Frames(ds, "all", "memory", with_masks=True)
+        frames = Frames(ds, "all", "memory", with_masks=True, extras=cue if ds.has("robot_mask") else ())
         episode = np.repeat(np.arange(len(frames.lengths)), frames.lengths)
         for name, setting in readings.items():
             model.cfg = dataclasses.replace(model.cfg, **setting)
@@ -95,7 +103,7 @@ def main() -> None:
                                               metrics.slot_count_error(in_use, frames.masks, len(ds.legend)).items()}})
     every = [{"data": "all", "reading": name, **summary(np.concatenate(r), np.concatenate(e))}
              for name, (r, e) in pooled.items()]
-    emit({"run": args.run, "step": ck.meta["step"], "seed_error": args.seed_error, "seed_gain": args.seed_gain,
+    emit({"run": args.run, "step": ck.meta["step"], "arm_slot": model.cfg.arm_slot, "seed_error": args.seed_error, "seed_gain": args.seed_gain,
           "merge_gain": args.merge_gain, "runs": rows + every}, args.json, args.save,
          title="--slots auto recounted: spare slots offered what no slot drew, split objects joined")
 

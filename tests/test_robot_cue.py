@@ -15,9 +15,10 @@ from slotctl import checkpoint, episodes
 from slotctl.data import Frames, PairBatches
 from slotctl.loaders import load_transport
 from slotctl.models.config import TransportConfig
-from slotctl.models.transport import SlotTransport
+from slotctl.models.slot_attention import FLOOR
+from slotctl.models.transport import ARM_GROW, RobotCue, SlotTransport
 from slotctl.train.config import LR_WARMUP
-from slotctl.train.transport import ROBOT_WEIGHT, silhouette_loss
+from slotctl.train.transport import ROBOT_WEIGHT, found_arm_slot, silhouette_loss
 
 
 def _pair():
@@ -178,7 +179,7 @@ def test_the_target_teaches_one_slot_the_pusher_and_it_then_follows_it_from_rgb_
     takes the pusher's pixels in frames it has not seen, at new places, with no silhouette given."""
     torch.manual_seed(0)
     model = SlotTransport(TransportConfig(image_size=32, num_slots=3, robot_cue="target", transport=False))
-    assert model.robot_cue is None  # no gate: nothing to feed at inference
+    assert model.cfg.cue_slot == -1  # no gate and a fixed count: nothing to feed at inference
     img, robot = _moving_pusher(32, seed=0)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     for step in range(150):
@@ -193,6 +194,7 @@ def test_the_target_teaches_one_slot_the_pusher_and_it_then_follows_it_from_rgb_
     r = (test_robot > 0)[:, None]
     iou = (m & r).sum((2, 3)) / (m | r).sum((2, 3)).clamp(min=1)  # (8, K)
     assert iou.mean(0).max() > 0.7, iou  # one slot, the same in every frame; untrained: about 1 / K at best
+    assert found_arm_slot(model, [(test, test_robot, None)]) == int(iou.mean(0).argmax())  # found without labels
 
 
 def test_train_with_the_target_then_train_gnn_on_its_slots(small_dataset, tmp_path):
@@ -202,8 +204,54 @@ def test_train_with_the_target_then_train_gnn_on_its_slots(small_dataset, tmp_pa
     assert result["model"]["robot_cue"] == "target"
     ev = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
     assert ev["robot_cue"] == "target" and ev["silhouettes"] is False  # evaluated from RGB alone
+    assert checkpoint.load(run).meta["model"]["arm_slot"] == -1 == ev["arm_slot"]  # a fixed count needs none
     gnn = slotctl_json("train-gnn", small_dataset[0], "--transport", run, "--out", tmp_path / "gnn", "--steps", "2")
     assert gnn["steps"] == 2
+
+
+def test_an_auto_run_finds_its_arm_slot_and_an_encode_given_the_silhouette_keeps_it_to_it(small_dataset, tmp_path):
+    """--slots auto with the target cue: each checkpoint records the slot the cue taught (arm_slot), a resume takes
+    it as found, not set; an encode given the silhouette keeps that slot to r's pixels, in use exactly where r has
+    one, and evaluate feeds the file's silhouettes."""
+    run = tmp_path / "auto"
+    result = slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "10", "--batch", "4",
+                          "--slots", "auto")
+    arm = checkpoint.load(run).meta["model"]["arm_slot"]
+    assert 0 <= arm < result["model"]["num_slots"] and result["model"]["arm_slot"] == arm
+    assert slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "12", "--batch", "4",
+                        "--slots", "auto", "--resume")["steps"] == 12
+    ev = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
+    assert ev["silhouettes"] is True and ev["arm_slot"] == checkpoint.load(run).meta["model"]["arm_slot"]
+    model = load_transport(checkpoint.load(run)).eval()
+    arm = model.cfg.arm_slot
+    ds = episodes.Dataset.open(small_dataset[0])
+    ep = ds.split("all")[0]
+    img = torch.from_numpy(ds.read(ep, "images", slice(0, 4))).permute(0, 3, 1, 2).float() / 255
+    robot = torch.from_numpy(ds.read(ep, "robot_mask", slice(0, 4))).float()
+    robot[1] = 0  # the arm out of view there, as in frame 0 before it enters
+    seen = (robot.flatten(1).amax(1) > 0).float()
+    with torch.no_grad():
+        out = model(img, robot=robot)
+    assert seen.tolist() == [0.0, 0.0, 1.0, 1.0] and torch.equal(out["keep"][:, arm], seen)
+    assert out["masks"][:, arm, 0][robot == 0].max() < 1e-6
+
+
+def test_the_arm_slots_attention_takes_the_silhouette_widened_and_its_alpha_the_silhouette_itself():
+    """RobotCue on slot 2 with grow: log r on slot 2 alone, in attention of r widened by `grow` pixels (pooled to the
+    token grid, about FLOOR where none of it falls), in f_dec's alpha of r itself."""
+    r = torch.zeros(1, 16, 16)
+    r[0, 6:8, 6:8] = 1
+    cue = RobotCue(2, grow=ARM_GROW)
+    att = cue.attention(r, 8, 4)[0]  # (K, 64) over an 8 x 8 token grid: token t covers pixels 2t, 2t + 1
+    grid = att[2].view(8, 8)
+    near = torch.zeros(8, 8, dtype=torch.bool)
+    near[2:5, 2:5] = True  # pixels 4-9: the silhouette (6-7) widened by 2
+    assert (grid[near] > -2).all() and (grid[~near] < FLOOR + 1).all() and not att[[0, 1, 3]].any()
+    alpha = cue.alpha(r, 4)[0, :, 0]  # (K, 16, 16)
+    assert torch.equal(alpha[2] > FLOOR + 1, r[0] > 0) and not alpha[[0, 1, 3]].any()
+    gate = torch.zeros(8, 8, dtype=torch.bool)
+    gate[3, 3] = True  # the gate's, unwidened: the one token of pixels 6-7
+    assert torch.equal(RobotCue(0).attention(r, 8, 4)[0, 0].view(8, 8) > FLOOR + 1, gate)
 
 
 def test_a_bad_cue_mode_is_refused_and_old_checkpoints_read_as_the_gate(small_dataset, tmp_path):

@@ -41,7 +41,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
     model = load_transport(ck).to(device)
     if ds.size != model.cfg.image_size:
         raise ValueError(f"{data}: images are {ds.size}px but {ck.path} was trained on {model.cfg.image_size}px")
-    cue = model.cfg.gated and ds.has("robot_mask")  # without silhouettes a gated slot 0 is one more slot
+    cue = model.cfg.cue_slot >= 0 and ds.has("robot_mask")  # without silhouettes the cue's slot is one more slot
     depth = (model.cfg.depth_target and ds.has("depth")) or model.cfg.depth_input  # an RGB-D encoder needs it
     frames = Frames(ds, split, "memory", with_masks=True,
                     extras=(("robot_mask",) if cue else ()) + (("depth",) if depth else ()))
@@ -65,7 +65,7 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
             "depth_mse": depth_error, "miou": _round(m["miou"]), "miou_consistent": _round(m["miou_consistent"]),
             "adaptive": model.cfg.adaptive, "in_use_tau": model.cfg.in_use_tau,
             "in_use_area": model.cfg.in_use_area, "seed_error": model.cfg.seed_error, "seed_gain": model.cfg.seed_gain,
-            "merge_gain": model.cfg.merge_gain,
+            "merge_gain": model.cfg.merge_gain, "arm_slot": model.cfg.arm_slot,
             "slots_in_use": round(m["slots_in_use"], 3),
             "slot_count_accuracy": _round(m["slot_count_accuracy"]), "slot_count_error": count_error,
             "miou_error": None if masks else NO_MASKS.format(data=data),

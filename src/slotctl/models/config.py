@@ -52,6 +52,7 @@ class TransportConfig:
     seed_error: float = 0.0
     seed_gain: float = 0.0
     merge_gain: float = 0.0
+    arm_slot: int = -1  # the slot the target cue trained to the silhouette, found at each save; -1: none found
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,
@@ -67,6 +68,14 @@ class TransportConfig:
     def gated(self) -> bool:
         """Slot 0 gated by the silhouette: every encode needs one (training, evaluate; not goal images)."""
         return self.robot_cue == "gate"
+
+    @property
+    def cue_slot(self) -> int:
+        """The slot an encode given the silhouette steers (RobotCue), -1 none: 0 with the gate; with --slots auto and
+        the target cue, arm_slot, in use exactly where the silhouette is in view."""
+        if self.gated:
+            return 0
+        return self.arm_slot if self.robot_cue == "target" and self.in_use_tau > 0 else -1
 
     @property
     def encode_needs(self) -> tuple[str, ...]:
@@ -94,6 +103,8 @@ class TransportConfig:
             raise ValueError(f"f_rec's kernel must be 1 or 3, got {self.rec_kernel}")
         if self.num_slots < 2:
             raise ValueError(f"--slots must be at least 2, got {self.num_slots}")
+        if self.arm_slot >= self.num_slots:
+            raise ValueError(f"arm_slot {self.arm_slot} is not one of the {self.num_slots} slots")
         if self.robot_cue not in ROBOT_CUES:
             raise ValueError(f"--robot-cue must be one of {', '.join(ROBOT_CUES)}, got {self.robot_cue!r}")
         if self.transport_variant not in TRANSPORT_VARIANTS:

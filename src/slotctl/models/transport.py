@@ -204,25 +204,41 @@ def kept_masks(masks: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
     return m / m.sum(dim=1, keepdim=True).clamp_min(1e-6)
 
 
-class RobotCue(nn.Module):
-    """Slot 0 is the robot's: logits of slot 0 += log r, r the robot's own silhouette (B, H, W) in [0, 1] pooled to
-    the logits' grid, in slot attention (B, K, N) and in f_dec's alpha (B, K, 1, H, W): slot 0 may take only the
-    robot's pixels and competes there as any slot does. Without a silhouette (None) nothing is added."""
+ARM_GROW = 2  # pixels the silhouette is widened by in attention for --slots auto's arm slot (RobotCue)
 
-    @classmethod
-    def _bias(cls, r: torch.Tensor, k: int) -> torch.Tensor:
-        """(B, *S) silhouette -> (B, K, *S) logits: log r on slot 0 (log_share: FLOOR where r = 0), 0 on the others."""
-        first = log_share(r)[:, None]
-        return torch.cat([first, first.new_zeros(first.shape[0], k - 1, *first.shape[2:])], dim=1)
+
+class RobotCue:
+    """Slot s is the robot's (cfg.cue_slot: 0 with the gate, the target cue's arm_slot with --slots auto): logits of
+    slot s += log r, r the robot's own silhouette (B, H, W) in [0, 1] pooled to the logits' grid, in slot attention
+    (B, K, N) and in f_dec's alpha (B, K, 1, H, W): slot s may take only the robot's pixels and competes there as any
+    slot does. In attention r is first widened by `grow` pixels (the arm slot's: ARM_GROW), so the tokens at its edge
+    and of its shadow stay its. Without a silhouette (None) nothing is added."""
+
+    def __init__(self, slot: int, grow: int = 0):
+        self.slot, self.grow = slot, grow
+
+    def _bias(self, r: torch.Tensor, k: int) -> torch.Tensor:
+        """(B, *S) silhouette -> (B, K, *S) logits: log r on slot s (log_share: FLOOR where r = 0), 0 on the others."""
+        out = r.new_zeros(r.shape[0], k, *r.shape[1:])
+        out[:, self.slot] = log_share(r)
+        return out
 
     def attention(self, robot: torch.Tensor, side: int, k: int) -> torch.Tensor:
         """(B, H, W) -> (B, K, side * side): the bias on slot attention's logits over f_enc's side x side tokens."""
-        r = nn.functional.adaptive_avg_pool2d(robot[:, None].float(), side)[:, 0]
-        return self._bias(r.flatten(1), k)
+        r = robot[:, None].float()
+        if self.grow:
+            r = nn.functional.max_pool2d(r, 2 * self.grow + 1, 1, self.grow)
+        return self._bias(nn.functional.adaptive_avg_pool2d(r, side)[:, 0].flatten(1), k)
 
     def alpha(self, robot: torch.Tensor, k: int) -> torch.Tensor:
         """(B, H, W) -> (B, K, 1, H, W): the bias on f_dec's alpha logits."""
         return self._bias(robot.float(), k)[:, :, None]
+
+    def in_view(self, use: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
+        """--slots auto: the slots in use (B, K) with slot s in use exactly where its silhouette has a pixel."""
+        use = use.clone()
+        use[:, self.slot] = (robot.flatten(1).amax(1) > 0).to(use.dtype)
+        return use
 
 
 class SlotTransport(nn.Module):
@@ -241,14 +257,15 @@ class SlotTransport(nn.Module):
         self.apply(_glorot)
         if self.f_keep is not None:
             self.f_keep.reset()
-        self.robot_cue = RobotCue() if cfg.gated else None
         if cfg.slot_frames:
             h = cfg.image_size // 2
             self.register_buffer("token_coords", centres(h, h).flatten(0, 1), persistent=False)
 
     def _cue(self, robot: torch.Tensor | None) -> RobotCue | None:
-        """The robot cue where the model has one and a silhouette (B, H, W) is given, else None."""
-        return self.robot_cue if robot is not None and self.robot_cue is not None else None
+        """The robot cue on cfg.cue_slot where the model has one and a silhouette (B, H, W) is given, else None."""
+        if robot is None or self.cfg.cue_slot < 0:
+            return None
+        return RobotCue(self.cfg.cue_slot, 0 if self.cfg.gated else ARM_GROW)
 
     def slots(self, img: torch.Tensor, robot: torch.Tensor | None = None,
               depth: torch.Tensor | None = None) -> torch.Tensor:
@@ -285,6 +302,8 @@ class SlotTransport(nn.Module):
         drawn = self.f_rec(phi)  # with the refine variant, each slot's map alone through f_rec: the slots' pictures
         if self.cfg.in_use_tau > 0 and not self.training:  # --slots auto: a slot that changes nothing is off
             use = in_use_rule(masks, drawn[:, :, :3], self.cfg.in_use_tau, self.cfg.in_use_area).float()
+            cue = self._cue(robot)
+            use = use if cue is None else cue.in_view(use, robot)
             masks, keep = kept_masks(masks, use), {"keep": use}
         recon = self._render(phi, masks, drawn)
         out = {"masks": masks, "rgb": drawn[:, :, :3], "recon": recon[:, :3], "phi": phi, **keep}

@@ -72,7 +72,7 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     # the cue and the in-use rule have no weights: a fine-tune takes any, whatever its parent's; a fixed-K parent
     # may gain f_keep
     gains_gate = cfg.get("adaptive") and not theirs.get("adaptive", False)
-    free = ("robot_cue", "in_use_tau", "in_use_area", "seed_error", "seed_gain", "merge_gain")
+    free = ("robot_cue", "in_use_tau", "in_use_area", "seed_error", "seed_gain", "merge_gain", "arm_slot")
     diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items()
             if theirs.get(k, v) != v and k not in free and not (k == "adaptive" and gains_gate)]
     if diff:
@@ -155,7 +155,9 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
                           sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
     if old is not None:
-        refuse_changed(run.out, resumed, {**cfg.to_dict(), **{k: got[k] for k in INHERITED}})
+        found = ("arm_slot",)  # found at each save, not set
+        refuse_changed(run.out, resumed, {**{k: v for k, v in cfg.to_dict().items() if k not in found},
+                                          **{k: got[k] for k in INHERITED}})
         refuse_changed(run.out, {**old.meta["train"]}, {**_loop_flags(loop), **{
             k: getattr(loop, k) for k in ("restarts", "restart_check", "restart_after", "candidates")}})
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=got["max_gap"],
@@ -173,7 +175,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
                       f"(--transport-warmup {got['transport_warmup']:g} of "
                       f"{result['planned_steps'] or 'its planned'} steps): so far it is plain slot attention; "
                       "--resume it to go on")
-    return {**result, "rank": rank, "model": cfg.to_dict(), "recipe": run.recipe}
+    return {**result, "rank": rank, "model": {**cfg.to_dict(), "arm_slot": task.arm_slot()}, "recipe": run.recipe}
 
 
 def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None) -> dict:

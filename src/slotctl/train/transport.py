@@ -11,7 +11,7 @@ from slotctl import episodes, precision
 from slotctl.data import Frames, PairBatches, to_float
 from slotctl.metrics import depth_mse
 from slotctl.models.config import TransportConfig
-from slotctl.models.transport import SlotTransport
+from slotctl.models.transport import SlotTransport, slot_masks
 from slotctl.probes import slot_metrics, slot_picture
 from slotctl.train.config import SCHEDULES
 
@@ -41,12 +41,41 @@ KEEP_WEIGHT = 0.002  # --slots gate: + w KEEP_WEIGHT mean_i softplus(l_i) = -log
 # in after keep_delay); unlike mean p_i, its gradient stays at w KEEP_WEIGHT / (B K) on a gate saturated open
 
 
-def silhouette_loss(masks: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
-    """L_robot = min_k mean_x BCE(M^k(x), r(x)) over the batch: the slot whose masks (B, K, H, W) lie nearest the
-    robot's silhouette r (B, H, W) learns it; no slot is made to give up what it has bound."""
+def silhouette_bce(masks: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
+    """Per slot (K,): mean_x BCE(M^k(x), r(x)) over the batch, masks (B, K, H, W), the silhouettes r (B, H, W)."""
     m = masks.float().clamp(1e-6, 1 - 1e-6)
     bce = torch.nn.functional.binary_cross_entropy(m, robot[:, None].float().expand_as(m), reduction="none")
-    return bce.mean((0, 2, 3)).min()
+    return bce.mean((0, 2, 3))
+
+
+def silhouette_loss(masks: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
+    """L_robot = min_k silhouette_bce: the slot whose masks lie nearest the robot's silhouette learns it; no slot is
+    made to give up what it has bound."""
+    return silhouette_bce(masks, robot).min()
+
+
+def check_batches(frames: Frames, device, depth: bool = False):
+    """256 frames spread over `frames` (the same every time) in batches of 64: (images, silhouettes or None, depths
+    or None: with depth)."""
+    idx, ep = frames.spread(256)
+    for i in range(0, len(idx), 64):
+        e, t = ep[i:i + 64], idx[i:i + 64] - frames.offsets[ep[i:i + 64]]
+        robot = frames.get(e, t, "robot_mask").to(device) if frames.with_robot else None
+        yield to_float(frames.get(e, t), device), robot, frames.get(e, t, "depth") if depth else None
+
+
+@torch.no_grad()
+def found_arm_slot(model: SlotTransport, batches) -> int:
+    """The slot the target cue taught the silhouette: argmin_k silhouette_bce over `batches` (check_batches, with
+    silhouettes), every slot drawn: --slots auto's RobotCue slot where an encode is given r (cfg.arm_slot)."""
+    was, bce = model.training, 0.0
+    model.eval()
+    for img, robot, depth in batches:
+        with precision.autocast(img.device):
+            z = model.attend(*model.f_enc(img, depth), None)
+            bce = bce + silhouette_bce(slot_masks(model.alpha(z)[1])[:, :, 0], robot) * len(img)
+    model.train(was)
+    return int(bce.argmin())
 
 
 STUCK_EXPLAINED = 0.08  # slots explaining less of the colour variance are stuck (docs/architecture.md, Restarts)
@@ -142,20 +171,23 @@ class TransportTask:
         """The stuck check's statistic: the share of the images' colour variance the slot masks explain
         (colour_explained), off the robot's silhouette where the data has one, on the same 256 training frames
         every time; no labels."""
-        f = self.frames
-        idx, ep = f.spread(256)
         model.eval()
         parts = []
-        for i in range(0, len(idx), 64):
-            e, t = ep[i:i + 64], idx[i:i + 64] - f.offsets[ep[i:i + 64]]
-            img = to_float(f.get(e, t), device)
-            robot = f.get(e, t, "robot_mask").to(device) if f.with_robot else None
-            depth = f.get(e, t, "depth") if self.model_cfg.depth_input else None
+        for img, robot, depth in check_batches(self.frames, device, self.model_cfg.depth_input):
             with precision.autocast(device):
                 masks = model(img, robot=robot if self.model_cfg.gated else None, depth=depth)["masks"]
             off_robot = None if robot is None else 1 - robot.float()
             parts.append(colour_explained(img.float(), masks.float(), off_robot))
         return float(torch.cat(parts).mean())
+
+    def arm_slot(self) -> int:
+        """The model's arm_slot (found_arm_slot on the stuck check's frames) where it has --slots auto and the target
+        cue, else -1."""
+        c = self.model_cfg
+        if c.robot_cue != "target" or c.in_use_tau <= 0 or not self.frames.with_robot:
+            return -1
+        return found_arm_slot(self.model, check_batches(self.frames, next(self.model.parameters()).device,
+                                                        c.depth_input))
 
     def stuck(self, model, device) -> str | None:
         """Why the slots are stuck, or None: stuck when the masks explain under STUCK_EXPLAINED of the images'
@@ -228,7 +260,7 @@ class TransportTask:
                                                              for k in self.model_cfg.encode_needs})
 
     def meta(self) -> dict:
-        return {"model": self.model_cfg.to_dict(), "schedules": {name: getattr(self, name) for name in SCHEDULED},
+        return {"model": {**self.model_cfg.to_dict(), "arm_slot": self.arm_slot()}, "schedules": {name: getattr(self, name) for name in SCHEDULED},
                 "schedule_steps": self.steps, "max_gap": self.max_gap, "flip": self.flip,
                 "eval_data": None if self.eval_data is None else str(self.eval_data),
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
