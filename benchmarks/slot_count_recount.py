@@ -24,8 +24,8 @@ from emit import emit
 from slotctl import checkpoint, episodes, metrics, precision
 from slotctl.data import Frames, to_float
 from slotctl.loaders import load_transport
-from slotctl.train.transport import check_batches, found_arm_slot
 from slotctl.train.config import IN_USE_AREA, IN_USE_TAU, MERGE_GAIN, SEED_ERROR, SEED_GAIN
+from slotctl.train.transport import check_batches, found_arm_slot
 
 
 @torch.no_grad()
@@ -103,8 +103,8 @@ def main() -> None:
                                               metrics.slot_count_error(in_use, frames.masks, len(ds.legend)).items()}})
     every = [{"data": "all", "reading": name, **summary(np.concatenate(r), np.concatenate(e))}
              for name, (r, e) in pooled.items()]
-    emit({"run": args.run, "step": ck.meta["step"], "arm_slot": model.cfg.arm_slot, "seed_error": args.seed_error, "seed_gain": args.seed_gain,
-          "merge_gain": args.merge_gain, "runs": rows + every}, args.json, args.save,
+    emit({"run": args.run, "step": ck.meta["step"], "arm_slot": model.cfg.arm_slot, "seed_error": args.seed_error,
+          "seed_gain": args.seed_gain, "merge_gain": args.merge_gain, "runs": rows + every}, args.json, args.save,
          title="--slots auto recounted: spare slots offered what no slot drew, split objects joined")
 
 

@@ -260,7 +260,8 @@ class TransportTask:
                                                              for k in self.model_cfg.encode_needs})
 
     def meta(self) -> dict:
-        return {"model": {**self.model_cfg.to_dict(), "arm_slot": self.arm_slot()}, "schedules": {name: getattr(self, name) for name in SCHEDULED},
+        return {"model": {**self.model_cfg.to_dict(), "arm_slot": self.arm_slot()},
+                "schedules": {name: getattr(self, name) for name in SCHEDULED},
                 "schedule_steps": self.steps, "max_gap": self.max_gap, "flip": self.flip,
                 "eval_data": None if self.eval_data is None else str(self.eval_data),
                 "dataset": {"path": str(self.data), "fingerprint": self.fingerprint, "scene": self.ds.meta["scene"],
