@@ -4,9 +4,9 @@ spare slots offered the worst-drawn blob (seed_error, seed_gain), and that with 
 the committed SEED_ERROR, SEED_GAIN, MERGE_GAIN unless given. Per reading: consistent mIoU, slots in use, the count
 right (the share of frames whose slots in use equal the entities present), its 95 % interval over frames (Wilson)
 and over episodes (a bootstrap of whole episodes: the misses come in runs along an episode), the entities' IoU, and
-the count over every file together. A run with the target cue reads the files' silhouettes (its arm slot in use
-exactly where r is in view, models/transport.py RobotCue); one from before arm_slot finds it on --arm-data (its
-training file) as training now does.
+the count over every file together. A run with a cue slot (the gate's, or the arm's) reads the files' silhouettes
+(an arm slot in use exactly where r is in view, models/transport.py RobotCue); one from before arm_slot finds it on
+--arm-data (its training file) as training now does.
 
     python benchmarks/slot_count_recount.py RUN DATA [DATA ...] [--seed-error E] [--seed-gain G] [--merge-gain M]
         [--arm-data TRAIN] [--json] [--save N]
@@ -75,7 +75,7 @@ def main() -> None:
     if args.arm_data is not None and model.cfg.robot_cue == "target" and model.cfg.arm_slot < 0:
         train = Frames(episodes.Dataset.open(args.arm_data), "train", "memory", extras=("robot_mask",))
         model.cfg = dataclasses.replace(model.cfg, arm_slot=found_arm_slot(model, check_batches(train, "cpu")))
-    cue = ("robot_mask",) if model.cfg.robot_cue == "target" and model.cfg.arm_slot >= 0 else ()
+    cue = ("robot_mask",) if model.cfg.cue_slot >= 0 else ()  # the gate's slot 0 or the arm's
     tau, area = model.cfg.in_use_tau or IN_USE_TAU, model.cfg.in_use_area or IN_USE_AREA
     offer = dict(in_use_tau=tau, in_use_area=area, seed_error=args.seed_error, seed_gain=args.seed_gain)
     readings = {"every_slot": dict(in_use_tau=0.0, in_use_area=0.0, seed_error=0.0, merge_gain=0.0),

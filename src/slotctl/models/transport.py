@@ -270,8 +270,8 @@ class SlotTransport(nn.Module):
     def slots(self, img: torch.Tensor, robot: torch.Tensor | None = None,
               depth: torch.Tensor | None = None) -> torch.Tensor:
         """z_{1:K} (B, K, cfg.z_dim) of images (B, 3, H, W) in [0, 1]; with slot_frames [z, p, s], the frame from
-        the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for the gate
-        (cfg.gated); depth: the frames' depth (B, H, W) mm, for an RGB-D encoder (cfg.depth_input). --slots auto at
+        the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for the cue's
+        slot (cfg.cue_slot); depth: the frames' depth (B, H, W) mm, for an RGB-D encoder (cfg.depth_input). --slots auto at
         inference: recounted (models/recount.py)."""
         w, w_keys = self.f_enc(img, depth)
         cue = self._cue(robot)
@@ -287,7 +287,7 @@ class SlotTransport(nn.Module):
         return torch.cat([z, frames(attn, self.token_coords)], dim=-1) if self.cfg.slot_frames else z
 
     def alpha(self, slots: torch.Tensor, robot: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """f_dec's maps Phi^i and alpha logits, the robot cue added to slot 0's where a silhouette is given."""
+        """f_dec's maps Phi^i and alpha logits, the robot cue added to cfg.cue_slot's where a silhouette is given."""
         phi, logits = self.f_dec(slots)
         cue = self._cue(robot)
         if cue is not None:

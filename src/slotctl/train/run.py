@@ -175,7 +175,9 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
                       f"(--transport-warmup {got['transport_warmup']:g} of "
                       f"{result['planned_steps'] or 'its planned'} steps): so far it is plain slot attention; "
                       "--resume it to go on")
-    return {**result, "rank": rank, "model": {**cfg.to_dict(), "arm_slot": task.arm_slot()}, "recipe": run.recipe}
+    saved = result["checkpoint"]  # the model as the last save recorded it (arm_slot is found there)
+    model_cfg = checkpoint.load(saved).meta["model"] if saved else cfg.to_dict()
+    return {**result, "rank": rank, "model": model_cfg, "recipe": run.recipe}
 
 
 def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None) -> dict:
