@@ -13,7 +13,8 @@ import pytest
 
 from conftest import slotctl, slotctl_json
 from slotctl import checkpoint, episodes
-from slotctl.train.config import IN_USE_AREA, IN_USE_TAU, MERGE_GAIN, SEED_ERROR, SEED_GAIN, TransportRun
+from slotctl.train.config import (IN_USE_AREA, IN_USE_TAU, MASK_SPARSITY, MERGE_GAIN, SEED_ERROR, SEED_GAIN,
+                                  TransportRun)
 from slotctl.train.run import slot_count
 
 
@@ -75,6 +76,7 @@ def test_import_without_objects_leaves_the_count_to_the_model(recorded, tmp_path
     assert cfg["adaptive"] is False and cfg["in_use_tau"] == IN_USE_TAU and cfg["num_slots"] == 8
     assert cfg["in_use_area"] == IN_USE_AREA  # a slot front-most on more pixels than this is in use too
     assert (cfg["seed_error"], cfg["seed_gain"], cfg["merge_gain"]) == (SEED_ERROR, SEED_GAIN, MERGE_GAIN)  # recount
+    assert cfg["mask_sparsity"] == MASK_SPARSITY  # the sparse mask term in training
     run = TransportRun(data=root / "rec.h5")
     assert slot_count(run, 3) == (5, False, 0.0) and slot_count(replace(run, slots="auto"), 3) == (5, False, IN_USE_TAU)
     assert slot_count(replace(run, slots="gate"), 3) == (6, True, 0.0)

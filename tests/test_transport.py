@@ -18,7 +18,8 @@ from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
 from slotctl.models.recount import best_offer, leave_outs, spare_offers, touching, unexplained_region
 from slotctl.models.transport import SlotTransport, in_use_rule, kept_masks, slot_area, slot_effect, transport
-from slotctl.train.transport import colour_explained
+from slotctl.train.config import MASK_SPARSITY
+from slotctl.train.transport import colour_explained, mask_sparsity
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
 
@@ -687,3 +688,25 @@ def test_eval_data_logs_a_held_out_learning_curve(small_dataset, tmp_path):
         proc = in_process("train-transport", small_dataset[0], "--out", tmp_path / "bad", "--steps", "2", *FAST, *bad)
         assert proc.returncode == 2 and says in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
         assert not (tmp_path / "bad" / "latest").exists()
+
+
+def test_the_sparse_mask_term_costs_a_split_object_more_than_a_whole_one_and_an_empty_slot_nothing():
+    """L_sparse = mean_b sum_i sqrt(a_i): an object of area a on one slot costs sqrt(a), split over two 2 sqrt(a/2)."""
+    whole = torch.zeros(1, 4, 1, 8, 8)
+    whole[0, 0, 0, :4], whole[0, 1, 0, 4:] = 1, 1  # the table and an object, two slots empty
+    split = whole.clone()
+    split[0, 1, 0, 4:, 4:], split[0, 2, 0, 4:, 4:] = 0, 1  # the object's right half on a third slot
+    assert mask_sparsity(split) > mask_sparsity(whole) + 0.2
+    assert abs(float(mask_sparsity(whole)) - 2 * 0.5 ** 0.5) < 3e-3  # the two empty slots ~1e-3 each
+
+
+def test_an_auto_run_trains_with_the_sparse_mask_term_and_a_fixed_k_run_without(small_dataset, tmp_path):
+    """--slots auto records MASK_SPARSITY and logs the term; a fixed K trains as before (0, no log)."""
+    for slots, weight in (("auto", MASK_SPARSITY), ("4", 0.0)):
+        run = tmp_path / slots
+        slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "3", "--slots", slots,
+                     *FAST)
+        assert checkpoint.load(run).meta["model"]["mask_sparsity"] == weight
+        rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+        logged = [r["mask_sparsity"] for r in rows if "mask_sparsity" in r]
+        assert (logged and all(1 < v < 4 for v in logged)) if weight else not logged

@@ -53,6 +53,7 @@ class TransportConfig:
     seed_gain: float = 0.0
     merge_gain: float = 0.0
     arm_slot: int = -1  # the slot the target cue trained to the silhouette, found at each save; -1: none found
+    mask_sparsity: float = 0.0  # training: L + this mean_b sum_i sqrt(mean_x M^i) (--slots auto); 0: off
 
     # fields older checkpoints lack, with the value those checkpoints were trained with (not today's default)
     LEGACY = {"key_position": True, "dec_upsamples": 3, "slot_frames": False, "bilevel": False, "dec_refine": True,

@@ -26,6 +26,10 @@ IN_USE_AREA = 1e-3
 # background's slot); a slot left out of slot attention stays off where the MSE rises by < MERGE_GAIN (one object
 # split over two slots). Chosen on held-out frames of seed 2 (docs/experiments.md)
 SEED_ERROR, SEED_GAIN, MERGE_GAIN = 0.05, 1e-3, 1e-4
+# --slots auto training: L + MASK_SPARSITY mean_b sum_i sqrt(a_i), a_i = mean_x M^i the share of the image slot i's
+# mask covers (group-sparse: one slot on an object costs less than two halves of it, an unused slot nothing), so a
+# textured object is not split over two slots (docs/experiments.md)
+MASK_SPARSITY = 0.002
 SLOT_RULES = ("auto", "gate")
 SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05, "keep_delay": 0.4}
 

@@ -10,9 +10,9 @@ from slotctl import episodes
 from slotctl.precision import use as use_precision
 from slotctl.recorded import MAX_OBJECTS as UNKNOWN_OBJECTS
 from slotctl.models.config import BASELINES
-from slotctl.train.config import (DYNAMICS_LOOP, IN_USE_AREA, IN_USE_TAU, INHERITED, LR_WARMUP, MERGE_GAIN, RECIPES,
-                                  SEED_ERROR, SEED_GAIN, SLOT_RULES, TRANSPORT_LOOP, DynamicsRun, LoopConfig,
-                                  TransportRun, inherit, resolve_cue)
+from slotctl.train.config import (DYNAMICS_LOOP, IN_USE_AREA, IN_USE_TAU, INHERITED, LR_WARMUP, MASK_SPARSITY,
+                                  MERGE_GAIN, RECIPES, SEED_ERROR, SEED_GAIN, SLOT_RULES, TRANSPORT_LOOP, DynamicsRun,
+                                  LoopConfig, TransportRun, inherit, resolve_cue)
 from slotctl.train.loop import train
 
 # Flags that set a run's course: --resume continues the stored run exactly, so these must match it.
@@ -72,7 +72,8 @@ def _init_weights(model, ck, cfg: dict, old_meta: dict | None, prefix: str = "")
     # the cue and the in-use rule have no weights: a fine-tune takes any, whatever its parent's; a fixed-K parent
     # may gain f_keep
     gains_gate = cfg.get("adaptive") and not theirs.get("adaptive", False)
-    free = ("robot_cue", "in_use_tau", "in_use_area", "seed_error", "seed_gain", "merge_gain", "arm_slot")
+    free = ("robot_cue", "in_use_tau", "in_use_area", "seed_error", "seed_gain", "merge_gain", "arm_slot",
+            "mask_sparsity")
     diff = [f"{k} {theirs.get(k)} (this run: {v})" for k, v in cfg.items()
             if theirs.get(k, v) != v and k not in free and not (k == "adaptive" and gains_gate)]
     if diff:
@@ -152,6 +153,8 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
                           num_slots=k, adaptive=adaptive, in_use_tau=tau, in_use_area=IN_USE_AREA if tau else 0.0,
                           seed_error=SEED_ERROR if tau else 0.0, seed_gain=SEED_GAIN if tau else 0.0,
                           merge_gain=MERGE_GAIN if tau else 0.0,
+                          # a resumed run keeps the loss it was trained with (0 for runs from before the term)
+                          mask_sparsity=resumed.get("mask_sparsity", 0.0) if old else MASK_SPARSITY if tau else 0.0,
                           sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
     if old is not None:

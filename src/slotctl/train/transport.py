@@ -54,6 +54,11 @@ def silhouette_loss(masks: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
     return silhouette_bce(masks, robot).min()
 
 
+def mask_sparsity(masks: torch.Tensor) -> torch.Tensor:
+    """L_sparse = mean_b sum_i sqrt(a_i + 1e-6), a_i = mean_x M^i: masks (B, K, 1, H, W) -> ()."""
+    return torch.sqrt(masks.float().mean((2, 3, 4)) + 1e-6).sum(1).mean()
+
+
 def check_batches(frames: Frames, device, depth: bool = False):
     """256 frames spread over `frames` (the same every time) in batches of 64: (images, silhouettes or None, depths
     or None: with depth)."""
@@ -136,7 +141,7 @@ class TransportTask:
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T); with
         --robot-cue target, + ROBOT_WEIGHT L_robot on both images (faded in after --cue-delay); with --depth-target,
-        + DEPTH_WEIGHT L_depth."""
+        + DEPTH_WEIGHT L_depth; with --slots auto, + cfg.mask_sparsity L_sparse on both images' masks."""
         src, tgt = (to_float(b, device) for b in batch[:2])
         extra = batch[2] if len(batch) > 2 else {}
         robot = extra["robot_mask"].to(device) if "robot_mask" in extra else None  # the silhouettes (--robot-cue)
@@ -160,6 +165,10 @@ class TransportTask:
             loss = loss + KEEP_WEIGHT * transport_mix(step, self.steps["keep_delay"]) * keep_cost
             logs["slots_in_use"] = round(float(out["keep"].detach().sum(1).mean()), 3)
             logs["keep_prob"] = round(float(torch.sigmoid(logit.detach()).mean()), 4)
+        if self.model_cfg.mask_sparsity > 0:  # fewer, whole slots: a textured object not split over two
+            sparse = mask_sparsity(out["masks"])
+            loss = loss + self.model_cfg.mask_sparsity * sparse
+            logs["mask_sparsity"] = round(float(sparse.detach()), 4)
         if self.model_cfg.depth_target:  # the depths of src then tgt, as the images are encoded
             d = depth_mse(torch.cat([out["depth_s"], out["depth_t"]]), extra["depth"])
             loss = loss + DEPTH_WEIGHT * d
