@@ -104,7 +104,8 @@ def main() -> None:
     every = [{"data": "all", "reading": name, **summary(np.concatenate(r), np.concatenate(e))}
              for name, (r, e) in pooled.items()]
     emit({"run": args.run, "step": ck.meta["step"], "arm_slot": model.cfg.arm_slot,
-          "mask_sparsity": model.cfg.mask_sparsity, "seed_error": args.seed_error, "seed_gain": args.seed_gain,"merge_gain": args.merge_gain, "runs": rows + every}, args.json, args.save,
+          "mask_sparsity": model.cfg.mask_sparsity, "seed_error": args.seed_error, "seed_gain": args.seed_gain,
+          "merge_gain": args.merge_gain, "runs": rows + every}, args.json, args.save,
          title="--slots auto recounted: spare slots offered what no slot drew, split objects joined")
 
 
