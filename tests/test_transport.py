@@ -710,3 +710,24 @@ def test_an_auto_run_trains_with_the_sparse_mask_term_and_a_fixed_k_run_without(
         rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
         logged = [r["mask_sparsity"] for r in rows if "mask_sparsity" in r]
         assert (logged and all(1 < v < 4 for v in logged)) if weight else not logged
+
+
+def test_an_auto_run_from_before_the_sparse_term_resumes_with_the_loss_it_was_trained_with(small_dataset, tmp_path,
+                                                                                           monkeypatch):
+    """A --slots auto run trained without the term (mask_sparsity 0, as every run before it) resumes without it,
+    neither refused nor given a new loss halfway; a fine-tune of it (--init) trains with today's."""
+    from slotctl.train import run as run_module
+
+    old = tmp_path / "old"
+    monkeypatch.setattr(run_module, "MASK_SPARSITY", 0.0)
+    assert in_process("train-transport", small_dataset[0], "--out", old, "--steps", "2", "--slots", "auto",
+                      *FAST).returncode == 0
+    monkeypatch.undo()
+    assert checkpoint.load(old).meta["model"]["mask_sparsity"] == 0.0
+    proc = in_process("train-transport", small_dataset[0], "--out", old, "--steps", "4", "--slots", "auto", "--resume",
+                      *FAST)
+    assert proc.returncode == 0, proc.stderr
+    assert checkpoint.load(old).meta["step"] == 4 and checkpoint.load(old).meta["model"]["mask_sparsity"] == 0.0
+    assert in_process("train-transport", small_dataset[0], "--out", tmp_path / "ft", "--steps", "2", "--slots", "auto",
+                      "--init", old, *FAST).returncode == 0
+    assert checkpoint.load(tmp_path / "ft").meta["model"]["mask_sparsity"] == MASK_SPARSITY
