@@ -271,8 +271,8 @@ class SlotTransport(nn.Module):
               depth: torch.Tensor | None = None) -> torch.Tensor:
         """z_{1:K} (B, K, cfg.z_dim) of images (B, 3, H, W) in [0, 1]; with slot_frames [z, p, s], the frame from
         the last iteration's attention over f_enc's tokens. robot: the robot's silhouettes (B, H, W), for the cue's
-        slot (cfg.cue_slot); depth: the frames' depth (B, H, W) mm, for an RGB-D encoder (cfg.depth_input). --slots auto at
-        inference: recounted (models/recount.py)."""
+        slot (cfg.cue_slot); depth: the frames' depth (B, H, W) mm, for an RGB-D encoder (cfg.depth_input).
+        --slots auto at inference: recounted (models/recount.py)."""
         w, w_keys = self.f_enc(img, depth)
         cue = self._cue(robot)
         bias = None if cue is None else cue.attention(robot, img.shape[-1] // 2, self.cfg.num_slots)

@@ -153,8 +153,8 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
                           num_slots=k, adaptive=adaptive, in_use_tau=tau, in_use_area=IN_USE_AREA if tau else 0.0,
                           seed_error=SEED_ERROR if tau else 0.0, seed_gain=SEED_GAIN if tau else 0.0,
                           merge_gain=MERGE_GAIN if tau else 0.0,
-                          # a resumed run keeps the loss it was trained with (0 for runs from before the term)
-                          mask_sparsity=resumed.get("mask_sparsity", 0.0) if old else MASK_SPARSITY if tau else 0.0,
+                          # a resumed run keeps the loss it was trained with (runs from before the term read 0)
+                          mask_sparsity=resumed["mask_sparsity"] if old else MASK_SPARSITY if tau else 0.0,
                           sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
     if old is not None:
