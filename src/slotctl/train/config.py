@@ -28,8 +28,8 @@ IN_USE_AREA = 1e-3
 SEED_ERROR, SEED_GAIN, MERGE_GAIN = 0.05, 1e-3, 1e-4
 # --slots auto training: L + MASK_SPARSITY mean_b sum_i sqrt(a_i), a_i = mean_x M^i the share of the image slot i's
 # mask covers (group-sparse: one slot on an object costs less than two halves of it, an unused slot nothing), so a
-# textured object is not split over two slots (docs/experiments.md)
-MASK_SPARSITY = 0.002
+# textured object is not split over two slots; chosen on held-out frames of seed 2 of both scenes (docs/experiments.md)
+MASK_SPARSITY = 0.003
 SLOT_RULES = ("auto", "gate")
 SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05, "keep_delay": 0.4}
 
