@@ -176,6 +176,11 @@ def test_slot_cache_is_invalidated_when_its_inputs_change(trained, small_dataset
     slotctl("collect", "--out", data, *SMALL[:1], "3", *SMALL[2:], "--resume")  # one more episode
     grown = slotctl_json("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", *common)
     assert grown["slot_cache"]["hit"] is False and grown["slot_cache"]["path"] != same["slot_cache"]["path"]
+    ck = checkpoint.load(trained[0], kind="transport")  # the same weights read another way (--slots auto's rule)
+    checkpoint.save(tmp_path / "read", "transport", ck.meta["step"], {**ck.meta, "model": {**ck.meta["model"],
+                    "in_use_tau": 0.5}}, ck.model, ck.state)
+    read = slotctl_json("train-gnn", data, "--transport", tmp_path / "read", "--out", tmp_path / "r", *common)
+    assert read["slot_cache"]["hit"] is False and read["slot_cache"]["path"] != grown["slot_cache"]["path"]
     t2 = tmp_path / "transport2"
     slotctl("train-transport", small_dataset[0], "--out", t2, "--steps", "2", "--batch", "2")
     other = slotctl_json("train-gnn", data, "--transport", t2, "--out", tmp_path / "c", *common)

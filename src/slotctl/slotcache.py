@@ -1,13 +1,16 @@
 """Slots z_{1:K} of every frame of a dataset under one frozen SlotTransport, extracted once and cached on disk.
 
-The cache file is named by the transport checkpoint's fingerprint and the dataset's content fingerprint, so a
-changed checkpoint or dataset never reads a stale cache: it misses and is rebuilt. Files are plain .npz
+The cache file is named by the transport checkpoint's fingerprint, its model config's (the same weights read with
+other --slots auto settings encode other slots) and the dataset's content fingerprint, so a changed checkpoint, config
+or dataset never reads a stale cache: it misses and is rebuilt. Files are plain .npz
 (no pickles), written atomically.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,7 +55,8 @@ def slot_table(ds: episodes.Dataset, transport, transport_fp: str, device, cache
     when the caller already has ds.fingerprint() (it reads every episode)."""
     cache_dir = Path(cache_dir) if cache_dir else default_dir()
     eps = ds.split("all")
-    path = cache_dir / f"slots-{transport_fp}-{data_fp or ds.fingerprint()}-{precision.active(device)}.npz"
+    read = hashlib.sha256(json.dumps(transport.cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    path = cache_dir / f"slots-{transport_fp}-{read}-{data_fp or ds.fingerprint()}-{precision.active(device)}.npz"
     lengths = np.array([ds.length(e) + 1 for e in eps])
     offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     keys = [e.key for e in eps]
