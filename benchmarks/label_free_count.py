@@ -15,24 +15,25 @@ from pathlib import Path
 import torch
 from emit import emit
 
-from slotctl import checkpoint, episodes, precision
+from slotctl import checkpoint, episodes, metrics, precision
 from slotctl.data import Frames, to_float
 from slotctl.loaders import load_transport
+from slotctl.train.transport import mask_sparsity
 
 
 @torch.no_grad()
 def scores(model, frames: Frames, batch: int = 64) -> dict:
     """Mean MSE, sparse term and slots in use over `frames` under the model's own config."""
     extra = frames.encode_inputs(slice(None))
-    mse, sparse, in_use = [], [], []
+    mse, sparse, in_use = [], 0.0, []
     for i in range(0, len(frames.images), batch):
         x = to_float(frames.images[i:i + batch], "cpu")
         with precision.autocast(torch.device("cpu")):
             out = model(x, **{k: v[i:i + batch] for k, v in extra.items()})
-        mse.append((out["recon"].float().clamp(0, 1) - x).square().mean((1, 2, 3)))
-        sparse.append(torch.sqrt(out["masks"].float().mean((2, 3, 4)) + 1e-6).sum(1))
+        mse.append(metrics.mse(out["recon"].float().clamp(0, 1), x))
+        sparse += float(mask_sparsity(out["masks"])) * len(x)  # the training term, a batch mean: weighed by frames
         in_use.append(out["keep"].float().sum(1).round())
-    m, s = torch.cat(mse).mean().item(), torch.cat(sparse).mean().item()
+    m, s = torch.cat(mse).mean().item(), sparse / len(frames.images)
     return {"mse": round(m, 6), "sparse": round(s, 4), "objective": round(m + model.cfg.mask_sparsity * s, 6),
             "slots_in_use": round(torch.cat(in_use).mean().item(), 3)}
 
