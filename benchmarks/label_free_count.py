@@ -15,21 +15,19 @@ from pathlib import Path
 import torch
 from emit import emit
 
-from slotctl import checkpoint, episodes, metrics, precision
-from slotctl.data import Frames, to_float
+from slotctl import checkpoint, episodes, metrics
+from slotctl.data import Frames
 from slotctl.loaders import load_transport
+from slotctl.probes import forward_batches
 from slotctl.train.transport import mask_sparsity
 
 
 @torch.no_grad()
 def scores(model, frames: Frames, batch: int = 64) -> dict:
     """Mean MSE, sparse term and slots in use over `frames` under the model's own config."""
-    extra = frames.encode_inputs(slice(None))
     mse, sparse, in_use = [], 0.0, []
-    for i in range(0, len(frames.images), batch):
-        x = to_float(frames.images[i:i + batch], "cpu")
-        with precision.autocast(torch.device("cpu")):
-            out = model(x, **{k: v[i:i + batch] for k, v in extra.items()})
+    extra = frames.encode_inputs(slice(None))
+    for x, out in forward_batches(model, frames.images, torch.device("cpu"), batch, **extra):
         mse.append(metrics.mse(out["recon"].float().clamp(0, 1), x))
         sparse += float(mask_sparsity(out["masks"])) * len(x)  # the training term, a batch mean: weighed by frames
         in_use.append(out["keep"].float().sum(1).round())

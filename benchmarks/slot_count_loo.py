@@ -21,10 +21,11 @@ import numpy as np
 import torch
 from emit import emit
 
-from slotctl import checkpoint, episodes, metrics, precision
-from slotctl.data import Frames, to_float
+from slotctl import checkpoint, episodes, metrics
+from slotctl.data import Frames
 from slotctl.models.config import TransportConfig
 from slotctl.models.transport import SlotTransport, slot_area, slot_effect
+from slotctl.probes import forward_batches
 
 TAUS = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 3e-4, 5e-4, 1e-3)
 
@@ -36,10 +37,7 @@ def importance(model, frames: Frames, n: int, against: str,
     (N, K) of the first n frames."""
     cue = frames.encode_inputs(slice(None)).get("robot")
     d, area, masks, keep = [], [], [], []
-    for i in range(0, n, batch):
-        x = to_float(frames.images[i:min(i + batch, n)], "cpu")
-        with precision.autocast(torch.device("cpu")):
-            out = model(x, robot=None if cue is None else cue[i:i + len(x)])
+    for x, out in forward_batches(model, frames.images, torch.device("cpu"), batch, robot=cue, n=n):
         m, drawn = out["masks"].float(), (out["masks"] * out["rgb"]).float()
         if against == "recon":  # the rule --slots auto applies (models/transport.py)
             d.append(slot_effect(m, out["rgb"].float()))

@@ -21,9 +21,10 @@ import numpy as np
 import torch
 from emit import emit
 
-from slotctl import checkpoint, episodes, metrics, precision
-from slotctl.data import Frames, to_float
+from slotctl import checkpoint, episodes, metrics
+from slotctl.data import Frames
 from slotctl.loaders import load_transport
+from slotctl.probes import forward_batches
 from slotctl.train.config import IN_USE_AREA, IN_USE_TAU, MERGE_GAIN, SEED_ERROR, SEED_GAIN
 from slotctl.train.transport import check_batches, found_arm_slot
 
@@ -31,12 +32,9 @@ from slotctl.train.transport import check_batches, found_arm_slot
 @torch.no_grad()
 def read(model, frames: Frames, batch: int = 64) -> tuple[torch.Tensor, np.ndarray]:
     """The argmax over the slots in use (N, H, W) and the slots in use (N,) of every frame."""
-    extra = frames.encode_inputs(slice(None))
     preds, in_use = [], []
-    for i in range(0, len(frames.images), batch):
-        x = to_float(frames.images[i:i + batch], "cpu")
-        with precision.autocast(torch.device("cpu")):
-            out = model(x, **{k: v[i:i + batch] for k, v in extra.items()})
+    extra = frames.encode_inputs(slice(None))
+    for x, out in forward_batches(model, frames.images, torch.device("cpu"), batch, **extra):
         preds.append(out["masks"][:, :, 0].float().argmax(1))
         every = torch.full((len(x),), model.cfg.num_slots)
         in_use.append(out["keep"].sum(1).round().long() if "keep" in out else every)

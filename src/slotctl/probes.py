@@ -12,6 +12,20 @@ from slotctl.data import to_float
 
 
 @torch.no_grad()
+def forward_batches(model, images: torch.Tensor, device, batch: int = 64, robot: torch.Tensor | None = None,
+                    depth: torch.Tensor | None = None, n: int | None = None):
+    """(x, model(x)) over the first n (all) uint8 frames (N, H, W, 3) in batches, under the device's autocast;
+    robot, depth: the frames' silhouettes and depths (N, H, W), where the model's encodes need them."""
+    for i in range(0, len(images) if n is None else n, batch):
+        j = i + batch if n is None else min(i + batch, n)
+        x = to_float(images[i:j], device)
+        with precision.autocast(device):
+            out = model(x, robot=None if robot is None else robot[i:j].to(device),
+                        depth=None if depth is None else depth[i:j])
+        yield x, out
+
+
+@torch.no_grad()
 def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndarray, num_entities: int, device,
                  batch: int = 64, lpips_net=None, robot: torch.Tensor | None = None,
                  depth: torch.Tensor | None = None) -> dict:
@@ -19,11 +33,7 @@ def slot_metrics(model, images: torch.Tensor, gt: torch.Tensor, episode: np.ndar
     masks (None) the reconstruction's alone, mIoU None. robot, depth: the frames' robot silhouettes and depths
     (N, H, W), where the model's encodes need them."""
     errs, lp, preds, in_use = [], [], [], []
-    for i in range(0, len(images), batch):
-        x = to_float(images[i:i + batch], device)
-        with precision.autocast(device):
-            out = model(x, robot=None if robot is None else robot[i:i + batch].to(device),
-                        depth=None if depth is None else depth[i:i + batch])
+    for x, out in forward_batches(model, images, device, batch, robot, depth):
         recon = out["recon"].float().clamp(0, 1)
         errs.append(metrics.mse(recon, x).cpu())
         preds.append(out["masks"][:, :, 0].float().argmax(1).cpu())
