@@ -176,7 +176,8 @@ def test_init_transport_starts_from_the_weights_and_records_them(small_dataset, 
     assert info["init_from"]["fingerprint"] == parent.fingerprint
     assert info["init_from"]["step"] == parent.meta["step"] and info["init_from"]["path"] == str(parent.path)
     # a fine-tune: no warm-up, no fade, the robot cue's target from the first step
-    assert info["schedule_steps"] == {"transport_warmup": 0, "key_fade": 0, "cue_delay": 0, "keep_delay": 0}
+    assert info["schedule_steps"] == {"transport_warmup": 0, "key_fade": 0, "cue_delay": 0, "keep_delay": 0,
+                                     "sparse_delay": 0}
     assert info["flip"] is True and checkpoint.load(tmp_path / "fresh").meta["flip"] is False  # mirrored pairs
     assert "started from" in slotctl("info", tmp_path / "tuned").stderr
     gated = _first_loss(*common, "--out", tmp_path / "gated", "--slots", "gate", "--init", trained[0])

@@ -173,7 +173,7 @@ def test_a_time_limited_run_plans_its_steps_and_resumes_on_the_same_plan(small_d
     assert res["planned_steps"] == ck.meta["planned_steps"] and 15 < res["planned_steps"] <= 40
     steps = ck.meta["schedule_steps"]
     want = {k: schedule_steps(f, res["planned_steps"]) for k, f in SCHEDULES.items()}
-    assert steps == {**want, "keep_delay": 0}  # a fixed K has no gate to delay
+    assert steps == {**want, "keep_delay": 0, "sparse_delay": 0}  # a fixed K: no gate, no sparse term
     assert "planned" in " ".join(proc.stderr.split())
 
 

@@ -71,7 +71,8 @@ def test_locatello_recipe_trains_round_trips_and_evaluates(small_dataset, tmp_pa
         (False, True, False, False, True)
     assert ck.meta["recipe"] == "locatello2020" and ck.meta["schedules"] == {"transport_warmup": 0.0, "key_fade": 0.0,
                                                                                           "cue_delay": 0.0,
-                                                                                          "keep_delay": 0.0}
+                                                                                          "keep_delay": 0.0,
+                                                                                          "sparse_delay": 0.0}
     first = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
     again = slotctl_json("evaluate", run, small_dataset[0], "--split", "all")
     assert first["mse"] == again["mse"] and first["miou"] == again["miou"]  # evaluate seeds the draws

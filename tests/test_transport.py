@@ -18,7 +18,7 @@ from slotctl.data import Frames, PairBatches
 from slotctl.models.config import TransportConfig
 from slotctl.models.recount import best_offer, leave_outs, spare_offers, touching, unexplained_region
 from slotctl.models.transport import SlotTransport, in_use_rule, kept_masks, slot_area, slot_effect, transport
-from slotctl.train.config import MASK_SPARSITY
+from slotctl.train.config import MASK_SPARSITY, SCHEDULES
 from slotctl.train.transport import colour_explained, mask_sparsity
 
 FAST = ["--batch", "4", "--ckpt-every", "1000", "--precision", "fp32"]
@@ -422,7 +422,8 @@ def test_checkpoint_metadata_and_info(trained, small_dataset):
     # the plan and the schedules in steps: 60 steps, warm-up and key fade at a third of them (the fixture's 0.333),
     # the robot cue's target (on: the data has silhouettes) after the default 0.05
     assert info["planned_steps"] == 60
-    assert info["schedule_steps"] == {"transport_warmup": 20, "key_fade": 20, "cue_delay": 3, "keep_delay": 0}
+    assert info["schedule_steps"] == {"transport_warmup": 20, "key_fade": 20, "cue_delay": 3, "keep_delay": 0,
+                                     "sparse_delay": 0}
     assert info["precision"] in ("bf16", "fp32") and "planned steps" in slotctl("info", run).stderr
     model = SlotTransport(TransportConfig(**ck.meta["model"]))
     model.load_state_dict(ck.model)  # round trip into a fresh model
@@ -463,7 +464,7 @@ def test_resume_matches_an_uninterrupted_run(small_dataset, tmp_path):
     slotctl("train-transport", data, "--out", tmp_path / "half", "--steps", "6", "--resume", *FAST)
     a, b = checkpoint.load(tmp_path / "full"), checkpoint.load(tmp_path / "half")
     assert a.meta["step"] == b.meta["step"] == 6 and a.meta["planned_steps"] == b.meta["planned_steps"] == 6
-    want = {"transport_warmup": 2, "key_fade": 2, "cue_delay": 1, "keep_delay": 0}  # a fixed K: no gate
+    want = {"transport_warmup": 2, "key_fade": 2, "cue_delay": 1, "keep_delay": 0, "sparse_delay": 0}  # fixed K
     assert a.meta["schedule_steps"] == b.meta["schedule_steps"] == want
     # Equal up to float rounding: oneDNN may pick another summation order in a fresh process (buffer alignment),
     # which shows as ~1e-9 differences; a wrong batch, lost optimizer state or a skipped step shows as >= 1e-6.
@@ -707,6 +708,8 @@ def test_an_auto_run_trains_with_the_sparse_mask_term_and_a_fixed_k_run_without(
         slotctl_json("train-transport", small_dataset[0], "--out", run, "--steps", "3", "--slots", slots,
                      *FAST)
         assert checkpoint.load(run).meta["model"]["mask_sparsity"] == weight
+        # from scratch the slots bind before the term fades in; a fixed K has no term to delay
+        assert checkpoint.load(run).meta["schedules"]["sparse_delay"] == (SCHEDULES["sparse_delay"] if weight else 0)
         rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
         logged = [r["mask_sparsity"] for r in rows if "mask_sparsity" in r]
         assert (logged and all(1 < v < 4 for v in logged)) if weight else not logged
@@ -731,3 +734,4 @@ def test_an_auto_run_from_before_the_sparse_term_resumes_with_the_loss_it_was_tr
     assert in_process("train-transport", small_dataset[0], "--out", tmp_path / "ft", "--steps", "2", "--slots", "auto",
                       "--init", old, *FAST).returncode == 0
     assert checkpoint.load(tmp_path / "ft").meta["model"]["mask_sparsity"] == MASK_SPARSITY
+    assert checkpoint.load(tmp_path / "ft").meta["schedules"]["sparse_delay"] == 0.0  # its slots bind: no delay

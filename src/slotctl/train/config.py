@@ -31,7 +31,8 @@ SEED_ERROR, SEED_GAIN, MERGE_GAIN = 0.05, 1e-3, 1e-4
 # textured object is not split over two slots; chosen on held-out frames of seed 2 of both scenes (docs/experiments.md)
 MASK_SPARSITY = 0.003
 SLOT_RULES = ("auto", "gate")
-SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05, "keep_delay": 0.4}
+# sparse_delay: --slots auto from scratch binds its slots without the term first, then as much to fade it in
+SCHEDULES = {"transport_warmup": 0.2, "key_fade": 0.04, "cue_delay": 0.05, "keep_delay": 0.4, "sparse_delay": 0.2}
 
 # --robot-cue auto (the default): the cue as a target where the data has the robot's silhouettes, else off. With it
 # the learning rate warms up over a quarter of the usual share, as it was measured (docs/experiments.md).
@@ -130,6 +131,7 @@ INHERITED = {
     "key_fade": Inherited(SCHEDULES["key_fade"], fine_tune=0.0),
     "cue_delay": Inherited(SCHEDULES["cue_delay"], fine_tune=0.0),
     "keep_delay": Inherited(SCHEDULES["keep_delay"], fine_tune=0.0, flag=False),
+    "sparse_delay": Inherited(SCHEDULES["sparse_delay"], fine_tune=0.0, flag=False),  # a fine-tune's slots bind
     "flip": Inherited(False, fine_tune=True),  # mirrored pairs: twice the scenes of a few episodes
     "max_gap": Inherited(None, fine_tune=None, flag=False),
 }

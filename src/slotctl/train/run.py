@@ -114,7 +114,7 @@ def _transport_settings(old, init) -> tuple[dict | None, dict | None]:
     if old is not None:
         m = old.meta
         resumed = {**checkpoint.model_config(TransportConfig, old).to_dict(), "cue_delay": 0.0, "keep_delay": 0.0,
-                   **m["schedules"],
+                   "sparse_delay": 0.0, **m["schedules"],
                    "max_gap": m.get("max_gap"), "flip": m.get("flip", False)}
     if init is not None:
         parent = checkpoint.model_config(TransportConfig, init).to_dict()
@@ -157,6 +157,7 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
                           mask_sparsity=resumed["mask_sparsity"] if old else MASK_SPARSITY if tau else 0.0,
                           sampled_init=recipe.get("sampled_init", False), **model)
     cfg.validate()
+    got["sparse_delay"] = got["sparse_delay"] if cfg.mask_sparsity > 0 else 0.0  # only the term has a delay
     if old is not None:
         found = ("arm_slot",)  # found at each save, not set
         refuse_changed(run.out, resumed, {**{k: v for k, v in cfg.to_dict().items() if k not in found},
@@ -165,7 +166,8 @@ def train_transport(run: TransportRun, loop: LoopConfig = TRANSPORT_LOOP, progre
             k: getattr(loop, k) for k in ("restarts", "restart_check", "restart_after", "candidates")}})
     task = TransportTask(data=run.data, model_cfg=cfg, batch=loop.batch, seed=loop.seed, max_gap=got["max_gap"],
                          flip=got["flip"], transport_warmup=got["transport_warmup"], key_fade=got["key_fade"],
-                         cue_delay=got["cue_delay"], keep_delay=got["keep_delay"], eval_data=run.eval_data)
+                         cue_delay=got["cue_delay"], keep_delay=got["keep_delay"], sparse_delay=got["sparse_delay"],
+                         eval_data=run.eval_data)
     if run.eval_data is not None:  # refused now, not at the first check
         if not loop.eval_every:
             raise ValueError("--eval-data is what the held-out checks run on: give --eval-every N as well")

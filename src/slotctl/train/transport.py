@@ -113,6 +113,7 @@ class TransportTask:
     key_fade: float = 0.0  # fraction of the run with position in the keys, then as much to fade it out
     cue_delay: float = 0.0  # fraction of the run before the robot cue's target, then as much to fade it in
     keep_delay: float = 0.0  # --slots gate: fraction of the run with every slot in use, then f_keep's cost fades in
+    sparse_delay: float = 0.0  # --slots auto: fraction of the run without L_sparse, then as much to fade it in
     kind: str = "transport"
     images_per_item: int = 2  # each pair is two images, both encoded and reconstructed
 
@@ -131,8 +132,8 @@ class TransportTask:
         self.steps = {name: 0 if getattr(self, name) == 0 else None for name in SCHEDULED}
 
     def plan(self, planned: int) -> None:
-        """Place the schedules (SCHEDULED: the transport warm-up, the key fade, the cue and keep delays) on the planned
-        steps."""
+        """Place the schedules (SCHEDULED: the transport warm-up, the key fade, the cue, keep and sparse delays) on the
+        planned steps."""
         self.steps = {name: schedule_steps(getattr(self, name), planned) for name in self.steps}
 
     def batches(self, rank: int) -> PairBatches:
@@ -141,7 +142,8 @@ class TransportTask:
     def loss(self, model, batch, device, step: int = 0):
         """L_rec = MSE(I_T, I_hat_T), averaged over both directions of the pair (T <- S and S <- T); with
         --robot-cue target, + ROBOT_WEIGHT L_robot on both images (faded in after --cue-delay); with --depth-target,
-        + DEPTH_WEIGHT L_depth; with --slots auto, + cfg.mask_sparsity L_sparse on both images' masks."""
+        + DEPTH_WEIGHT L_depth; with --slots auto, + cfg.mask_sparsity L_sparse on both images' masks (faded in after
+        sparse_delay)."""
         src, tgt = (to_float(b, device) for b in batch[:2])
         extra = batch[2] if len(batch) > 2 else {}
         robot = extra["robot_mask"].to(device) if "robot_mask" in extra else None  # the silhouettes (--robot-cue)
@@ -167,7 +169,7 @@ class TransportTask:
             logs["keep_prob"] = round(float(torch.sigmoid(logit.detach()).mean()), 4)
         if self.model_cfg.mask_sparsity > 0:  # fewer, whole slots: a textured object not split over two
             sparse = mask_sparsity(out["masks"])
-            loss = loss + self.model_cfg.mask_sparsity * sparse
+            loss = loss + self.model_cfg.mask_sparsity * transport_mix(step, self.steps["sparse_delay"]) * sparse
             logs["mask_sparsity"] = round(float(sparse.detach()), 4)
         if self.model_cfg.depth_target:  # the depths of src then tgt, as the images are encoded
             d = depth_mse(torch.cat([out["depth_s"], out["depth_t"]]), extra["depth"])
