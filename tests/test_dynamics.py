@@ -193,11 +193,6 @@ def test_slot_cache_is_invalidated_when_its_inputs_change(trained, small_dataset
     changed = in_process("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "b", "--resume", *common,
                          "--frame-weight", "5")
     assert changed.returncode == 2 and "--frame-weight" in changed.stderr
-    loss = lambda out: checkpoint.load(out, kind="dynamics").meta["loss"]["image_weight"]  # noqa: E731
-    assert loss(tmp_path / "b") == DynamicsRun.IMAGE_WEIGHT  # no flag: SlotGNN's default
-    slotctl("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "w1", *common, "--image-weight", "1")
-    kept = in_process("train-gnn", data, "--transport", trained[0], "--out", tmp_path / "w1", "--resume", *common)
-    assert kept.returncode == 0 and loss(tmp_path / "w1") == 1.0  # a run of another weight resumes with its own
 
 
 def test_evaluate_compares_dynamics_checkpoints(dyn, small_dataset, tmp_path):

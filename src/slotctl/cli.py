@@ -368,10 +368,8 @@ def train_gnn(
                                    "detector and renderer; the rest, with them fixed, the graph network."),
     rollout_steps: int = opt(DynamicsRun.rollout_steps, "--rollout-steps", group=LOSS, help="Train through k-step "
                              "rollouts fed their own predictions (1: the paper's single step)."),
-    image_weight: Optional[float] = opt(DynamicsRun.image_weight, "--image-weight", group=LOSS, show_default=False,
-                                        help="Weight of the image MSE beside the slot MSE (default "
-                                        f"{DynamicsRun.IMAGE_WEIGHT:g} for gnn and mlp, 1 for forwgnn and kinet; a "
-                                        "resumed run keeps its own)."),
+    image_weight: float = opt(DynamicsRun.image_weight, "--image-weight", group=LOSS, help="Weight of the image MSE "
+                              "beside the slot MSE."),
     frame_weight: float = opt(DynamicsRun.frame_weight, "--frame-weight", group=LOSS, help="Weight of the slots' "
                               "frames (position and spread) in the slot MSE, beside 1 for the rest."),
     image_batch: int = opt(DynamicsRun.image_batch, "--image-batch", group=LOSS, help="Decode only this many "

@@ -237,7 +237,7 @@ class DynamicsRun:
     push_frame: bool = DynamicsConfig.push_frame  # SlotGNN: the push and the centre's move in the push's own axes
     substeps: int | None = None  # SlotGNN: each push applied as this many sub-pushes, a graph step each (None: SUBSTEPS)
     rollout_steps: int = 2  # train through k-step rollouts fed their own predictions (1: the paper's single step)
-    image_weight: float | None = None  # loss = slot MSE + w x image MSE of the decoded prediction (None: the rule)
+    image_weight: float = 1.0  # loss = slot MSE + w x image MSE of the decoded prediction
     image_batch: int = 4  # the image MSE decodes only this many windows (x rollout_steps images) of a batch; 0: all
     frame_weight: float = 10.0  # the slots' frames [p, s] weigh this much in the slot MSE (appearance: 1)
     shift: float = 0.0  # gnn, mlp: windows moved on the table in slot space by up to this (train/dynamics.translate)
@@ -250,20 +250,7 @@ class DynamicsRun:
     LEGACY_LOSS = {"frame_weight": 1.0, "image_batch": 0, "shift": 0.0}  # what a run from before a loss flag had
 
     def loss_flags(self) -> dict:
-        return {name: getattr(self, name) for name in self.LOSS} | {"image_weight": self.image_weight_for()}
-
-    IMAGE_WEIGHT = 3.0  # SlotGNN's and SlotMLP's w (docs/experiments.md, "SlotGNN's image weight 3 on both scenes")
-
-    def image_weight_for(self, resumed: dict | None = None) -> float:
-        """--image-weight as given, else a resumed run's own (its meta's loss), else IMAGE_WEIGHT for gnn and mlp
-        and 1 for ForwGNN and KINet (their loss on their own frames, not measured at 3)."""
-        from slotctl.models.config import BASELINES
-
-        if self.image_weight is not None:
-            return self.image_weight
-        if resumed is not None and "image_weight" in resumed:
-            return resumed["image_weight"]
-        return 1.0 if self.model in BASELINES else self.IMAGE_WEIGHT
+        return {name: getattr(self, name) for name in self.LOSS}
 
     SUBSTEPS = 2  # SlotGNN's default sub-pushes a push (docs/experiments.md, "A push in two halves"); SlotMLP: 1
 
@@ -290,7 +277,7 @@ class DynamicsRun:
             raise ValueError(f"--keypoint-fraction must be in (0, 1), got {self.keypoint_fraction}")
         if self.rollout_steps < 1:
             raise ValueError(f"--rollout-steps must be at least 1, got {self.rollout_steps}")
-        if self.image_weight is not None and self.image_weight < 0:
+        if self.image_weight < 0:
             raise ValueError(f"--image-weight must be >= 0, got {self.image_weight}")
         if self.frame_weight < 0:
             raise ValueError(f"--frame-weight must be >= 0, got {self.frame_weight}")

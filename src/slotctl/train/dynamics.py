@@ -37,7 +37,7 @@ class DynamicsTask:
     batch: int
     seed: int
     rollout_steps: int = 1
-    image_weight: float = DynamicsRun.IMAGE_WEIGHT
+    image_weight: float = 1.0
     frame_weight: float = 1.0  # weight of the slots' frames [p, s] in L_slot, beside 1 for the appearance part
     image_batch: int = 0  # L_rec on only the first N windows of each batch (the decoder is the cost); 0: all
     shift: float = 0.0  # translate's reach: the windows past image_batch moved on the table (0: none)

@@ -208,7 +208,6 @@ def train_gnn(run: DynamicsRun, loop: LoopConfig = DYNAMICS_LOOP, progress=None)
         raise ValueError(f"--action-frame needs slots that carry their frames; {parent.path} has none")
     loop.validate()
     old = _resumed(run.out, loop, "dynamics")
-    run = replace(run, image_weight=run.image_weight_for(old.meta.get("loss") if old is not None else None))
     if old is not None:
         if old.meta["parent"]["fingerprint"] != parent.fingerprint:
             raise ValueError(f"{run.out} was trained on transport {old.meta['parent']['fingerprint']} "
@@ -246,9 +245,8 @@ def _train_baseline(run: DynamicsRun, loop: LoopConfig, progress=None) -> dict:
         cfg = KINetConfig(image_size=size, num_slots=run.keypoints, hidden=run.hidden, rounds=run.rounds)
         cfg.validate()
     loop.validate()
-    old = _resumed(run.out, loop, "dynamics")
-    run = replace(run, image_weight=run.image_weight_for(old.meta["loss"] if old is not None else None))
     flags = {**run.loss_flags(), "keypoint_fraction": run.keypoint_fraction}
+    old = _resumed(run.out, loop, "dynamics")
     if old is not None:
         refuse_changed(run.out, {**old.meta["model"], **old.meta["train"], **old.meta["loss"]},
                        {**cfg.to_dict(), **_loop_flags(loop), **flags})
