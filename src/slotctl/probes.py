@@ -16,8 +16,9 @@ def forward_batches(model, images: torch.Tensor, device, batch: int = 64, robot:
                     depth: torch.Tensor | None = None, n: int | None = None):
     """(x, model(x)) over the first n (all) uint8 frames (N, H, W, 3) in batches, under the device's autocast;
     robot, depth: the frames' silhouettes and depths (N, H, W), where the model's encodes need them."""
-    for i in range(0, len(images) if n is None else n, batch):
-        j = i + batch if n is None else min(i + batch, n)
+    end = len(images) if n is None else min(n, len(images))
+    for i in range(0, end, batch):
+        j = min(i + batch, end)
         x = to_float(images[i:j], device)
         with precision.autocast(device):
             out = model(x, robot=None if robot is None else robot[i:j].to(device),

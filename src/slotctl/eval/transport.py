@@ -10,7 +10,7 @@ import torch
 from slotctl import checkpoint, episodes, precision
 from slotctl.data import Frames
 from slotctl.loaders import load_transport
-from slotctl.probes import slot_metrics, slot_picture
+from slotctl.probes import forward_batches, slot_metrics, slot_picture
 
 NO_MASKS = ("mIoU needs ground-truth masks, which {data} lacks (imported recordings have none): the reconstruction "
             "error is measured alone")
@@ -79,15 +79,12 @@ def evaluate(ckpt: str | Path, data: str | Path, split: str = "valid", device: s
 @torch.no_grad()
 def _depth_error(model, frames: Frames, device, batch: int = 64) -> float:
     """MSE of the drawn depth against depth_target (valid pixels), over every frame (held with its depth)."""
-    from slotctl.data import to_float
     from slotctl.metrics import depth_mse
 
-    total = 0.0
-    for i in range(0, len(frames), batch):
-        d = frames.held["depth"][i:i + batch]
-        with precision.autocast(device):
-            pred = model(to_float(frames.images[i:i + batch], device), depth=d)["depth"]
-        total += float(depth_mse(pred, d)) * len(pred)
+    depth, total, i = frames.held["depth"], 0.0, 0
+    for x, out in forward_batches(model, frames.images, device, batch, depth=depth):
+        total += float(depth_mse(out["depth"], depth[i:i + len(x)])) * len(x)
+        i += len(x)
     return round(total / len(frames), 6)
 
 
